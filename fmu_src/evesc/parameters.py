@@ -1,0 +1,357 @@
+"""Frozen parameter records, one per physical subsystem.
+
+Every field carries its unit, a one-line description and its allowed range in
+the dataclass metadata; the same table feeds the FMU variable declarations, the
+scenario loader and the documentation. Defaults are the paper's Tables 2 and 3
+(Hasan, Mazumder, Ektesabi); where the paper is silent the default is a
+documented choice (``gap`` in the metadata says why).
+
+Conventions: ISO 8855 axes (x forward, y left, z up, yaw positive
+counter-clockwise), SI units, wheel order fl, fr, rl, rr.
+Only the standard library is imported, so the FMUs can carry this module.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+class ParameterError(ValueError):
+    """A parameter value is outside its allowed range or of the wrong type."""
+
+    def __init__(self, record: str, name: str, message: str):
+        super().__init__(f"{record}.{name}: {message}")
+        self.record = record
+        self.name = name
+
+
+def param(default, unit: str, doc: str, lo=None, hi=None, lo_open=False, hi_open=False,
+          choices=None, gap: str | None = None, tunable: bool = False):
+    """A record field with its unit, description and allowed range."""
+    return field(default=default, metadata={
+        "unit": unit, "doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open,
+        "hi_open": hi_open, "choices": choices, "gap": gap, "tunable": tunable})
+
+
+def describe_range(meta: dict) -> str:
+    if meta["choices"] is not None:
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta["lo"], meta["hi"]
+    left = "" if lo is None else f"{lo} {'<' if meta['lo_open'] else '<='} "
+    right = "" if hi is None else f" {'<' if meta['hi_open'] else '<='} {hi}"
+    return f"{left}value{right}"
+
+
+def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
+    meta = f.metadata
+    if meta["choices"] is not None:
+        if value not in meta["choices"]:
+            raise ParameterError(record, f.name, f"{value!r} is not allowed; expected {describe_range(meta)}")
+        return
+    if isinstance(f.default, str):
+        if not isinstance(value, str):
+            raise ParameterError(record, f.name, f"expected a string, got {type(value).__name__} {value!r}")
+        return
+    if isinstance(f.default, bool):
+        if not isinstance(value, bool):
+            raise ParameterError(record, f.name, f"expected true or false, got {value!r}")
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(record, f.name, f"expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(record, f.name, f"expected a finite number, got {value!r}")
+    lo, hi = meta["lo"], meta["hi"]
+    bad = ((lo is not None and (value < lo or (meta["lo_open"] and value == lo)))
+           or (hi is not None and (value > hi or (meta["hi_open"] and value == hi))))
+    if bad:
+        unit = f" {meta['unit']}" if meta["unit"] not in ("", "1") else ""
+        raise ParameterError(record, f.name, f"{value!r}{unit} is out of range; allowed: {describe_range(meta)}")
+
+
+class Record:
+    """Mixin: range checks at construction, flat name/value access."""
+
+    def __post_init__(self):
+        name = type(self).__name__
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                object.__setattr__(self, f.name, float(value))
+                value = float(value)
+            _check_field(name, f, value)
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        """Checks that involve more than one field (overridden where needed)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def field_table(cls) -> list[dataclasses.Field]:
+        return list(dataclasses.fields(cls))
+
+
+# --------------------------------------------------------------------------- plant
+
+@dataclass(frozen=True, slots=True)
+class BodyParams(Record):
+    """The rigid body, its geometry and the aerodynamic and rolling resistance (paper Table 2)."""
+
+    mass: float = param(1480.0, "kg", "Vehicle mass", lo=0.0, lo_open=True)
+    yaw_inertia: float = param(1808.0, "kg.m2", "Yaw moment of inertia about the CG", lo=0.0, lo_open=True)
+    lf: float = param(1.22, "m", "Distance from the CG to the front axle", lo=0.0, lo_open=True)
+    lr: float = param(1.44, "m", "Distance from the CG to the rear axle", lo=0.0, lo_open=True,
+                      gap="Not in the paper; 1.44 m gives a 2.66 m wheelbase and 54 % front static load, "
+                          "typical of a compact car of 1480 kg.")
+    track_width: float = param(1.80, "m", "Track width (both axles)", lo=0.0, lo_open=True,
+                               gap="The paper's 'wheel base Lw 0.90' is read as the half track, so t = 1.80 m.")
+    cg_height: float = param(0.49, "m", "Height of the CG above the road", lo=0.0)
+    aero_height: float = param(0.5, "m", "Height at which the aerodynamic drag acts", lo=0.0)
+    drag_coefficient: float = param(0.32, "1", "Aerodynamic drag coefficient C_d", lo=0.0)
+    frontal_area: float = param(2.0, "m2", "Frontal area A_f", lo=0.0)
+    air_density: float = param(1.22, "kg/m3", "Air density rho", lo=0.0)
+    rolling_resistance: float = param(0.013, "1", "Rolling resistance coefficient f (on the body, counted once)",
+                                      lo=0.0, hi=0.5)
+    gravity: float = param(9.8, "m/s2", "Gravitational acceleration (the paper uses 9.8)", lo=0.0, lo_open=True)
+    roll_stiffness_front_share: float = param(
+        0.55, "1", "Share of the lateral load transfer carried by the front axle", lo=0.0, hi=1.0,
+        gap="The paper splits loads per axle only; 0.55 is a typical front anti-roll share.")
+    load_transfer_time_constant: float = param(
+        0.05, "s", "Lag of the load transfer behind the accelerations (pitch and roll of the sprung mass)",
+        lo=0.0, lo_open=True,
+        gap="Breaks the algebraic loop between axle loads and dVx/dt (paper eqs 4-5) with a physical lag.")
+
+    @property
+    def wheelbase(self) -> float:
+        return self.lf + self.lr
+
+
+@dataclass(frozen=True, slots=True)
+class TyreParams(Record):
+    """Dugoff tyre (paper eqs 7-8, Table 3). Stiffnesses are per tyre."""
+
+    c_sigma: float = param(20000.0, "N", "Longitudinal slip stiffness C_sigma per tyre", lo=0.0, lo_open=True)
+    c_alpha: float = param(80000.0, "N/rad", "Cornering stiffness C_alpha per tyre", lo=0.0, lo_open=True)
+    sliding_speed: float = param(
+        10.0, "m/s", "Slip speed at which friction has fallen from the peak to the sliding value",
+        lo=0.0, lo_open=True,
+        gap="Dugoff's friction reduction mu = mu_peak (1 - A_s V_s), with A_s chosen so that a locked "
+            "wheel at test speeds reaches the sliding friction of the paper's Table 1.")
+    slip_min_speed: float = param(
+        0.5, "m/s", "Smallest speed used in the slip denominators (keeps slip finite at standstill)",
+        lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
+
+
+@dataclass(frozen=True, slots=True)
+class WheelParams(Record):
+    """Wheel spin dynamics (paper Table 3)."""
+
+    wheel_radius: float = param(0.28, "m", "Effective rolling radius r_eff", lo=0.0, lo_open=True)
+    wheel_inertia: float = param(1.85, "kg.m2", "Spin inertia of one wheel with its motor rotor J_w",
+                                 lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True, slots=True)
+class MotorParams(Record):
+    """Four identical in-wheel motors. The paper gives no motor data."""
+
+    motor_torque_max: float = param(900.0, "N.m", "Peak torque of one in-wheel motor (below base speed)",
+                                    lo=0.0, lo_open=True, gap="In-wheel motors of this class: 700-1250 N m.")
+    motor_power_max: float = param(60000.0, "W", "Peak mechanical power of one motor (above base speed)",
+                                   lo=0.0, lo_open=True, gap="In-wheel motors of this class: 50-80 kW.")
+    motor_time_constant: float = param(0.01, "s", "First-order lag of the torque response",
+                                       lo=0.0, lo_open=True, gap="Torque response of a few ms to 20 ms.")
+    motor_efficiency: float = param(0.9, "1", "Motor and inverter efficiency, motoring and regenerating",
+                                    lo=0.0, hi=1.0, lo_open=True, gap="Typical permanent-magnet motor.")
+
+
+@dataclass(frozen=True, slots=True)
+class BrakeParams(Record):
+    """Friction brakes at each wheel. The paper gives no brake data."""
+
+    brake_torque_max: float = param(2500.0, "N.m", "Largest friction brake torque at one wheel",
+                                    lo=0.0, gap="2000-3000 N m per wheel for a car of this mass.")
+    brake_time_constant: float = param(0.07, "s", "First-order lag of the brake pressure build-up",
+                                       lo=0.0, lo_open=True, gap="Hydraulic brakes: 50-100 ms.")
+    brake_hold_speed: float = param(
+        0.1, "m/s", "Contact speed below which the brake torque fades to zero so it holds but never reverses",
+        lo=0.0, lo_open=True, gap="Regularisation of the stick-slip of a brake at standstill.")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleParams:
+    """The whole plant: body, tyres, wheels, motors and brakes."""
+
+    body: BodyParams = field(default_factory=BodyParams)
+    tyre: TyreParams = field(default_factory=TyreParams)
+    wheel: WheelParams = field(default_factory=WheelParams)
+    motor: MotorParams = field(default_factory=MotorParams)
+    brake: BrakeParams = field(default_factory=BrakeParams)
+
+    PARTS = ("body", "tyre", "wheel", "motor", "brake")
+
+    @classmethod
+    def part_types(cls) -> dict[str, type]:
+        return {"body": BodyParams, "tyre": TyreParams, "wheel": WheelParams,
+                "motor": MotorParams, "brake": BrakeParams}
+
+    @classmethod
+    def flat_fields(cls) -> dict[str, tuple[str, dataclasses.Field]]:
+        """Every plant parameter by its flat (FMU and scenario) name -> (part, field)."""
+        table = {}
+        for part, typ in cls.part_types().items():
+            for f in dataclasses.fields(typ):
+                table[f.name] = (part, f)
+        return table
+
+    @classmethod
+    def from_flat(cls, values: dict[str, Any]) -> "VehicleParams":
+        table = cls.flat_fields()
+        per_part: dict[str, dict[str, Any]] = {p: {} for p in cls.PARTS}
+        for name, value in values.items():
+            if name not in table:
+                raise KeyError(name)
+            per_part[table[name][0]][name] = value
+        return cls(**{p: typ(**per_part[p]) for p, typ in cls.part_types().items()})
+
+    def as_flat(self) -> dict[str, Any]:
+        out = {}
+        for part in self.PARTS:
+            out.update(getattr(self, part).as_dict())
+        return out
+
+
+# Paper Table 1 (Wong, Theory of Ground Vehicles): peak / sliding friction; ranges by their midpoint.
+SURFACES: dict[str, tuple[float, float]] = {
+    "paper": (0.8, 0.75),          # the paper's Table 3 value, sliding as dry asphalt
+    "asphalt_dry": (0.85, 0.75),
+    "concrete_dry": (0.85, 0.75),
+    "concrete_wet": (0.8, 0.7),
+    "asphalt_wet": (0.6, 0.525),
+    "gravel": (0.6, 0.55),
+    "earth_dry": (0.68, 0.65),
+    "earth_wet": (0.55, 0.45),
+    "snow": (0.2, 0.15),
+    "ice": (0.1, 0.07),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class RoadParams(Record):
+    """Road surface, grade and wind. Friction is looked up per wheel at its position on the road."""
+
+    mu: float = param(0.8, "1", "Peak tyre-road friction", lo=0.0, hi=2.0, lo_open=True)
+    mu_sliding: float = param(0.75, "1", "Sliding (locked-wheel) friction", lo=0.0, hi=2.0, lo_open=True)
+    grade: float = param(0.0, "rad", "Road grade angle, positive uphill", lo=-0.5, hi=0.5)
+    wind_speed: float = param(
+        0.0, "m/s", "Wind speed along the vehicle's x axis, positive = headwind", lo=-60.0, hi=60.0,
+        gap="The paper lists 'vWind 24' without a unit (24 m/s is a gale); the standard tests need still "
+            "air, so the default is 0 and the paper's value can be set.")
+    split_mu: float = param(0.0, "1", "Peak friction on the right half of the road (y < split_y); 0 = no split",
+                            lo=0.0, hi=2.0)
+    split_mu_sliding: float = param(0.0, "1", "Sliding friction on the split side; 0 = keep the peak/sliding ratio",
+                                    lo=0.0, hi=2.0)
+    split_y: float = param(0.0, "m", "Road y coordinate of the split-mu boundary")
+    patch_mu: float = param(0.0, "1", "Peak friction of a patch x_start <= x < x_end; 0 = no patch", lo=0.0, hi=2.0)
+    patch_mu_sliding: float = param(0.0, "1", "Sliding friction of the patch; 0 = keep the peak/sliding ratio",
+                                    lo=0.0, hi=2.0)
+    patch_x_start: float = param(0.0, "m", "Road x coordinate where the friction patch begins")
+    patch_x_end: float = param(0.0, "m", "Road x coordinate where the friction patch ends")
+
+    def _check_relations(self) -> None:
+        if self.mu_sliding > self.mu:
+            raise ParameterError("RoadParams", "mu_sliding",
+                                 f"{self.mu_sliding} exceeds the peak friction mu = {self.mu}")
+
+
+# --------------------------------------------------------------------------- controller and driver
+
+@dataclass(frozen=True, slots=True)
+class EscParams(Record):
+    """ESC upper controller (reference model and control law) and lower controller (allocation)."""
+
+    enabled: bool = param(True, "", "Intervene (true) or only compute the references and pass the demand through")
+    sample_time: float = param(0.01, "s", "ECU period; 0 = evaluated continuously (every communication point)",
+                               lo=0.0, hi=0.1)
+    mu_estimate: float = param(0.8, "1", "Road friction the ECU assumes for its bounds (scenarios default it "
+                               "to the road's peak friction: a perfect friction estimator)", lo=0.05, hi=2.0)
+    yaw_rate_bound_factor: float = param(0.85, "1", "Desired yaw rate bounded by this times mu g / Vx (eq. 9)",
+                                         lo=0.0, lo_open=True, hi=2.0)
+    sideslip_bound_factor: float = param(0.02, "s2/m", "Sideslip bound atan(factor mu g) (eq. 10)",
+                                         lo=0.0, lo_open=True, hi=1.0)
+    yaw_moment_gain: float = param(20000.0, "N.m.s/rad", "Corrective yaw moment per rad/s of sliding variable",
+                                   lo=0.0, gap="Tuned on the sine with dwell.")
+    sideslip_weight: float = param(3.0, "1/s", "Weight xi of the sideslip excess in s = e_r + xi e_beta",
+                                   lo=0.0)
+    dead_band: float = param(0.03, "rad/s", "No intervention while |s| is below this (silent in normal driving)",
+                             lo=0.0)
+    min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0)
+    yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0)
+    sideslip_leak_time: float = param(2.0, "s", "Time constant of the leak that keeps the integrated sideslip "
+                                      "estimate from drifting", lo=0.0, lo_open=True)
+    brake_front_share: float = param(0.6, "1", "Share of the driver's brake demand on the front axle",
+                                     lo=0.0, hi=1.0)
+
+
+MANEUVERS = ("constant", "step_steer", "ramp_steer", "slowly_increasing_steer", "sine_with_dwell",
+             "double_lane_change", "table")
+SPEED_CONTROLS = ("coast", "cruise")
+
+
+@dataclass(frozen=True, slots=True)
+class DriverParams(Record):
+    """Steering robot and speed control: the standard manoeuvres."""
+
+    maneuver: str = param("sine_with_dwell", "", "Steering manoeuvre", choices=MANEUVERS)
+    speed: float = param(22.22, "m/s", "Initial speed, and the cruise target", lo=0.0, hi=70.0)
+    speed_control: str = param("coast", "", "coast: no drive torque; cruise: hold `speed`", choices=SPEED_CONTROLS)
+    steer: float = param(0.0, "rad", "Road-wheel angle held by 'constant'", lo=-0.7, hi=0.7)
+    amplitude: float = param(3.5, "rad", "Steering-wheel amplitude (sine_with_dwell, step_steer, ramp_steer "
+                             "end value)", lo=0.0, hi=12.0)
+    direction: float = param(1.0, "1", "Direction of the first steer: 1 = left, -1 = right", choices=(1.0, -1.0))
+    steering_ratio: float = param(16.0, "1", "Steering-wheel angle over road-wheel angle", lo=1.0, hi=50.0,
+                                  gap="Not in the paper; 16 is typical for a passenger car.")
+    start_time: float = param(1.0, "s", "Beginning of steer (BOS)", lo=0.0)
+    frequency: float = param(0.7, "Hz", "Sine frequency (FMVSS 126: 0.7 Hz)", lo=0.0, lo_open=True, hi=10.0)
+    dwell: float = param(0.5, "s", "Dwell at the second peak (FMVSS 126: 0.5 s)", lo=0.0, hi=10.0)
+    steer_rate: float = param(6.98, "rad/s", "Steering-wheel rate of the step and ramp (ISO 7401: 200-500 deg/s)",
+                              lo=0.0, lo_open=True)
+    ramp_rate: float = param(0.2356, "rad/s", "Slowly increasing steer rate (FMVSS 126: 13.5 deg/s)",
+                             lo=0.0, lo_open=True)
+    table_file: str = param("", "", "CSV file with columns time [s], steering_wheel_angle [rad] (maneuver table)")
+    lane_change_start: float = param(20.0, "m", "Road x of the ISO 3888-2 entry gate", lo=0.0)
+    vehicle_width: float = param(1.9, "m", "Vehicle width W that sizes the ISO 3888-2 lanes", lo=0.5, hi=3.0)
+    wheelbase: float = param(2.66, "m", "Wheelbase the path follower assumes for the car", lo=0.5, hi=10.0)
+    preview_time: float = param(0.7, "s", "Look-ahead time of the path follower (pure pursuit)",
+                                lo=0.05, hi=5.0)
+    steering_wheel_max: float = param(8.0, "rad", "Largest steering-wheel angle the robot commands", lo=0.0,
+                                      lo_open=True)
+    cruise_gain: float = param(800.0, "N.m.s/m", "Proportional gain of the cruise control (total wheel torque)",
+                               lo=0.0)
+    cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0)
+    drive_torque_max: float = param(3600.0, "N.m", "Largest total drive torque the driver demands", lo=0.0)
+    sample_time: float = param(0.001, "s", "Period of the steering robot and speed control", lo=0.0, hi=0.1,
+                               lo_open=True, gap="A steering robot commands at about 1 kHz.")
+
+
+@dataclass(frozen=True, slots=True)
+class CosimParams(Record):
+    """Co-simulation master settings (also the output grid of the monolithic run)."""
+
+    step: float = param(0.001, "s", "Communication step H (and output grid)", lo=1e-5, hi=0.1)
+    coupling: str = param("gauss-seidel", "", "Coupling scheme", choices=("gauss-seidel", "jacobi"))
+    extrapolation: int = param(0, "", "Input extrapolation order", choices=(0, 1, 2))
+
+
+@dataclass(frozen=True, slots=True)
+class SolverParams(Record):
+    """Integration of the continuous plant (the FMU's own solver and the monolithic solve_ivp)."""
+
+    rtol: float = param(1e-7, "1", "Relative tolerance of the adaptive Dormand-Prince 5(4) integrator",
+                        lo=1e-12, hi=1e-2)
+    atol: float = param(1e-7, "1", "Absolute tolerance (state in SI units)", lo=1e-12, hi=1e-2)
+    max_step: float = param(0.01, "s", "Largest internal step", lo=1e-6, hi=1.0)
