@@ -1,0 +1,82 @@
+"""The Python API behind the command line: load a scenario, run it in either mode, read results.
+
+>>> from evesc import api
+>>> scn = api.load_scenario("scenarios/sine_with_dwell.toml", ["esc.enabled=false"])
+>>> result = api.run(scn, mode="mono")
+>>> summary = api.write_run(result, scn, "out/mono")
+>>> result["yaw_rate"].max()
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from . import criteria, plots
+from .results import Result, write_csv, write_json
+from .scenario import Scenario, load
+
+MODES = ("cosim", "mono")
+
+
+def load_scenario(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenario:
+    """A scenario file with `SECTION.KEY=VALUE` overrides, fully resolved and checked."""
+    return load(path, overrides)
+
+
+def run(scn: Scenario, mode: str = "cosim", fmu_dir: str | Path | None = None, debug: bool = False,
+        **master_options) -> Result:
+    """One run: `cosim` through the FMUs and evesc's fmpy master, `mono` through the monolithic reference."""
+    if mode == "mono":
+        from .monolithic import simulate
+        return simulate(scn)
+    if mode == "cosim":
+        from .master import simulate as cosimulate
+        return cosimulate(scn, fmu_dir=fmu_dir, debug=debug, **master_options)
+    raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
+    """summary.json's content (interface.md)."""
+    found = criteria.criteria(result, scn)
+    return {
+        "scenario": scn.name,
+        "description": scn.description,
+        "mode": result.mode,
+        "step_size": scn.cosim.step,
+        "coupling": scn.cosim.coupling if result.mode == "cosim" else None,
+        "extrapolation": scn.cosim.extrapolation if result.mode == "cosim" else None,
+        "esc": scn.esc.enabled,
+        "duration": scn.duration,
+        "wall_time_s": result.wall_time_s,
+        "real_time_factor": scn.duration / result.wall_time_s if result.wall_time_s > 0 else None,
+        "parameters": scn.parameters(),
+        "metrics": criteria.metrics(result, scn),
+        "criteria": found,
+        "passed": all(c["pass"] for c in found.values()),
+        **({"run": result.extra} if result.extra else {}),
+    }
+
+
+def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bool = True) -> dict[str, Any]:
+    """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stale = out / "summary.json"
+    if stale.exists():
+        stale.unlink()  # a half-rewritten directory must not look complete
+    write_csv(result, out / "timeseries.csv")
+    if make_plots:
+        label = f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"
+        plots.run_plots({label: result}, out, title=scn.name)
+    summary = summarize(result, scn)
+    write_json(summary, out / "summary.json")
+    return summary
+
+
+def read_run(out_dir: str | Path) -> tuple[Result, dict[str, Any]]:
+    """A finished run's time series and summary, as `evesc run` wrote them."""
+    import json
+    out = Path(out_dir)
+    summary = json.loads((out / "summary.json").read_text())
+    return Result.read_csv(out / "timeseries.csv", mode=summary.get("mode", "")), summary

@@ -1,0 +1,141 @@
+"""The monolithic single-tool reference: plant, ESC and driver as one system under scipy.
+
+The sampled blocks (the ECU every ``esc.sample_time``, the steering robot every
+``driver.sample_time``) run at their own instants with zero-order hold, exactly
+as the co-simulation FMUs do (``schedule.sample_due``). Between instants the
+continuous plant is integrated by scipy's RK45 (Dormand-Prince 5(4), the method
+the vehicle FMU uses) at ``solver.rtol``/``solver.atol``, restarted at every
+instant because its inputs jump there. With ``esc.sample_time = 0`` the ECU is
+part of the continuous system: its sideslip estimator is an extra state and its
+law is evaluated inside the right-hand side.
+
+Recording follows the co-simulation's Gauss-Seidel semantics, so the two runs
+can be diffed column by column: the row at t holds the plant's outputs as the
+sensors read them at t (with the inputs of the interval that just ended) and
+the driver's and the ECU's outputs sampled at t.
+"""
+
+from __future__ import annotations
+
+import math
+import time as wallclock
+
+import numpy as np
+from scipy.integrate import RK45
+
+from . import driver as driver_model
+from . import esc as esc_model
+from . import vehicle
+from .results import Result
+from .scenario import Scenario
+from .schedule import sample_due
+from .signals import COLUMNS
+
+_N_PLANT = len(vehicle.STATE_NAMES)
+# Indices of the plant signals the driver and the ECU read.
+_SIG = {name: i for i, name in enumerate(vehicle.SIGNAL_NAMES)}
+_DRIVER_SENSORS = tuple(_SIG[n] for n in driver_model.INPUT_NAMES)
+_ECU_PLANT_SENSORS = tuple(_SIG[n] for n in ("yaw_rate", "ay", "omega_fl", "omega_fr", "omega_rl", "omega_rr"))
+
+
+class DivergenceError(RuntimeError):
+    """The simulation produced a non-finite value; the message names the time and the signal."""
+
+
+def _grid(period: float, duration: float) -> np.ndarray:
+    n = int(math.floor(duration / period + 1e-9))
+    return np.arange(n + 1) * period
+
+
+def event_times(scn: Scenario) -> np.ndarray:
+    """Every instant at which some block samples or a row is recorded, up to the duration."""
+    grids = [_grid(scn.cosim.step, scn.duration), _grid(scn.driver.sample_time, scn.duration)]
+    if scn.esc.sample_time > 0.0:
+        grids.append(_grid(scn.esc.sample_time, scn.duration))
+    times = np.unique(np.round(np.concatenate(grids), 12))
+    return times
+
+
+def _ecu_sensors(plant_signals, driver_out) -> tuple:
+    return (driver_out[1], *(plant_signals[i] for i in _ECU_PLANT_SENSORS), driver_out[2], driver_out[3])
+
+
+def _plant_inputs(driver_out, ecu_out) -> list[float]:
+    return [driver_out[1], *ecu_out[:8]]
+
+
+def _check_finite(t: float, state) -> None:
+    for name, value in zip(vehicle.STATE_NAMES, state):
+        if not math.isfinite(value):
+            raise DivergenceError(f"the run diverged at t = {t:.4f} s: {name} = {value}")
+
+
+def simulate(scn: Scenario) -> Result:
+    """Run the scenario monolithically; rows on the grid k * cosim.step."""
+    p, road, esc_p, drv = scn.vehicle, scn.road, scn.esc, scn.driver
+    rtol, atol, max_step = scn.solver.rtol, scn.solver.atol, scn.solver.max_step
+    table = driver_model.load_steering_table(drv.table_file) if drv.maneuver == "table" else None
+    continuous_ecu = esc_p.sample_time == 0.0
+    record_step = scn.cosim.step
+
+    state = vehicle.initial_state(drv.speed, p)
+    if continuous_ecu:
+        state.append(0.0)  # the ECU's sideslip estimate
+    inputs = [0.0] * len(vehicle.INPUT_NAMES)  # what the plant saw before t0: the FMU start values
+    driver_state, driver_out = driver_model.DriverState(), (0.0, 0.0, 0.0, 0.0)
+    ecu_state = esc_model.EcuState()
+    ecu_out = None
+
+    # The continuous right-hand side with the sampled outputs held.
+    def rhs_sampled(t, y):
+        return vehicle.derivatives(y.tolist(), held_inputs, p, road)
+
+    def continuous_ecu_outputs(y_list, drv_out):
+        plant_y = y_list[:_N_PLANT]
+        sig = vehicle.signals(plant_y, [drv_out[1]] + [0.0] * 8, p, road)  # ay does not depend on the commands
+        return esc_model.evaluate(y_list[_N_PLANT], _ecu_sensors(sig, drv_out), p, esc_p)
+
+    def rhs_continuous(t, y):
+        y_list = y.tolist()
+        out, beta_rate = continuous_ecu_outputs(y_list, driver_out)
+        d = vehicle.derivatives(y_list[:_N_PLANT], _plant_inputs(driver_out, out), p, road)
+        d.append(beta_rate)
+        return d
+
+    rows = []
+    times = event_times(scn)
+    record_every = {round(k * record_step, 12) for k in range(len(_grid(record_step, scn.duration)))}
+    h_abs = None
+    evaluations = 0
+    start = wallclock.perf_counter()
+    for i, t in enumerate(times):
+        t = float(t)
+        plant_y = vehicle.signals(state[:_N_PLANT], inputs, p, road)
+        if sample_due(t, driver_state.last_time, drv.sample_time):
+            driver_state, driver_out = driver_model.sample(
+                driver_state, t, tuple(plant_y[j] for j in _DRIVER_SENSORS), drv, table)
+        if continuous_ecu:
+            ecu_out = continuous_ecu_outputs(state, driver_out)[0]
+        elif sample_due(t, ecu_state.last_time, esc_p.sample_time):
+            ecu_state, ecu_out = esc_model.sample(ecu_state, t, _ecu_sensors(plant_y, driver_out), p, esc_p)
+        if round(t, 12) in record_every:
+            rows.append((t, *plant_y, *driver_out, *ecu_out))
+        if i == len(times) - 1:
+            break
+        t_next = float(times[i + 1])
+        held_inputs = _plant_inputs(driver_out, ecu_out)
+        solver = RK45(rhs_continuous if continuous_ecu else rhs_sampled, t, np.asarray(state), t_next,
+                      rtol=rtol, atol=atol, max_step=max_step, first_step=min(h_abs, t_next - t) if h_abs else None)
+        while solver.status == "running":
+            solver.step()
+            if solver.status == "failed":
+                raise DivergenceError(f"the solver failed at t = {solver.t:.4f} s: {solver.message}")
+            if solver.t < t_next:
+                h_abs = solver.h_abs  # keep the controller's step, not the clipped last one
+        evaluations += solver.nfev
+        state = solver.y.tolist()
+        _check_finite(t_next, state)
+        inputs = held_inputs
+    wall = wallclock.perf_counter() - start
+    return Result(columns=COLUMNS, data=np.asarray(rows, dtype=float), mode="mono", wall_time_s=wall,
+                  extra={"rhs_evaluations": evaluations})

@@ -1,0 +1,82 @@
+"""Run results: the time series, and writing them so a killed run never looks complete.
+
+Files are written to a temporary name in the same directory and renamed into
+place, and summary.json (the file that says a run finished) comes last.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Result:
+    """One run: named columns on the communication grid, and how it was made."""
+
+    columns: tuple[str, ...]
+    data: np.ndarray                 # rows x columns
+    mode: str                        # "mono" or "cosim"
+    wall_time_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.data[:, self.columns.index(name)]
+        except ValueError:
+            raise KeyError(f"no column {name!r} in the results") from None
+
+    @property
+    def time(self) -> np.ndarray:
+        return self["time"]
+
+    @classmethod
+    def read_csv(cls, path: str | Path, mode: str = "") -> "Result":
+        with open(path, newline="") as handle:
+            reader = csv.reader(handle)
+            header = tuple(next(reader))
+            data = np.array([[float(v) for v in row] for row in reader], dtype=float)
+        return cls(columns=header, data=data.reshape(-1, len(header)), mode=mode, wall_time_s=float("nan"))
+
+
+def atomic_write(path: Path, write) -> None:
+    """Write through `write(handle)` into a temporary file, then rename it to `path`."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="", encoding="utf-8") as handle:
+            write(handle)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_csv(result: Result, path: Path) -> None:
+    def write(handle):
+        handle.write(",".join(result.columns) + "\n")
+        for row in result.data:
+            handle.write(",".join(repr(float(v)) for v in row) + "\n")
+    atomic_write(path, write)
+
+
+def write_json(obj: Any, path: Path) -> None:
+    atomic_write(path, lambda handle: json.dump(obj, handle, indent=2, sort_keys=False, default=_json_default))
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -1,0 +1,242 @@
+"""Scenario files (TOML, see interface.md): loading, overrides and validation.
+
+A scenario is data, never code. Every key is checked against the parameter
+records; a mistake gives one ScenarioError naming the file, the key and its
+line. Keys may carry a unit suffix where the record's unit is rad or m/s:
+``amplitude_deg = 200``, ``speed_kmh = 80``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
+                         SolverParams, VehicleParams, describe_range)
+
+TOP_LEVEL_KEYS = ("name", "description", "duration")
+# Section -> record type; "vehicle" is the flat union of the plant's part records.
+SECTIONS = {"vehicle": VehicleParams, "road": RoadParams, "driver": DriverParams, "esc": EscParams,
+            "cosim": CosimParams, "solver": SolverParams}
+UNIT_SUFFIXES = {"_deg": ("rad", math.pi / 180.0), "_kmh": ("m/s", 1.0 / 3.6)}
+# If only the peak friction is given, the sliding value keeps the paper surface's ratio.
+DEFAULT_SLIDING_RATIO = SURFACES["paper"][1] / SURFACES["paper"][0]
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid; the message names the file, key and line."""
+
+
+def section_fields(section: str) -> dict[str, dataclasses.Field]:
+    if section == "vehicle":
+        return {name: f for name, (_, f) in VehicleParams.flat_fields().items()}
+    return {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A fully resolved scenario: every default filled in, every value checked."""
+
+    name: str = "scenario"
+    description: str = ""
+    duration: float = 6.0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    road: RoadParams = field(default_factory=RoadParams)
+    driver: DriverParams = field(default_factory=DriverParams)
+    esc: EscParams = field(default_factory=EscParams)
+    cosim: CosimParams = field(default_factory=CosimParams)
+    solver: SolverParams = field(default_factory=SolverParams)
+    source: str = ""
+
+    def parameters(self) -> dict[str, Any]:
+        """The resolved scenario as a TOML-shaped dictionary (what summary.json records)."""
+        return {"name": self.name, "description": self.description, "duration": self.duration,
+                "vehicle": self.vehicle.as_flat(), "road": self.road.as_dict(), "driver": self.driver.as_dict(),
+                "esc": self.esc.as_dict(), "cosim": self.cosim.as_dict(), "solver": self.solver.as_dict()}
+
+    def with_overrides(self, overrides: list[str] | dict[str, Any]) -> "Scenario":
+        """A copy with `SECTION.KEY=VALUE` overrides applied (re-validated)."""
+        doc = self.parameters()
+        _apply_overrides(doc, overrides, self.source or "<scenario>")
+        return from_document(doc, self.source or "<scenario>", text="")
+
+
+def _line_of(text: str, section: str | None, key: str) -> int | None:
+    """Line number (1-based) of `key =` inside [section] (or at top level), for messages."""
+    current = None
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        header = re.match(r"^\[([^\]]+)\]", stripped)
+        if header:
+            current = header.group(1).strip()
+            continue
+        if current == section and re.match(rf"^[\"']?{re.escape(key)}[\"']?\s*=", stripped):
+            return number
+    return None
+
+
+def _where(source: str, text: str, section: str | None, key: str) -> str:
+    line = _line_of(text, section, key) if text else None
+    dotted = f"{section}.{key}" if section else key
+    return f"{source}:{line}: {dotted}" if line else f"{source}: {dotted}"
+
+
+def _unknown(source: str, text: str, section: str | None, key: str, valid) -> ScenarioError:
+    near = difflib.get_close_matches(key, list(valid), n=1)
+    hint = f"; did you mean '{near[0]}'?" if near else ""
+    return ScenarioError(f"{_where(source, text, section, key)}: unknown key{hint}")
+
+
+def _convert_suffix(section: str, key: str, value: Any, fields: dict, source: str, text: str):
+    for suffix, (unit, factor) in UNIT_SUFFIXES.items():
+        base = key[: -len(suffix)]
+        if key.endswith(suffix) and base in fields and fields[base].metadata["unit"] == unit:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ScenarioError(f"{_where(source, text, section, key)}: expected a number, got {value!r}")
+            return base, value * factor
+    return key, value
+
+
+def _coerce(value: Any, f: dataclasses.Field) -> Any:
+    """TOML integers are fine where a float is expected."""
+    if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value as TOML (numbers, booleans, quoted strings), else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _apply_overrides(doc: dict, overrides, source: str) -> None:
+    items = list(overrides.items()) if isinstance(overrides, dict) else []
+    if not isinstance(overrides, dict):
+        parsed = []
+        for item in overrides:
+            if "=" not in item:
+                raise ScenarioError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+            key, value = item.split("=", 1)
+            parsed.append((key.strip(), parse_value(value.strip())))
+        items = parsed
+    explicit = {dotted for dotted, _ in items}
+    for dotted, value in items:
+        if "." in dotted:
+            section, key = dotted.split(".", 1)
+            if section not in SECTIONS:
+                near = difflib.get_close_matches(section, list(SECTIONS), n=1)
+                hint = f"; did you mean '{near[0]}'?" if near else ""
+                raise ScenarioError(f"--set {dotted}: unknown section '{section}'{hint}")
+            doc.setdefault(section, {})[key] = value
+            if (section, key) == ("road", "mu"):
+                # A new peak friction re-derives the values that default from it, unless also given.
+                if "road.mu_sliding" not in explicit and "mu_sliding" in doc["road"]:
+                    doc["road"].pop("mu_sliding")
+                    doc["road"]["_mu_sliding_from_ratio"] = True
+                if "esc.mu_estimate" not in explicit:
+                    doc.get("esc", {}).pop("mu_estimate", None)
+        else:
+            doc[dotted] = value
+
+
+def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scenario:
+    """Build a Scenario from a TOML-shaped dictionary, checking every key and value."""
+    top = {}
+    for key, value in doc.items():
+        if key in SECTIONS:
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{_where(source, text, None, key)}: expected a [{key}] table")
+            continue
+        if key not in TOP_LEVEL_KEYS:
+            raise _unknown(source, text, None, key, [*TOP_LEVEL_KEYS, *SECTIONS])
+        top[key] = value
+    for key in ("name", "description"):
+        if key in top and not isinstance(top[key], str):
+            raise ScenarioError(f"{_where(source, text, None, key)}: expected a string, got {top[key]!r}")
+    duration = top.get("duration", 6.0)
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (0 < duration <= 3600):
+        raise ScenarioError(f"{_where(source, text, None, 'duration')}: expected a number of seconds in "
+                            f"0 < value <= 3600, got {duration!r}")
+
+    values: dict[str, dict[str, Any]] = {}
+    for section in SECTIONS:
+        raw = dict(doc.get(section, {}))
+        ratio_flag = raw.pop("_mu_sliding_from_ratio", False)
+        fields = section_fields(section)
+        clean: dict[str, Any] = {}
+        surface = None
+        for key, value in raw.items():
+            if section == "road" and key == "surface":
+                if value not in SURFACES:
+                    raise ScenarioError(f"{_where(source, text, section, key)}: unknown surface {value!r}; "
+                                        f"one of {', '.join(SURFACES)}")
+                surface = value
+                continue
+            name, value = _convert_suffix(section, key, value, fields, source, text)
+            if name not in fields:
+                extra = ["surface"] if section == "road" else []
+                raise _unknown(source, text, section, key, [*fields, *extra])
+            if name in clean:
+                raise ScenarioError(f"{_where(source, text, section, key)}: given twice (with and without "
+                                    f"a unit suffix)")
+            clean[name] = _coerce(value, fields[name])
+        if section == "road":
+            if surface is not None:
+                peak, sliding = SURFACES[surface]
+                clean.setdefault("mu", peak)
+                clean.setdefault("mu_sliding", sliding if clean["mu"] == peak else clean["mu"] * sliding / peak)
+            elif "mu" in clean and ("mu_sliding" not in clean or ratio_flag):
+                clean["mu_sliding"] = clean["mu"] * DEFAULT_SLIDING_RATIO
+        values[section] = clean
+
+    # The ECU's friction estimate defaults to the road's peak friction (a perfect estimator).
+    values["esc"].setdefault("mu_estimate", values["road"].get("mu", RoadParams().mu))
+
+    records = {}
+    for section, typ in SECTIONS.items():
+        try:
+            if section == "vehicle":
+                records[section] = VehicleParams.from_flat(values[section])
+            else:
+                records[section] = typ(**values[section])
+        except ParameterError as exc:
+            key = exc.name
+            where = _where(source, text, section, key)
+            detail = str(exc).split(": ", 1)[1]
+            raise ScenarioError(f"{where}: {detail}") from None
+        except TypeError as exc:  # pragma: no cover - guarded by the field checks above
+            raise ScenarioError(f"{source}: [{section}]: {exc}") from None
+    return Scenario(name=top.get("name", Path(source).stem if source.endswith(".toml") else "scenario"),
+                    description=top.get("description", ""), duration=float(duration), source=source, **records)
+
+
+def load(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenario:
+    """Read a scenario file and apply `SECTION.KEY=VALUE` overrides."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{source}: no such scenario file") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{source}: cannot read the scenario file ({exc.__class__.__name__})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    _apply_overrides(doc, overrides, source)
+    return from_document(doc, source, text)
+
+
+def field_help(section: str, key: str) -> str:
+    f = section_fields(section)[key]
+    return f"{section}.{key} [{f.metadata['unit']}] {f.metadata['doc']} ({describe_range(f.metadata)})"
