@@ -1,0 +1,184 @@
+"""The `evesc` command line (interface.md). Bad input exits 2 with one message; --debug shows tracebacks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .scenario import Scenario, ScenarioError, load
+
+
+class UsageError(Exception):
+    """Bad input on the command line: exit code 2, one message."""
+
+
+def _scenario(args) -> Scenario:
+    overrides = list(args.set or [])
+    if getattr(args, "esc", None):
+        overrides.append(f"esc.enabled={'true' if args.esc == 'on' else 'false'}")
+    for option, key in (("step", "cosim.step"), ("coupling", "cosim.coupling"),
+                        ("extrapolation", "cosim.extrapolation")):
+        value = getattr(args, option, None)
+        if value is not None:
+            overrides.append(f"{key}={json.dumps(value) if isinstance(value, str) else value}")
+    if args.scenario is None:
+        return Scenario(name="sine_with_dwell").with_overrides(overrides)
+    return load(args.scenario, overrides)
+
+
+def _out_dir(path: str) -> Path:
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".evesc-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"--out {path}: not writable ({exc.strerror or exc})") from None
+    return out
+
+
+def cmd_run(args) -> int:
+    from . import api
+    scn = _scenario(args)
+    out = _out_dir(args.out)
+    options = {"realtime": args.realtime} if args.realtime else {}
+    result = api.run(scn, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
+    summary = api.write_run(result, scn, out)
+    _print_summary(summary, out)
+    return 0
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    print(f"{summary['scenario']} [{summary['mode']}, ESC {'on' if summary['esc'] else 'off'}]: "
+          f"{summary['duration']:.2f} s simulated in {summary['wall_time_s']:.2f} s "
+          f"(real-time factor {summary['real_time_factor']:.1f})")
+    for name, c in summary["criteria"].items():
+        value = "n/a" if c["value"] is None else f"{c['value']:.3f}"
+        print(f"  {name:24s} {value:>8s}  limit {c['limit']:<6}  {'pass' if c['pass'] else 'FAIL'}")
+    m = summary["metrics"]
+    print(f"  peak yaw rate {m['peak_yaw_rate']:.3f} rad/s, max sideslip {m['max_sideslip']:.3f} rad; "
+          f"{'passed' if summary['passed'] else 'failed'}; results in {out}")
+
+
+def cmd_build(args) -> int:
+    from .fmu_build import build_fmus
+    paths = build_fmus(args.dest)
+    for name, path in paths.items():
+        print(f"built {name}: {path}")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from .fmu_build import validate_fmus
+    findings = validate_fmus(args.dir)
+    bad = 0
+    for name, problems in findings.items():
+        print(f"{name}: {'clean' if not problems else f'{len(problems)} finding(s)'}")
+        for problem in problems:
+            print(f"  - {problem}")
+        bad += len(problems)
+    return 1 if bad else 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import main_job
+    main_job(_out_dir(args.out), fmu_dir=args.fmu_dir)
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .compare import compare
+    scn = _scenario(args)
+    steps = None
+    if args.steps:
+        try:
+            steps = [float(s) for s in args.steps.split(",")]
+        except ValueError:
+            raise UsageError(f"--steps {args.steps!r}: expected comma-separated step sizes in seconds") from None
+    compare(scn, _out_dir(args.out), steps=steps, fmu_dir=args.fmu_dir)
+    return 0
+
+
+def cmd_ssp(args) -> int:
+    from .ssp import export_ssp
+    scn = _scenario(args)
+    path = export_ssp(scn, Path(args.out), fmu_dir=args.fmu_dir)
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_scenario_options(p, with_cosim: bool = True) -> None:
+    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in sine with dwell)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
+    p.add_argument("--esc", choices=("on", "off"), help="shorthand for --set esc.enabled=true|false")
+    if with_cosim:
+        p.add_argument("--step", type=float, help="communication step H (s)")
+        p.add_argument("--coupling", choices=("gauss-seidel", "jacobi"))
+        p.add_argument("--extrapolation", type=int, choices=(0, 1, 2))
+    p.add_argument("--fmu-dir", help="directory holding the built FMUs (default: the repository's FMU folders)")
+
+
+def parser() -> argparse.ArgumentParser:
+    top = argparse.ArgumentParser(prog="evesc", description=__doc__)
+    top.add_argument("--debug", action="store_true", help="show tracebacks and the master's connections")
+    sub = top.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="one run, co-simulation (default) or monolithic")
+    _add_scenario_options(p)
+    p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
+    p.add_argument("--realtime", action="store_true", help="pace the co-simulation to the wall clock")
+    p.add_argument("--out", default="out/run", help="output directory")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("build", help="build EvVehicle.fmu, EscController.fmu and Driver.fmu")
+    p.add_argument("--dest", help="put all three FMUs in this directory")
+    p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("validate", help="FMI checks of the built FMUs")
+    p.add_argument("dir", nargs="?", help="directory with the FMUs (default: the repository's FMU folders)")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("compare", help="co-simulation against the monolithic reference over H")
+    _add_scenario_options(p, with_cosim=False)
+    p.add_argument("--steps", help="comma-separated communication steps in s (default 0.0005,...,0.02)")
+    p.add_argument("--out", default="out/compare")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("ssp", help="export the closed loop as an SSP 1.0 archive")
+    _add_scenario_options(p)
+    p.add_argument("--out", required=True, help="the .ssp file to write")
+    p.set_defaults(func=cmd_ssp)
+
+    p = sub.add_parser("demo", help="the main job: build the FMUs, sine with dwell with and without ESC, "
+                                    "co-simulation and monolithic, plots and a report")
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--fmu-dir", help="build the FMUs here (default: the repository's FMU folders)")
+    p.set_defaults(func=cmd_demo)
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, UsageError) as exc:
+        if args.debug:
+            raise
+        print(f"evesc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # one clear line for the user; the traceback with --debug
+        if args.debug:
+            raise
+        print(f"evesc: error: {exc.__class__.__name__}: {exc} (run with --debug for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,373 @@
+"""evesc's co-simulation master: three FMI 2.0 co-simulation FMUs under fmpy, at a fixed step H.
+
+The loop reads like the standard's sequence: instantiate, setupExperiment,
+enterInitializationMode, parameters, a consistent initial exchange in
+Gauss-Seidel order (vehicle, driver, controller, each leaving initialisation
+once its inputs are set), then the communication steps, terminate and free.
+Connections follow from the variable names (every input has the name of the
+output that feeds it) and are held as explicit data. Inputs of the continuous
+plant are extrapolated in the master (pythonfmu has no input derivatives) to the
+middle of the step they are held over. A recorder beside the stepping keeps one
+row per communication point, with the columns of the monolithic run.
+
+The inner loop calls fmi2SetReal / fmi2DoStep / fmi2GetReal directly on
+preallocated ctypes arrays (fmi.md: the floor cost of a pythonfmu FMU).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import tempfile
+import time as wallclock
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference)
+from fmpy.fmi1 import calloc, free
+
+from . import driver as driver_model, esc as esc_model, vehicle
+from .results import Result
+from .scenario import Scenario
+from .signals import COLUMNS
+
+FMU_NAMES = ("EvVehicle", "Driver", "EscController")   # Gauss-Seidel order after the vehicle's outputs
+FMU_FOLDERS = {"EvVehicle": "vehicle_fmu", "EscController": "controller_fmu", "Driver": "driver_fmu"}
+_FMI_OK, _FMI_WARNING = 0, 1
+
+
+class CosimError(RuntimeError):
+    """An FMU returned an error; the message carries its log."""
+
+
+@dataclass(frozen=True)
+class Connection:
+    """output `name` of FMU `source` feeds the input of the same name of FMU `target`."""
+
+    source: str
+    target: str
+    name: str
+    source_index: int   # position in the source's output buffer
+    target_index: int   # position in the target's input buffer
+
+
+def default_fmu_paths(fmu_dir: str | Path | None = None) -> dict[str, Path]:
+    """Where the FMUs are: all in `fmu_dir`, or the repository's vehicle_fmu/, controller_fmu/, driver_fmu/."""
+    if fmu_dir is not None:
+        return {name: Path(fmu_dir) / f"{name}.fmu" for name in FMU_NAMES}
+    root = Path(__file__).resolve().parents[2]
+    return {name: root / FMU_FOLDERS[name] / f"{name}.fmu" for name in FMU_NAMES}
+
+
+def parameter_values(scn: Scenario) -> dict[str, dict[str, object]]:
+    """Every FMU parameter the scenario sets, by FMU and variable name."""
+    plant = scn.vehicle.as_flat()
+    return {
+        "EvVehicle": {**plant, **scn.road.as_dict(), **scn.solver.as_dict(), "initial_speed": scn.driver.speed},
+        "EscController": {**plant, **scn.esc.as_dict()},
+        "Driver": scn.driver.as_dict(),
+    }
+
+
+class Component:
+    """One FMU instance with its value references and preallocated exchange buffers."""
+
+    def __init__(self, name: str, path: Path, workdir: Path, inputs, outputs):
+        self.name = name
+        self.path = path
+        self.md = read_model_description(str(path))
+        self.unzipdir = extract(str(path), unzipdir=str(workdir / name))
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        missing = [n for n in (*inputs, *outputs) if n not in self.variables]
+        if missing:
+            raise CosimError(f"{path}: missing variables {missing}; rebuild the FMUs with `evesc build`")
+        self.input_names, self.output_names = tuple(inputs), tuple(outputs)
+        self.in_vr = (fmi2ValueReference * len(inputs))(*(self.variables[n].valueReference for n in inputs))
+        self.out_vr = (fmi2ValueReference * len(outputs))(*(self.variables[n].valueReference for n in outputs))
+        self.in_buf = (fmi2Real * len(inputs))()
+        self.out_buf = (fmi2Real * len(outputs))()
+        self.log: list[str] = []
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self._set_real = self._do_step = self._get_real = None
+
+    def instantiate(self) -> None:
+        def logger(env, instance, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.log.append(f"[{category.decode() if category else ''}] {text}")
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        functions = self.slave._functions  # the raw ctypes functions, without fmpy's per-call wrapping
+        self._set_real = functions["fmi2SetReal"]
+        self._get_real = functions["fmi2GetReal"]
+        self._do_step = functions["fmi2DoStep"]
+        self._component = self.slave.component
+
+    def set_parameters(self, values: dict[str, object]) -> None:
+        for name, value in values.items():
+            var = self.variables.get(name)
+            if var is None:
+                raise CosimError(f"{self.name}: no parameter {name!r}; rebuild the FMUs with `evesc build`")
+            self.call(f"setting {name}", self._set_typed, var, value)
+
+    def _set_typed(self, var, value):
+        vr = [var.valueReference]
+        if var.type == "Real":
+            self.slave.setReal(vr, [float(value)])
+        elif var.type == "Boolean":
+            self.slave.setBoolean(vr, [bool(value)])
+        elif var.type == "Integer":
+            self.slave.setInteger(vr, [int(value)])
+        elif var.type == "String":
+            self.slave.setString(vr, [str(value)])
+        else:  # pragma: no cover
+            raise CosimError(f"{self.name}.{var.name}: unsupported type {var.type}")
+
+    def call(self, what: str, function, *args):
+        """A wrapped fmpy call; an FMI error becomes a CosimError with this FMU's log."""
+        try:
+            return function(*args)
+        except Exception as exc:
+            raise self.error(f"{what} failed ({exc})") from None
+
+    def error(self, what: str) -> CosimError:
+        log = "\n    ".join(self.log[-20:]) or "(the FMU logged nothing)"
+        return CosimError(f"{self.name}: {what}\n  FMU log:\n    {log}")
+
+    # The lean path: raw calls on preallocated arrays.
+    def push(self) -> None:
+        if self._set_real(self._component, self.in_vr, len(self.in_vr), self.in_buf) > _FMI_WARNING:
+            raise self.error("fmi2SetReal returned an error")
+
+    def step(self, t: float, h: float) -> None:
+        if self._do_step(self._component, t, h, 1) > _FMI_WARNING:
+            raise self.error(f"fmi2DoStep at t = {t:.6g} s returned an error")
+
+    def pull(self) -> None:
+        if self._get_real(self._component, self.out_vr, len(self.out_vr), self.out_buf) > _FMI_WARNING:
+            raise self.error("fmi2GetReal returned an error")
+
+    def free(self) -> None:
+        try:
+            self.slave.terminate()
+        except Exception:
+            pass
+        try:
+            self.slave.freeInstance()
+        except Exception:
+            pass
+
+
+def derive_connections(components: dict[str, Component]) -> list[Connection]:
+    """Connect every input to the unique output of the same name."""
+    producers = {}
+    for comp in components.values():
+        for j, name in enumerate(comp.output_names):
+            if name in producers:
+                raise CosimError(f"output {name!r} is produced by both {producers[name][0]} and {comp.name}")
+            producers[name] = (comp.name, j)
+    connections = []
+    for comp in components.values():
+        for i, name in enumerate(comp.input_names):
+            if name not in producers:
+                raise CosimError(f"input {comp.name}.{name} has no producer")
+            source, j = producers[name]
+            connections.append(Connection(source, comp.name, name, j, i))
+    return connections
+
+
+class Extrapolator:
+    """Polynomial extrapolation of order 0, 1 or 2 of sampled values to a later time."""
+
+    def __init__(self, order: int, width: int):
+        self.order = order
+        self.times: list[float] = []
+        self.values: list[list[float]] = []
+        self.width = width
+
+    def push(self, t: float, values) -> None:
+        self.times.append(t)
+        self.values.append(list(values))
+        if len(self.times) > self.order + 1:
+            del self.times[0], self.values[0]
+
+    def at(self, t: float) -> list[float]:
+        n = len(self.times)
+        order = min(self.order, n - 1)
+        if order == 0:
+            return self.values[-1]
+        if order == 1:
+            (t0, t1), (v0, v1) = self.times[-2:], self.values[-2:]
+            w = (t - t1) / (t1 - t0)
+            return [b + w * (b - a) for a, b in zip(v0, v1)]
+        (t0, t1, t2), (v0, v1, v2) = self.times, self.values
+        # Lagrange weights of the quadratic through the last three samples.
+        l0 = (t - t1) * (t - t2) / ((t0 - t1) * (t0 - t2))
+        l1 = (t - t0) * (t - t2) / ((t1 - t0) * (t1 - t2))
+        l2 = (t - t0) * (t - t1) / ((t2 - t0) * (t2 - t1))
+        return [l0 * a + l1 * b + l2 * c for a, b, c in zip(v0, v1, v2)]
+
+
+class Recorder:
+    """Rows of (time, plant outputs, driver outputs, controller outputs), separate from the stepping."""
+
+    def __init__(self, components: dict[str, Component]):
+        self.buffers = [components[n].out_buf for n in ("EvVehicle", "Driver", "EscController")]
+        self.rows: list[tuple] = []
+
+    def record(self, t: float) -> None:
+        v, d, c = self.buffers
+        self.rows.append((t, *v, *d, *c))
+
+    def result(self, wall_time_s: float, extra: dict) -> Result:
+        return Result(columns=COLUMNS, data=np.asarray(self.rows, dtype=float), mode="cosim",
+                      wall_time_s=wall_time_s, extra=extra)
+
+
+def _route(connections, components, target: str, values_by_source: dict[str, object]) -> None:
+    buf = components[target].in_buf
+    for c in connections:
+        if c.target == target:
+            buf[c.target_index] = values_by_source[c.source][c.source_index]
+
+
+def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
+             realtime_factor: float = 1.0, check_hash: bool = True) -> Result:
+    """Co-simulate the scenario; rows at every communication point k * H, as the monolithic run."""
+    paths = default_fmu_paths(fmu_dir)
+    for name, path in paths.items():
+        if not path.exists():
+            raise CosimError(f"{path}: FMU not found; build the FMUs with `evesc build`")
+    if check_hash:
+        from .provenance import check_fmu_hash
+        for path in paths.values():
+            check_fmu_hash(path)
+    h = scn.cosim.step
+    n_steps = int(round(scn.duration / h))
+    if abs(n_steps * h - scn.duration) > 1e-9 * max(1.0, scn.duration):
+        raise CosimError(f"duration {scn.duration} s is not a whole number of steps H = {h} s")
+    jacobi = scn.cosim.coupling == "jacobi"
+    params = parameter_values(scn)
+
+    workdir = Path(tempfile.mkdtemp(prefix="evesc-cosim-"))
+    comps: dict[str, Component] = {}
+    try:
+        io = {"EvVehicle": (vehicle.INPUT_NAMES, vehicle.SIGNAL_NAMES),
+              "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
+              "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)}
+        for name in FMU_NAMES:
+            comps[name] = Component(name, paths[name], workdir, *io[name])
+        connections = derive_connections(comps)
+        if debug:
+            for c in connections:
+                print(f"  {c.source}.{c.name} -> {c.target}.{c.name}")
+        veh, drv, ctl = comps["EvVehicle"], comps["Driver"], comps["EscController"]
+
+        # Instantiation and setup.
+        for comp in comps.values():
+            comp.call("fmi2Instantiate", comp.instantiate)
+            comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
+            comp.set_parameters(params[comp.name])
+            comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
+
+        # Consistent initial exchange, Gauss-Seidel order.
+        outputs = {n: comps[n].out_buf for n in FMU_NAMES}
+        veh.call("fmi2ExitInitializationMode", veh.slave.exitInitializationMode)
+        veh.pull()
+        _route(connections, comps, "Driver", outputs)
+        drv.push()
+        drv.call("fmi2ExitInitializationMode", drv.slave.exitInitializationMode)
+        drv.pull()
+        _route(connections, comps, "EscController", outputs)
+        ctl.push()
+        ctl.call("fmi2ExitInitializationMode", ctl.slave.exitInitializationMode)
+        ctl.pull()
+
+        recorder = Recorder(comps)
+        vehicle_inputs = Extrapolator(scn.cosim.extrapolation, len(veh.input_names))
+        veh_conns = [c for c in connections if c.target == "EvVehicle"]
+        drv_conns = [(c.source_index, c.target_index) for c in connections if c.target == "Driver"]
+        ctl_conns = [(outputs[c.source], c.source_index, c.target_index)
+                     for c in connections if c.target == "EscController"]
+        veh_conns = [(outputs[c.source], c.source_index, c.target_index) for c in veh_conns]
+        v_out, d_in, c_in, v_in = veh.out_buf, drv.in_buf, ctl.in_buf, veh.in_buf
+
+        def gather_vehicle_inputs():
+            return [buf[j] for buf, j, _ in veh_conns]
+
+        # Samples of the plant's inputs, time-stamped with the instant they were computed for.
+        vehicle_inputs.push(0.0, gather_vehicle_inputs())
+        pace_start = wallclock.perf_counter()
+        start = wallclock.perf_counter()
+        for k in range(n_steps + 1):
+            t = k * h
+            last = k == n_steps
+            if jacobi:
+                # Every FMU steps from what the others said at the previous communication point.
+                held = vehicle_inputs.at(t + 0.5 * h)
+                for j, i in drv_conns:
+                    d_in[i] = v_out[j]
+                for buf, j, i in ctl_conns:
+                    c_in[i] = buf[j]
+                recorder.record(t)
+                if last:
+                    break
+                for (buf, j, i), value in zip(veh_conns, held):
+                    v_in[i] = value
+                drv.push()
+                ctl.push()
+                veh.push()
+                drv.step(t, h)
+                ctl.step(t, h)
+                veh.step(t, h)
+                drv.pull()
+                ctl.pull()
+                veh.pull()
+                # Sampled at t from the outputs at t (at t = 0 the samples were taken at initialisation).
+                if k > 0:
+                    vehicle_inputs.push(t, gather_vehicle_inputs())
+            else:
+                # Driver, then controller, sample the plant's outputs at t; the plant then steps with them.
+                for j, i in drv_conns:
+                    d_in[i] = v_out[j]
+                drv.push()
+                drv.step(t, h)
+                drv.pull()
+                for buf, j, i in ctl_conns:
+                    c_in[i] = buf[j]
+                ctl.push()
+                ctl.step(t, h)
+                ctl.pull()
+                recorder.record(t)
+                if last:
+                    break
+                if k > 0:
+                    vehicle_inputs.push(t, gather_vehicle_inputs())
+                for (buf, j, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * h)):
+                    v_in[i] = value
+                veh.push()
+                veh.step(t, h)
+                veh.pull()
+            for value, name in zip(v_out, veh.output_names):
+                if not math.isfinite(value):
+                    raise CosimError(f"the run diverged at t = {t + h:.4f} s: EvVehicle.{name} = {value}")
+            if realtime:
+                target = pace_start + (k + 1) * h / realtime_factor
+                delay = target - wallclock.perf_counter()
+                if delay > 0:
+                    wallclock.sleep(delay)
+        wall = wallclock.perf_counter() - start
+        return recorder.result(wall, {"steps": n_steps, "coupling": scn.cosim.coupling,
+                                      "connections": len(connections)})
+    finally:
+        for comp in comps.values():
+            if comp._set_real is not None:
+                comp.free()
+        shutil.rmtree(workdir, ignore_errors=True)
