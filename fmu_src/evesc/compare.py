@@ -1,0 +1,159 @@
+"""`evesc compare`: co-simulation against the monolithic reference over the communication step H.
+
+For each H, coupling and extrapolation order, the co-simulation's yaw rate and
+lateral position are compared with one monolithic run on the finest grid, at
+the co-simulation's communication points. The observed order is the slope of
+log(error) against log(H). Two variants: the scenario as given (sampled ECU),
+and the ECU evaluated continuously (``esc.sample_time = 0``: at every
+communication point in co-simulation, inside the right-hand side in the
+monolithic run), where the coupling error of the control loop shows.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import api
+from .results import Result, atomic_write, write_json
+from .scenario import Scenario
+
+DEFAULT_STEPS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02)
+COUPLINGS = ("gauss-seidel", "jacobi")
+ORDERS = (0, 1, 2)
+
+
+def errors(cosim: Result, mono: Result) -> dict[str, float]:
+    """Largest differences at the co-simulation's communication points."""
+    t = cosim.time
+    out = {}
+    for key, name in (("yaw_rate_max_error", "yaw_rate"), ("lateral_position_max_error", "y"),
+                      ("sideslip_max_error", "beta")):
+        out[key] = float(np.max(np.abs(cosim[name] - np.interp(t, mono.time, mono[name]))))
+    for key, name in (("peak_yaw_rate", "yaw_rate"), ("peak_sideslip", "beta")):
+        out[f"{key}_bias"] = float(np.max(np.abs(cosim[name])) - np.max(np.abs(mono[name])))
+    out["final_lateral_position_bias"] = float(cosim["y"][-1] - np.interp(t[-1], mono.time, mono["y"]))
+    return out
+
+
+def observed_order(steps, errs) -> float | None:
+    """Least-squares slope of log(error) against log(H); None if fewer than two usable points."""
+    pts = [(math.log(h), math.log(e)) for h, e in zip(steps, errs) if e > 0 and math.isfinite(e)]
+    if len(pts) < 2:
+        return None
+    x, y = np.array(pts).T
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLINGS, orders=ORDERS,
+            variants=("sampled", "continuous")) -> dict:
+    steps = sorted(steps or DEFAULT_STEPS)
+    out = Path(out)
+    report = {"scenario": scn.name, "steps": steps, "runs": [], "observed_order": {}}
+    overlays: dict[str, Result] = {}
+    for variant in variants:
+        base = scn if variant == "sampled" else scn.with_overrides({"esc.sample_time": 0.0})
+        mono = api.run(base.with_overrides({"cosim.step": steps[0]}), mode="mono")
+        overlays[f"{variant}: mono"] = mono
+        for coupling in couplings:
+            for order in orders:
+                errs = []
+                for h in steps:
+                    variant_scn = base.with_overrides({"cosim.step": h, "cosim.coupling": coupling,
+                                                       "cosim.extrapolation": order})
+                    try:
+                        res = api.run(variant_scn, mode="cosim", fmu_dir=fmu_dir)
+                    except Exception as exc:  # a diverging coupling is a finding, not the end of the study
+                        report["runs"].append({"variant": variant, "step_size": h, "coupling": coupling,
+                                               "extrapolation": order, "error": str(exc).splitlines()[0]})
+                        errs.append(math.nan)
+                        continue
+                    e = errors(res, mono)
+                    errs.append(e["yaw_rate_max_error"])
+                    report["runs"].append({"variant": variant, "step_size": h, "coupling": coupling,
+                                           "extrapolation": order, **e, "wall_time_s": res.wall_time_s})
+                    if order == 0 and h == steps[-1]:
+                        overlays[f"{variant}: {coupling} H={h * 1000:g} ms"] = res
+                key = f"{coupling}/{order}"
+                target = report["observed_order"] if variant == "sampled" else \
+                    report.setdefault("observed_order_continuous_esc", {})
+                target[key] = observed_order(steps, errs)
+    write_json(report, out / "compare.json")
+    _plots(report, overlays, out)
+    atomic_write(out / "report.md", lambda h: h.write(_markdown(report)))
+    print(f"compare: {len(report['runs'])} runs; results in {out}")
+    return report
+
+
+def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    for variant in {r["variant"] for r in report["runs"]}:
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for metric, ax in zip(("yaw_rate_max_error", "lateral_position_max_error"), axes):
+            for coupling in COUPLINGS:
+                for order in ORDERS:
+                    rows = [r for r in report["runs"] if r["variant"] == variant and r["coupling"] == coupling
+                            and r["extrapolation"] == order and metric in r]
+                    if not rows:
+                        continue
+                    hs = [r["step_size"] for r in rows]
+                    es = [max(r[metric], 1e-16) for r in rows]
+                    p = observed_order(hs, es)
+                    label = f"{coupling}/{order}" + (f" (order {p:.2f})" if p is not None else "")
+                    ax.loglog(np.array(hs) * 1000, es, "o-" if coupling == "jacobi" else "s--", label=label)
+            ax.set_xlabel("communication step H [ms]")
+            ax.set_ylabel(metric.replace("_", " "))
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7)
+        fig.suptitle(f"{report['scenario']} ({variant} ESC): co-simulation error against H")
+        fig.tight_layout()
+        fig.savefig(out / f"error_vs_step_{variant}.png", dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for label, res in overlays.items():
+        ax.plot(res.time, np.degrees(res["yaw_rate"]), label=label)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("yaw rate [deg/s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "trajectories.png", dpi=110)
+    plt.close(fig)
+
+
+def _markdown(report: dict) -> str:
+    lines = [f"# Co-simulation against the monolithic run: {report['scenario']}", "",
+             "Positive bias: co-simulation over-predicts (peak |yaw rate|, peak |sideslip|, final lateral "
+             "position); negative: it under-predicts.", ""]
+    for variant in ("sampled", "continuous"):
+        rows = [r for r in report["runs"] if r["variant"] == variant]
+        if not rows:
+            continue
+        orders = report["observed_order"] if variant == "sampled" else report.get("observed_order_continuous_esc", {})
+        lines += [f"## ESC {variant}", "",
+                  "Observed order of the yaw-rate error: " + ", ".join(
+                      f"{k} {'n/a' if v is None else f'{v:.2f}'}" for k, v in orders.items()), "",
+                  "| H [ms] | coupling | extrap. | yaw-rate error [rad/s] | lateral error [m] | "
+                  "peak yaw-rate bias [rad/s] | peak sideslip bias [rad] | final y bias [m] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            if "error" in r:
+                lines.append(f"| {r['step_size'] * 1000:g} | {r['coupling']} | {r['extrapolation']} | "
+                             f"failed: {r['error']} | | | | |")
+                continue
+            lines.append(f"| {r['step_size'] * 1000:g} | {r['coupling']} | {r['extrapolation']} | "
+                         f"{r['yaw_rate_max_error']:.3g} | {r['lateral_position_max_error']:.3g} | "
+                         f"{r['peak_yaw_rate_bias']:+.3g} | {r['peak_sideslip_bias']:+.3g} | "
+                         f"{r['final_lateral_position_bias']:+.3g} |")
+        lines.append("")
+    lines += ["Where the ECU samples at a fixed period, its outputs are piecewise constant: extrapolating them "
+              "(order 1 or 2) across a sample jump adds error instead of removing it, and the switching of the "
+              "ESC thresholds and tyre saturation lower the observed order below the smooth-coupling theory "
+              "(order k + 1 for degree-k extrapolation).", "",
+              "![error, sampled ESC](error_vs_step_sampled.png)", "",
+              "![error, continuous ESC](error_vs_step_continuous.png)", "", "![trajectories](trajectories.png)", ""]
+    return "\n".join(lines)

@@ -1,0 +1,87 @@
+"""The main job on built-in defaults: build the FMUs, run the sine with dwell with and without ESC,
+in co-simulation and monolithically, and write the plots and a report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import api, plots
+from .results import Result, atomic_write, write_json
+from .scenario import Scenario
+
+
+def difference(a: Result, b: Result, name: str) -> float:
+    """Largest |a - b| of one column over the times both runs share."""
+    times = np.intersect1d(np.round(a.time, 9), np.round(b.time, 9))
+    ia = np.searchsorted(np.round(a.time, 9), times)
+    ib = np.searchsorted(np.round(b.time, 9), times)
+    return float(np.max(np.abs(a[name][ia] - b[name][ib])))
+
+
+def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | None = None) -> dict:
+    from .fmu_build import build_fmus
+    out = Path(out)
+    built = build_fmus(fmu_dir)
+    print("built " + ", ".join(str(p) for p in built.values()))
+    fmu_folder = fmu_dir
+    base = scenario or Scenario(name="sine_with_dwell",
+                                description="FMVSS 126 sine with dwell at 80 km/h (built-in defaults)")
+    runs: dict[str, Result] = {}
+    summaries: dict[str, dict] = {}
+    for esc in (True, False):
+        scn = base.with_overrides({"esc.enabled": esc})
+        for mode in ("cosim", "mono"):
+            label = f"{mode}, ESC {'on' if esc else 'off'}"
+            result = api.run(scn, mode=mode, fmu_dir=fmu_folder)
+            summaries[label] = api.write_run(result, scn, out / f"{mode}_esc_{'on' if esc else 'off'}")
+            runs[label] = result
+            print(f"{label}: {'passed' if summaries[label]['passed'] else 'failed'} "
+                  f"({result.wall_time_s:.2f} s wall)")
+    plots.run_plots(runs, out, title=base.name)
+    agreement = {
+        esc: {"yaw_rate_max_error": difference(runs[f"cosim, ESC {esc}"], runs[f"mono, ESC {esc}"], "yaw_rate"),
+              "lateral_position_max_error": difference(runs[f"cosim, ESC {esc}"], runs[f"mono, ESC {esc}"], "y"),
+              "peak_yaw_rate_mono": summaries[f"mono, ESC {esc}"]["metrics"]["peak_yaw_rate"]}
+        for esc in ("on", "off")}
+    report = {"runs": {k: {key: v[key] for key in ("mode", "esc", "passed", "criteria", "metrics", "wall_time_s")}
+                       for k, v in summaries.items()},
+              "cosim_vs_mono": agreement}
+    write_json(report, out / "demo.json")
+    atomic_write(out / "report.md", lambda h: h.write(_report_markdown(base, summaries, agreement)))
+    print(f"report: {out / 'report.md'}")
+    return report
+
+
+def _report_markdown(scn: Scenario, summaries: dict, agreement: dict) -> str:
+    lines = [f"# {scn.name}: ESC on against off, co-simulation against monolithic", "",
+             scn.description, "",
+             f"Communication step H = {scn.cosim.step * 1000:g} ms ({scn.cosim.coupling}, extrapolation "
+             f"{scn.cosim.extrapolation}); ECU period {scn.esc.sample_time * 1000:g} ms; road mu = {scn.road.mu}.",
+             "", "## FMVSS 126 criteria", "",
+             "| run | yaw ratio at COS+1.00 s (<= 0.35) | yaw ratio at COS+1.75 s (<= 0.20) | "
+             "lateral displacement at BOS+1.07 s (>= 1.83 m) | verdict | wall time |",
+             "|---|---|---|---|---|---|"]
+    for label, s in summaries.items():
+        c = s["criteria"]
+
+        def cell(key, fmt="{:.3f}"):
+            entry = c.get(key)
+            if entry is None or entry["value"] is None:
+                return "n/a"
+            return fmt.format(entry["value"]) + ("" if entry["pass"] else " (fail)")
+        lines.append(f"| {label} | {cell('yaw_ratio_1s')} | {cell('yaw_ratio_1_75s')} | "
+                     f"{cell('lateral_displacement', '{:.2f} m')} | {'pass' if s['passed'] else 'FAIL'} | "
+                     f"{s['wall_time_s']:.2f} s |")
+    lines += ["", "## Co-simulation against the monolithic reference", "",
+              "| ESC | max yaw-rate difference | relative to the peak | max lateral-position difference |",
+              "|---|---|---|---|"]
+    for esc, a in agreement.items():
+        rel = a["yaw_rate_max_error"] / a["peak_yaw_rate_mono"] if a["peak_yaw_rate_mono"] else float("nan")
+        lines.append(f"| {esc} | {a['yaw_rate_max_error']:.3g} rad/s | {rel:.3%} | "
+                     f"{a['lateral_position_max_error'] * 100:.3g} cm |")
+    lines += ["", "## Plots", "", "![path](path.png)", "", "![yaw rate](yaw_rate.png)", "",
+              "![speed and radius](speed_radius.png)", "",
+              "Each run's files (timeseries.csv, summary.json, plots) are in the folders beside this report.", ""]
+    return "\n".join(lines)
