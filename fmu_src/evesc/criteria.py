@@ -90,10 +90,54 @@ def metrics(result: Result, scn: Scenario) -> dict[str, float]:
     }
 
 
+BICYCLE_TOLERANCE = 0.02      # relative yaw-rate error against the linear bicycle model
+COAST_DOWN_TOLERANCE = 0.02   # relative deceleration error against drag and rolling resistance
+
+
+def linear_bicycle_yaw_rate(vx: float, delta: float, scn: Scenario) -> float:
+    """Rajamani's steady-state yaw rate Vx delta / (L + K_v Vx^2) of the plant's own parameters (rad/s)."""
+    from .esc import understeer_gradient
+    length = scn.vehicle.body.wheelbase
+    return vx * delta / (length + understeer_gradient(scn.vehicle) * vx * vx)
+
+
+def steady_state_bicycle(result: Result, scn: Scenario) -> dict[str, dict]:
+    """Constant steer: the final yaw rate against the linear bicycle model at the final speed."""
+    vx, delta, r = result["vx"][-1], result["delta"][-1], result["yaw_rate"][-1]
+    expected = linear_bicycle_yaw_rate(vx, delta, scn)
+    error = abs(r - expected) / abs(expected)
+    return {"bicycle_yaw_rate_error": {"value": float(error), "limit": BICYCLE_TOLERANCE,
+                                       "pass": bool(error <= BICYCLE_TOLERANCE),
+                                       "yaw_rate": float(r), "bicycle_yaw_rate": float(expected),
+                                       "lateral_acceleration_g": float(result["ay"][-1] / scn.vehicle.body.gravity)}}
+
+
+def coast_down(result: Result, scn: Scenario) -> dict[str, dict]:
+    """Straight coasting: deceleration against (drag + rolling resistance) / (m + 4 J_w / r^2)."""
+    b, w, road = scn.vehicle.body, scn.vehicle.wheel, scn.road
+    i = len(result.time) // 2
+    vx = result["vx"][i]
+    drag = 0.5 * b.air_density * b.drag_coefficient * b.frontal_area * (vx + road.wind_speed) ** 2
+    rolling = b.rolling_resistance * b.mass * b.gravity * math.cos(road.grade)
+    grade = b.mass * b.gravity * math.sin(road.grade)
+    expected = (drag + rolling + grade) / (b.mass + 4.0 * w.wheel_inertia / w.wheel_radius ** 2)
+    measured = -float(np.gradient(result["vx"], result.time)[i])
+    error = abs(measured - expected) / expected
+    return {"coast_down_deceleration_error": {"value": float(error), "limit": COAST_DOWN_TOLERANCE,
+                                              "pass": bool(error <= COAST_DOWN_TOLERANCE),
+                                              "deceleration": measured, "expected": float(expected),
+                                              "speed": float(vx)}}
+
+
 def criteria(result: Result, scn: Scenario) -> dict[str, dict]:
     """The pass/fail criteria that apply to this scenario's manoeuvre."""
-    if scn.driver.maneuver == "sine_with_dwell":
+    drv = scn.driver
+    if drv.maneuver == "sine_with_dwell":
         found = fmvss126(result, scn)
         found.pop("yaw_rate_peak_after_reversal")
         return found
+    if drv.maneuver == "constant" and drv.steer != 0.0:
+        return steady_state_bicycle(result, scn)
+    if drv.maneuver == "constant" and drv.speed_control == "coast":
+        return coast_down(result, scn)
     return {}
