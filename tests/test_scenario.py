@@ -1,0 +1,98 @@
+"""Scenario files and the command line: every bad input is one clear message and exit code 2."""
+
+import math
+
+import pytest
+
+from evesc import cli
+from evesc.scenario import Scenario, ScenarioError, load
+
+GOOD = """\
+name = "t"
+duration = 2.0
+
+[road]
+mu = 0.5
+
+[driver]
+maneuver = "constant"
+steer = 0.01
+"""
+
+
+def write(tmp_path, text, name="s.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_defaults_fill_in_and_derive(tmp_path):
+    scn = load(write(tmp_path, GOOD))
+    assert scn.road.mu == 0.5
+    # sliding friction keeps the paper surface's ratio, the ECU assumes the road's peak friction
+    assert scn.road.mu_sliding == pytest.approx(0.5 * 0.75 / 0.8)
+    assert scn.esc.mu_estimate == 0.5
+    assert scn.vehicle.body.mass == 1480.0 and scn.vehicle.tyre.c_alpha == 80000.0
+
+
+def test_unit_suffix_and_surface(tmp_path):
+    scn = load(write(tmp_path, '[driver]\namplitude_deg = 180\nspeed_kmh = 72\n[road]\nsurface = "snow"\n'))
+    assert scn.driver.amplitude == pytest.approx(math.pi)
+    assert scn.driver.speed == pytest.approx(20.0)
+    assert (scn.road.mu, scn.road.mu_sliding) == (0.2, 0.15)
+
+
+def test_overrides_rederive_dependent_defaults(tmp_path):
+    scn = load(write(tmp_path, GOOD), ["road.mu=0.3", "esc.enabled=false", "duration=3"])
+    assert scn.road.mu == 0.3 and scn.esc.mu_estimate == 0.3 and not scn.esc.enabled and scn.duration == 3.0
+    again = scn.with_overrides(["road.mu=0.9"])
+    assert again.road.mu_sliding == pytest.approx(0.9 * 0.75 / 0.8) and again.esc.mu_estimate == 0.9
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("[road]\nmux = 0.3\n", ["road.mux", "did you mean 'mu'", ":2:"]),
+    ("[vehicle]\nmass = -1.0\n", ["vehicle.mass", "out of range", "0.0 < value", ":2:"]),
+    ("[road]\nmu = 2.5\n", ["road.mu", "value <= 2.0"]),
+    ("[driver]\nspeed = \"fast\"\n", ["driver.speed", "expected a number"]),
+    ("[driver]\nmaneuver = \"slalom\"\n", ["driver.maneuver", "'sine_with_dwell'"]),
+    ("[road]\nmu = 0.5\nmu_sliding = 0.7\n", ["road.mu_sliding", "exceeds"]),
+    ("[road\nmu = 0.5\n", ["malformed TOML", "line 1"]),
+    ("[bogus]\nx = 1\n", ["bogus", "unknown key"]),
+    ("duration = -1\n", ["duration", "0 < value"]),
+])
+def test_bad_scenarios_name_file_key_and_line(tmp_path, text, expected, capsys):
+    path = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load(path)
+    for part in expected:
+        assert part in str(info.value)
+    assert str(path) in str(info.value)
+    # the command line: exit code 2, one line, no traceback
+    assert cli.main(["run", str(path), "--mode", "mono", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_missing_file_and_bad_override(tmp_path, capsys):
+    assert cli.main(["run", str(tmp_path / "none.toml"), "--mode", "mono"]) == 2
+    assert "no such scenario file" in capsys.readouterr().err
+    assert cli.main(["run", "--set", "road.mu", "--mode", "mono"]) == 2
+    assert "SECTION.KEY=VALUE" in capsys.readouterr().err
+    assert cli.main(["run", "--set", "rod.mu=0.3", "--mode", "mono"]) == 2
+    assert "did you mean 'road'" in capsys.readouterr().err
+
+
+def test_unwritable_out(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert cli.main(["run", "--mode", "mono", "--out", str(blocker / "sub")]) == 2
+    assert "not writable" in capsys.readouterr().err
+
+
+def test_builtin_default_is_the_sine_with_dwell_file():
+    from pathlib import Path
+    shipped = load(Path(__file__).parents[1] / "scenarios" / "sine_with_dwell.toml")
+    builtin = Scenario(name="sine_with_dwell")
+    assert shipped.parameters()["vehicle"] == builtin.parameters()["vehicle"]
+    for section in ("road", "driver", "esc", "cosim", "solver"):
+        assert shipped.parameters()[section] == builtin.parameters()[section], section
