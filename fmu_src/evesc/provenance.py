@@ -1,0 +1,88 @@
+"""Which physics sources an FMU was built from.
+
+Inside a Python host a pythonfmu FMU runs the host's already-imported ``evesc``
+rather than the copy it bundles (fmi.md), so a stale FMU can silently run other
+code. Each FMU therefore carries, as the constant String variable
+``physics_hash``, the hash of the package sources at build time; a master checks
+it against the installed package before a run.
+
+Standard library only: the slaves import this module too.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+BUILD_INFO_FILE = "evesc_build.json"   # in the FMU's resources/, written by the build
+HASH_VARIABLE = "physics_hash"
+UNKNOWN_HASH = "unknown"                # what a slave reports without build information
+
+
+class StaleFmuError(RuntimeError):
+    """The FMU was built from other sources than the installed evesc package."""
+
+
+def physics_hash(package_dir: str | Path | None = None) -> str:
+    """sha256 (hex) over the sorted ``.py`` sources of the evesc package: relative paths and contents."""
+    root = Path(package_dir) if package_dir is not None else PACKAGE_DIR
+    digest = hashlib.sha256()
+    sources = sorted((p for p in root.rglob("*.py") if "__pycache__" not in p.parts),
+                     key=lambda p: p.relative_to(root).as_posix())
+    for path in sources:
+        # Length prefixes keep (path, content) pairs unambiguous.
+        for chunk in (path.relative_to(root).as_posix().encode("utf-8"), path.read_bytes()):
+            digest.update(len(chunk).to_bytes(8, "little"))
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def write_build_info(path: str | Path, digest: str) -> Path:
+    """The file bundled as resources/evesc_build.json."""
+    from . import __version__
+    path = Path(path)
+    path.write_text(json.dumps({HASH_VARIABLE: digest, "evesc_version": __version__}, indent=2) + "\n")
+    return path
+
+
+def build_hash(resources_dir: str | Path | None) -> str:
+    """The build-time hash an FMU's resources folder carries, or UNKNOWN_HASH."""
+    if not resources_dir:
+        return UNKNOWN_HASH
+    try:
+        info = json.loads((Path(resources_dir) / BUILD_INFO_FILE).read_text())
+    except (OSError, ValueError):
+        return UNKNOWN_HASH
+    value = info.get(HASH_VARIABLE)
+    return value if isinstance(value, str) and value else UNKNOWN_HASH
+
+
+def fmu_physics_hash(fmu_path: str | Path) -> str:
+    """The start value of the FMU's ``physics_hash`` variable, read from its modelDescription.xml."""
+    fmu_path = Path(fmu_path)
+    try:
+        with zipfile.ZipFile(fmu_path) as archive:
+            root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ElementTree.ParseError) as exc:
+        raise StaleFmuError(f"{fmu_path}: not a readable FMU ({exc}): run `evesc build`") from None
+    for variable in root.iter("ScalarVariable"):
+        if variable.get("name") == HASH_VARIABLE:
+            string = variable.find("String")
+            if string is not None and string.get("start"):
+                return string.get("start")
+    raise StaleFmuError(f"{fmu_path.name} has no {HASH_VARIABLE} variable (built by another tool or an older "
+                        f"evesc): run `evesc build`")
+
+
+def check_fmu_hash(fmu_path: str | Path, installed: str | None = None) -> str:
+    """Raise StaleFmuError unless the FMU was built from the installed physics sources; returns the hash."""
+    built = fmu_physics_hash(fmu_path)
+    installed = physics_hash() if installed is None else installed
+    if built != installed:
+        raise StaleFmuError(f"{Path(fmu_path).name} was built from other physics sources "
+                            f"(hash {built[:12]}, installed {installed[:12]}): run `evesc build`")
+    return built
