@@ -1,0 +1,475 @@
+"""The FMI plumbing the three evesc co-simulation slaves share (pythonfmu 0.7, FMI 2.0).
+
+A slave declares its variables as a table of ``Port`` records (built from the
+parameter records' metadata and ``signals.SIGNALS``) and implements three hooks:
+
+- ``configure(values) -> config``: parameter values by name -> the frozen records;
+- ``start(config, time, inputs) -> (model_state, outputs)``: the state and outputs at the start time;
+- ``step(config, model_state, time, step_size, inputs) -> (model_state, outputs | None)``:
+  one communication step, inputs held; ``None`` holds the previous outputs.
+
+This module does the rest: value references over one flat buffer per type (the
+per-variable lambdas of pythonfmu are slow, fmi.md), the initialization-mode
+protocol, statuses and log messages, the complete FMU state, units in the model
+description and the build-time physics hash.
+
+How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper):
+``do_step`` returning False is fmi2Discard; any exception leaving a call is
+fmi2Fatal (there is no way to return fmi2Error). So run-time failures (bad inputs,
+solver failure) make ``do_step`` return False with an error-level log message,
+and the instance stays usable; failures in the other calls (invalid parameters at
+exitInitializationMode) raise after logging.
+
+Only the slaves import this module: the physics never imports pythonfmu.
+"""
+
+from __future__ import annotations
+
+import copy
+import ctypes
+import dataclasses
+import functools
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Iterable
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu.enums import Fmi2Status
+
+from . import __version__, provenance
+# Every physics module a slave uses, imported with the first FMU a host loads: later FMUs share this `evesc`
+# from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
+from . import driver, esc, integrator, schedule, vehicle  # noqa: F401
+from .parameters import ParameterError, describe_range
+from .signals import SIGNALS
+
+PARAMETER, INPUT, OUTPUT, LOCAL = "parameter", "input", "output", "local"
+_TYPES = (float, bool, str)   # value references are laid out Real first, then Boolean, then String
+_CAUSALITIES = (PARAMETER, INPUT, OUTPUT, LOCAL)
+_VARIABLE_CLASS = {float: Real, bool: Boolean, str: String}
+_TYPE_NAME = {float: "Real", bool: "Boolean", str: "String"}
+
+# Life cycle of an instance (FMI 2.0 co-simulation state machine, the part pythonfmu reaches).
+INSTANTIATED, INITIALIZATION, STEPPING = "instantiated", "initialization", "stepping"
+_MODES = {mode: mode for mode in (INSTANTIATED, INITIALIZATION, STEPPING)}
+
+
+class SlaveError(Exception):
+    """A failure the slave reports to the master with a message (bad input, solver failure, bad file)."""
+
+
+@dataclass(frozen=True)
+class Port:
+    """One FMU variable: name, Python type (float, bool, str), causality, unit, description, start value."""
+
+    name: str
+    type: type
+    causality: str
+    unit: str = ""
+    description: str = ""
+    start: Any = None            # outputs: computed at instantiation from the default parameters
+    variability: str | None = None
+    note: str | None = None      # a documented modelling choice (the parameter's "gap")
+
+    def __post_init__(self):
+        if self.type not in _TYPES or self.causality not in _CAUSALITIES:
+            raise ValueError(f"port {self.name}: unsupported type {self.type} or causality {self.causality}")
+
+
+def parameter_ports(fields: Iterable[dataclasses.Field]) -> tuple[Port, ...]:
+    """Fixed parameters from parameter-record fields: type, unit, description and allowed range."""
+    ports = []
+    for f in fields:
+        meta = f.metadata
+        kind = type(f.default)
+        has_range = meta["choices"] is not None or meta["lo"] is not None or meta["hi"] is not None
+        description = f"{meta['doc']}; allowed: {describe_range(meta)}" if has_range else meta["doc"]
+        ports.append(Port(f.name, kind, PARAMETER, meta["unit"] if kind is float else "", description,
+                          f.default, "fixed", meta.get("gap")))
+    return tuple(ports)
+
+
+def signal_ports(names: Iterable[str], causality: str, variability: str | None = None) -> tuple[Port, ...]:
+    """Real inputs (start 0) or outputs, with the unit and description of signals.SIGNALS."""
+    start = 0.0 if causality == INPUT else None
+    return tuple(Port(n, float, causality, SIGNALS[n][0], SIGNALS[n][1], start, variability) for n in names)
+
+
+HASH_PORT = Port(provenance.HASH_VARIABLE, str, LOCAL, "",
+                 "sha256 of the evesc package sources this FMU was built from (compare with "
+                 "evesc.provenance.physics_hash())", None, "constant")
+
+
+# --------------------------------------------------------------------------- units in the model description
+
+# SI base-unit exponents (FMI 2.0 BaseUnit attributes) of the unit symbols the parameter records and signals use.
+_SYMBOLS: dict[str, dict[str, int]] = {
+    "1": {}, "kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "rad": {"rad": 1},
+    "N": {"kg": 1, "m": 1, "s": -2}, "W": {"kg": 1, "m": 2, "s": -3}, "Hz": {"s": -1},
+}
+_TOKEN = re.compile(r"([A-Za-z]+|1)(\d*)")
+
+
+def base_unit_exponents(unit: str) -> dict[str, int]:
+    """'N.m.s/rad' -> {'kg': 1, 'm': 2, 's': -1, 'rad': -1}: products with '.', one '/', integer powers."""
+    exponents: dict[str, int] = {}
+    numerator, _, denominator = unit.partition("/")
+    for sign, part in ((1, numerator), (-1, denominator)):
+        for token in filter(None, part.split(".")):
+            match = _TOKEN.fullmatch(token)
+            if match is None or match.group(1) not in _SYMBOLS:
+                raise ValueError(f"unit {unit!r}: unknown symbol {token!r}")
+            power = int(match.group(2) or 1)
+            for base, e in _SYMBOLS[match.group(1)].items():
+                exponents[base] = exponents.get(base, 0) + sign * power * e
+    return {base: e for base, e in exponents.items() if e}
+
+
+def add_units(root: Element, units: dict[str, str]) -> None:
+    """Add <UnitDefinitions> and unit="..." on the Real variables named in `units` (name -> unit)."""
+    unit_definitions = Element("UnitDefinitions")
+    for unit in sorted(set(units.values())):
+        node = SubElement(unit_definitions, "Unit", name=unit)
+        SubElement(node, "BaseUnit", {k: str(v) for k, v in base_unit_exponents(unit).items()})
+    # Schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment, ...
+    position = next(i for i, child in enumerate(root) if child.tag == "CoSimulation") + 1
+    root.insert(position, unit_definitions)
+    for variable in root.find("ModelVariables"):
+        real = variable.find("Real")
+        unit = units.get(variable.get("name"))
+        if real is not None and unit:
+            real.set("unit", unit)
+
+
+# --------------------------------------------------------------------------- the slave base class
+
+# The FMI function that calls each Python method, for log messages.
+_FMI_FUNCTIONS = {
+    "setup_experiment": "fmi2SetupExperiment", "enter_initialization_mode": "fmi2EnterInitializationMode",
+    "exit_initialization_mode": "fmi2ExitInitializationMode", "terminate": "fmi2Terminate",
+    "get_real": "fmi2GetReal", "set_real": "fmi2SetReal", "get_integer": "fmi2GetInteger",
+    "set_integer": "fmi2SetInteger", "get_boolean": "fmi2GetBoolean", "set_boolean": "fmi2SetBoolean",
+    "get_string": "fmi2GetString", "set_string": "fmi2SetString",
+    "_get_fmu_state": "fmi2GetFMUstate", "_set_fmu_state": "fmi2SetFMUstate",
+}
+
+
+def _fmi_call(method):
+    """An FMI entry point other than doStep: a failure is logged, then raised (pythonfmu: fmi2Fatal)."""
+    @functools.wraps(method)
+    def call(self, *args):
+        try:
+            return method(self, *args)
+        except Exception as exc:
+            self._fail(_FMI_FUNCTIONS[method.__name__], exc)
+            raise
+    return call
+
+
+def first_non_finite(values, names) -> str | None:
+    """Name of the first value that is NaN or infinite, else None."""
+    for value, name in zip(values, names):
+        if not math.isfinite(value):
+            return f"{name} = {value!r}"
+    return None
+
+
+class EvescSlave(Fmi2Slave):
+    """Base of the evesc slaves: flat buffers, the FMI life cycle, status and log, the FMU state."""
+
+    PORTS: tuple[Port, ...] = ()
+    state_type: type = tuple          # the model state's type; decoded from a list in FMU states
+    assumptions: tuple[str, ...] = () # for documentation/index.html
+    author = "evesc"
+    license = "MIT"
+    version = __version__
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
+
+    # -- the hooks a slave implements
+    def configure(self, values: dict[str, Any]) -> Any:
+        raise NotImplementedError
+
+    def start(self, config, time: float, inputs: list[float]) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+    def step(self, config, model_state, time: float, step_size: float, inputs: list[float]) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+    @classmethod
+    def all_ports(cls) -> tuple[Port, ...]:
+        return (*cls.PORTS, HASH_PORT)
+
+    @classmethod
+    def decode_state(cls, data):
+        return cls.state_type(*data)
+
+    # -- construction: the variable table
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        # Instantiated by the pythonfmu binary (it passes its logger), not by the builder or a test.
+        self._hosted = "logger" in kwargs
+        ports = self.all_ports()
+        names = [p.name for p in ports]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"{type(self).__name__}: variables declared twice: {duplicates}")
+        self._buffers: dict[type, list] = {}
+        self._offsets: dict[type, int] = {}
+        self._ranges: dict[type, dict[str, tuple[int, int]]] = {}
+        vr = 0
+        for kind in _TYPES:
+            self._offsets[kind] = vr
+            buffer, ranges = [], {}
+            for causality in _CAUSALITIES:
+                group = [p for p in ports if p.type is kind and p.causality == causality]
+                ranges[causality] = (len(buffer), len(buffer) + len(group))
+                for port in group:
+                    self.register_variable(self._variable(port), nested=False)
+                    buffer.append(port.start if port.start is not None else kind())
+                vr += len(group)
+            self._buffers[kind] = buffer
+            self._ranges[kind] = ranges
+        self._real = self._buffers[float]   # Reals come first: their value reference is their index
+        self._parameter_ports = [p for p in ports if p.causality == PARAMETER]
+        self._input_names = [p.name for p in ports if p.causality == INPUT]
+        self._output_names = [p.name for p in ports if p.causality == OUTPUT]
+        if any(p.type is not float for p in ports if p.causality in (INPUT, OUTPUT)):
+            raise ValueError(f"{type(self).__name__}: inputs and outputs must be Real")
+        self._in_lo, self._in_hi = self._ranges[float][INPUT]
+        self._out_lo, self._out_hi = self._ranges[float][OUTPUT]
+        hash_index = self._ranges[str][LOCAL][0]
+        self._buffers[str][hash_index] = provenance.build_hash(self.resources)
+
+        self._mode = INSTANTIATED
+        self._start_time = 0.0
+        self._time = 0.0
+        self._config = None
+        self._model = None
+        self._dirty = True
+        # Output start values: what exitInitializationMode gives with the default parameters at t = 0.
+        self._initial_unknowns()
+
+    def _variable(self, port: Port):
+        kwargs = {"causality": getattr(Fmi2Causality, port.causality), "description": port.description}
+        if port.variability is not None:
+            kwargs["variability"] = getattr(Fmi2Variability, port.variability)
+        if port.causality == OUTPUT or port.variability == "constant":
+            kwargs["initial"] = Fmi2Initial.exact
+        # Accessors are this class's get_*/set_* over the buffers; these keep pythonfmu from making lambdas.
+        return _VARIABLE_CLASS[port.type](port.name, getter=_unused_accessor, setter=_unused_accessor, **kwargs)
+
+    def to_xml(self, model_options=dict()):
+        root = super().to_xml(model_options)
+        add_units(root, {p.name: p.unit for p in self.all_ports() if p.type is float and p.unit})
+        return root
+
+    # -- get/set over the buffers
+    def get_real(self, vrs):
+        try:
+            if self._dirty and self._mode is INITIALIZATION:
+                self._initial_unknowns()  # outputs follow the parameters and inputs set so far
+            buffer = self._real
+            return [buffer[vr] for vr in vrs]
+        except Exception as exc:
+            self._fail("fmi2GetReal", exc)
+            raise
+
+    def set_real(self, vrs, values):
+        try:
+            # Parameters only before exitInitializationMode, inputs always.
+            lo = self._in_lo if self._mode is STEPPING else 0
+            hi = self._in_hi
+            buffer = self._real
+            for vr, value in zip(vrs, values):
+                if not lo <= vr < hi:
+                    raise SlaveError(self._not_settable(vr))
+                buffer[vr] = value
+            self._dirty = True
+        except Exception as exc:
+            self._fail("fmi2SetReal", exc)
+            raise
+
+    def _get(self, kind, vrs):
+        if self._dirty and self._mode is INITIALIZATION:
+            self._initial_unknowns()
+        buffer, offset = self._buffers[kind], self._offsets[kind]
+        values = []
+        for vr in vrs:
+            if not 0 <= vr - offset < len(buffer):
+                raise SlaveError(f"value reference {vr} is not a {_TYPE_NAME[kind]} variable")
+            values.append(buffer[vr - offset])
+        return values
+
+    def _set(self, kind, vrs, values):
+        buffer, offset = self._buffers[kind], self._offsets[kind]
+        ranges = self._ranges[kind]
+        lo = ranges[INPUT][0] if self._mode is STEPPING else 0
+        hi = ranges[INPUT][1]
+        for vr, value in zip(vrs, values):
+            if not lo <= vr - offset < hi:
+                raise SlaveError(self._not_settable(vr))
+            buffer[vr - offset] = value
+        self._dirty = True
+
+    @_fmi_call
+    def get_boolean(self, vrs):
+        return self._get(bool, vrs)
+
+    @_fmi_call
+    def set_boolean(self, vrs, values):
+        self._set(bool, vrs, [bool(v) for v in values])
+
+    @_fmi_call
+    def get_string(self, vrs):
+        return self._get(str, vrs)
+
+    @_fmi_call
+    def set_string(self, vrs, values):
+        self._set(str, vrs, [str(v) for v in values])
+
+    @_fmi_call
+    def get_integer(self, vrs):
+        if vrs:
+            raise SlaveError(f"{type(self).__name__} has no Integer variables")
+        return []
+
+    @_fmi_call
+    def set_integer(self, vrs, values):
+        if vrs:
+            raise SlaveError(f"{type(self).__name__} has no Integer variables")
+
+    def _not_settable(self, vr) -> str:
+        var = self.vars.get(vr)
+        if var is None:
+            return f"no variable has value reference {vr}"
+        if var.causality == Fmi2Causality.parameter:
+            return f"parameter {var.name} is fixed: it cannot be set after exitInitializationMode"
+        return f"{var.causality.name} {var.name} cannot be set"
+
+    def parameter_values(self) -> dict[str, Any]:
+        """Every parameter by name, as set now."""
+        values = {}
+        by_kind = {kind: iter(range(*self._ranges[kind][PARAMETER])) for kind in _TYPES}
+        for port in self._parameter_ports:
+            values[port.name] = self._buffers[port.type][next(by_kind[port.type])]
+        return values
+
+    # -- life cycle
+    @_fmi_call
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        # The tolerance is not used: the vehicle's rtol/atol parameters govern its solver.
+        self._start_time = self._time = float(start_time)
+        self._dirty = True
+
+    @_fmi_call
+    def enter_initialization_mode(self):
+        self._mode = INITIALIZATION
+        self._dirty = True
+
+    @_fmi_call
+    def exit_initialization_mode(self):
+        self._initial_unknowns()
+        self._time = self._start_time
+        self._mode = STEPPING
+
+    @_fmi_call
+    def terminate(self):
+        pass
+
+    def _configure(self):
+        try:
+            return self.configure(self.parameter_values())
+        except ParameterError as exc:
+            raise SlaveError(f"invalid parameter {exc.name}: {exc}") from None
+
+    def _initial_unknowns(self) -> None:
+        """Records from the parameters, then the model state and outputs at the start time."""
+        config = self._configure()
+        inputs = self._real[self._in_lo:self._in_hi]
+        bad = first_non_finite(inputs, self._input_names)
+        if bad:
+            raise SlaveError(f"input {bad} at t = {self._start_time!r} s is not finite")
+        model, outputs = self.start(config, self._start_time, inputs)
+        self._write_outputs(outputs, self._start_time)
+        self._config, self._model, self._dirty = config, model, False
+
+    def _write_outputs(self, outputs, time: float) -> None:
+        if len(outputs) != self._out_hi - self._out_lo:
+            raise SlaveError(f"the physics returned {len(outputs)} outputs, expected {self._out_hi - self._out_lo}")
+        bad = first_non_finite(outputs, self._output_names)
+        if bad:
+            raise SlaveError(f"output {bad} at t = {time!r} s is not finite")
+        self._real[self._out_lo:self._out_hi] = outputs
+
+    def do_step(self, current_time, step_size):
+        """One communication step; False (fmi2Discard) with a logged reason leaves the instance unchanged."""
+        try:
+            if self._mode is not STEPPING:
+                raise SlaveError("doStep before exitInitializationMode")
+            if not (step_size > 0.0 and math.isfinite(step_size)):
+                raise SlaveError(f"communication step size {step_size!r} s must be positive and finite")
+            inputs = self._real[self._in_lo:self._in_hi]
+            bad = first_non_finite(inputs, self._input_names)
+            if bad:
+                raise SlaveError(f"input {bad} is not finite")
+            model, outputs = self.step(self._config, self._model, current_time, step_size, inputs)
+            if outputs is not None:
+                self._write_outputs(outputs, current_time + step_size)
+            self._model = model
+            self._time = current_time + step_size
+            return True
+        except Exception as exc:
+            reason = str(exc) if isinstance(exc, SlaveError) else f"{type(exc).__name__}: {exc}"
+            self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: {reason}")
+            return False
+
+    # -- status and log
+    def _log_error(self, message: str) -> None:
+        # The FMI logger takes a printf format: a literal % must be doubled.
+        self.log(f"{type(self).__name__} {self.instance_name}: {message}".replace("%", "%%"), Fmi2Status.error)
+
+    def _fail(self, call: str, exc: Exception) -> None:
+        reason = str(exc) if isinstance(exc, SlaveError) else f"{type(exc).__name__}: {exc}"
+        self._log_error(f"{call} failed: {reason}")
+        if self._hosted:
+            # pythonfmu 0.7 releases its references to the instance, its class and its log queue once when an
+            # exception reaches it and once more at fmi2FreeInstance. Give it the extra references it will drop,
+            # so the host survives freeing the instance (it would otherwise free live objects).
+            for obj in (self, type(self), self.log_queue):
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+
+    # -- FMU state: everything that determines the future, JSON-ready (canSerializeFMUstate)
+    @_fmi_call
+    def _get_fmu_state(self):
+        return {
+            "mode": self._mode, "start_time": self._start_time, "time": self._time, "dirty": self._dirty,
+            "buffers": [list(self._buffers[kind]) for kind in _TYPES],
+            "model": _plain(self._model),
+        }
+
+    @_fmi_call
+    def _set_fmu_state(self, state):
+        parameters_before = self.parameter_values()
+        for kind, values in zip(_TYPES, state["buffers"]):
+            if len(values) != len(self._buffers[kind]):
+                raise SlaveError("the FMU state belongs to another model")
+            self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
+        self._mode = _MODES[state["mode"]]   # the canonical object: modes are compared with `is`
+        self._start_time, self._time, self._dirty = state["start_time"], state["time"], state["dirty"]
+        self._model = None if state["model"] is None else self.decode_state(_plain(state["model"]))
+        # The records follow from the (fixed) parameters; rebuild them only if those differ.
+        if self._mode is STEPPING and (self._config is None or self.parameter_values() != parameters_before):
+            self._config = self._configure()
+
+
+def _plain(obj):
+    """Nested tuples and lists as fresh lists of plain values (JSON-ready, unshared)."""
+    if isinstance(obj, (tuple, list)):
+        return [_plain(item) for item in obj]
+    return copy.copy(obj)
+
+
+def _unused_accessor(*args):
+    raise RuntimeError("evesc slaves read and write variables through get_*/set_* over their buffers")
