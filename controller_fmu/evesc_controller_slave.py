@@ -1,0 +1,60 @@
+"""EscController: the ESC electronic control unit as an FMI 2.0 co-simulation slave.
+
+Thin: the variables come from the parameter records and signals.SIGNALS, the
+control law from evesc.esc, the sampling rule from evesc.schedule. The ECU
+samples at exitInitializationMode (start time) and then in doStep(t, H) whenever
+a new period of its grid k * sample_time begins at t, from the inputs set at t;
+its outputs are held until the next sample.
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+from evesc import esc, schedule
+from evesc.fmi_slave import INPUT, OUTPUT, EvescSlave, parameter_ports, signal_ports
+from evesc.parameters import EscParams, VehicleParams
+
+VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())
+ESC_FIELDS = tuple(f.name for f in dataclasses.fields(EscParams))
+
+
+class Config(NamedTuple):
+    vehicle: VehicleParams   # the ECU's nominal model of the car
+    esc: EscParams
+
+
+class EscController(EvescSlave):
+    """ESC upper controller (reference model, sliding-mode yaw moment) and lower controller (allocation)."""
+
+    description = ("Electronic stability control ECU: desired yaw rate and sideslip (paper eqs 9-10), "
+                   "sliding-mode corrective yaw moment with a dead band, allocation to in-wheel motor torque "
+                   "differences and one friction brake; sampled with period sample_time")
+    assumptions = (
+        "The ECU sees sensor signals only: steering angle, yaw rate, lateral acceleration, wheel speeds and "
+        "the driver's torque demands; the sideslip is estimated by a leaky integrator.",
+        "Its model of the car (the vehicle parameters here) defaults to the plant's values: a perfectly "
+        "calibrated ECU.",
+        "It samples at the start time and at the first communication point of each new period k * sample_time "
+        "(every point if sample_time = 0), using the inputs set at that point; outputs are held in between.",
+        "With enabled = false it still computes its references and commands only the driver's demand.",
+        "Parameters are fixed: changing them after initialisation is refused.",
+    )
+    state_type = esc.EcuState
+    PORTS = (
+        *parameter_ports(f for _, f in VehicleParams.flat_fields().values()),
+        *parameter_ports(dataclasses.fields(EscParams)),
+        *signal_ports(esc.INPUT_NAMES, INPUT),
+        *signal_ports(esc.OUTPUT_NAMES, OUTPUT, "discrete"),
+    )
+
+    def configure(self, values):
+        return Config(VehicleParams.from_flat({n: values[n] for n in VEHICLE_FIELDS}),
+                      EscParams(**{n: values[n] for n in ESC_FIELDS}))
+
+    def start(self, config, time, inputs):
+        return esc.sample(esc.EcuState(), time, inputs, config.vehicle, config.esc)
+
+    def step(self, config, state, time, step_size, inputs):
+        if schedule.sample_due(time, state.last_time, config.esc.sample_time):
+            return esc.sample(state, time, inputs, config.vehicle, config.esc)
+        return state, None   # hold

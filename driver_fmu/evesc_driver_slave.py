@@ -1,0 +1,65 @@
+"""Driver: the steering robot and speed control as an FMI 2.0 co-simulation slave.
+
+Thin: the variables come from DriverParams and signals.SIGNALS, the manoeuvres
+from evesc.driver, the sampling rule from evesc.schedule. The driver samples at
+exitInitializationMode (start time) and then in doStep(t, H) whenever a new
+period of its grid k * sample_time begins at t, from the inputs set at t; its
+outputs are held until the next sample.
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+from evesc import driver, schedule
+from evesc.fmi_slave import INPUT, OUTPUT, EvescSlave, SlaveError, parameter_ports, signal_ports
+from evesc.parameters import DriverParams
+
+
+class Config(NamedTuple):
+    driver: DriverParams
+    table: driver.SteeringTable | None   # maneuver "table" only
+
+
+class Driver(EvescSlave):
+    """Steering robot for the standard manoeuvres (FMVSS 126 sine with dwell, ISO 3888-2, ...) and speed control."""
+
+    description = ("Driver: steering robot for the standard manoeuvres (constant, step, ramp, slowly increasing, "
+                   "FMVSS 126 sine with dwell, ISO 3888-2 double lane change, table) and coast or cruise "
+                   "speed control; sampled with period sample_time")
+    assumptions = (
+        "Open-loop manoeuvres are functions of time from start_time; the double lane change is a pure-pursuit "
+        "path follower closed over the car's position and heading.",
+        "The road-wheel angle delta is the steering-wheel angle over steering_ratio (no steering compliance).",
+        "It samples at the start time and at the first communication point of each new period k * sample_time, "
+        "using the inputs set at that point; outputs are held in between.",
+        "maneuver = table reads table_file (CSV: time s, steering-wheel angle rad) once, at "
+        "exitInitializationMode; a relative path is relative to the host's working directory.",
+        "Parameters are fixed: changing them after initialisation is refused.",
+    )
+    state_type = driver.DriverState
+    PORTS = (
+        *parameter_ports(dataclasses.fields(DriverParams)),
+        *signal_ports(driver.INPUT_NAMES, INPUT),
+        *signal_ports(driver.OUTPUT_NAMES, OUTPUT, "discrete"),
+    )
+
+    def configure(self, values):
+        p = DriverParams(**values)
+        table = None
+        if p.maneuver == "table":
+            if not p.table_file:
+                raise SlaveError("invalid parameter table_file: maneuver 'table' needs a table_file")
+            try:
+                table = driver.load_steering_table(p.table_file)
+            except (OSError, ValueError) as exc:
+                raise SlaveError(f"invalid parameter table_file: cannot read the steering table "
+                                 f"{p.table_file!r}: {exc}") from None
+        return Config(p, table)
+
+    def start(self, config, time, inputs):
+        return driver.sample(driver.DriverState(), time, inputs, config.driver, config.table)
+
+    def step(self, config, state, time, step_size, inputs):
+        if schedule.sample_due(time, state.last_time, config.driver.sample_time):
+            return driver.sample(state, time, inputs, config.driver, config.table)
+        return state, None   # hold
