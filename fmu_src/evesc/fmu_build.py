@@ -1,0 +1,173 @@
+"""Build and check the three co-simulation FMUs: EvVehicle, EscController, Driver.
+
+Each FMU is its repository slave script (vehicle_fmu/, controller_fmu/,
+driver_fmu/) built with pythonfmu, bundling this package as resources/evesc, the
+build-time physics hash as resources/evesc_build.json and a generated
+documentation/index.html. Units, descriptions and the default experiment are
+written into modelDescription.xml by the slave base class (evesc.fmi_slave).
+"""
+
+from __future__ import annotations
+
+import html
+import importlib.util
+import sys
+import tempfile
+from pathlib import Path
+
+from . import provenance
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+REPOSITORY = PACKAGE_DIR.parents[1]
+
+# Model name -> (repository folder, slave script).
+MODELS: dict[str, tuple[str, str]] = {
+    "EvVehicle": ("vehicle_fmu", "evesc_vehicle_slave.py"),
+    "EscController": ("controller_fmu", "evesc_controller_slave.py"),
+    "Driver": ("driver_fmu", "evesc_driver_slave.py"),
+}
+
+BUILD_OPTIONS = {
+    "canHandleVariableCommunicationStepSize": True,
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+}
+
+
+class BuildError(RuntimeError):
+    """The FMUs cannot be built (slave scripts missing, pythonfmu failure)."""
+
+
+def slave_script(model: str) -> Path:
+    """The repository's slave script of `model`."""
+    folder, script = MODELS[model]
+    path = REPOSITORY / folder / script
+    if not path.is_file():
+        raise BuildError(f"{model}: slave script {path} not found. `evesc build` needs the evesc source "
+                         f"repository (its {folder}/ folder); an installed package alone cannot build the FMUs")
+    return path
+
+
+def fmu_paths(dest: str | Path | None = None) -> dict[str, Path]:
+    """Where build_fmus puts (and a master finds) each FMU: all in `dest`, or the repository folders."""
+    if dest is not None:
+        return {model: Path(dest) / f"{model}.fmu" for model in MODELS}
+    return {model: REPOSITORY / folder / f"{model}.fmu" for model, (folder, _) in MODELS.items()}
+
+
+def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
+    """Build EvVehicle.fmu, EscController.fmu and Driver.fmu; returns model name -> FMU path."""
+    from pythonfmu import FmuBuilder
+
+    scripts = {model: slave_script(model) for model in MODELS}
+    targets = fmu_paths(dest)
+    digest = provenance.physics_hash()
+    built = {}
+    saved_path = list(sys.path)
+    try:
+        with tempfile.TemporaryDirectory(prefix="evesc-build-") as tmp:
+            tmp = Path(tmp)
+            info = provenance.write_build_info(tmp / provenance.BUILD_INFO_FILE, digest)
+            for model, script in scripts.items():
+                slave_class = _load_slave_class(script, model)
+                docs = tmp / model / "documentation"
+                docs.mkdir(parents=True)
+                (docs / "index.html").write_text(documentation_html(slave_class, digest), encoding="utf-8")
+                targets[model].parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    path = FmuBuilder.build_FMU(script, dest=targets[model].parent,
+                                                project_files=[PACKAGE_DIR, info],
+                                                documentation_folder=docs, **BUILD_OPTIONS)
+                except Exception as exc:
+                    raise BuildError(f"{model}: pythonfmu failed to build {script}: {exc}") from exc
+                finally:
+                    # pythonfmu imports the script under its stem; a host that later loads the FMU must
+                    # import the bundled copy, not find this one in sys.modules.
+                    sys.modules.pop(script.stem, None)
+                built[model] = Path(path)
+    finally:
+        sys.path[:] = saved_path   # pythonfmu leaves the script folders on sys.path
+    return built
+
+
+def validate_fmus(fmu_dir: str | Path | None = None) -> dict[str, list[str]]:
+    """fmpy's validation of each FMU plus the physics-hash check: model name -> findings (empty = clean)."""
+    from fmpy.validation import validate_fmu
+
+    findings = {}
+    for model, path in fmu_paths(fmu_dir).items():
+        if not path.is_file():
+            findings[model] = [f"{path} not found: run `evesc build`"]
+            continue
+        problems = [str(p) for p in validate_fmu(str(path))]
+        try:
+            provenance.check_fmu_hash(path)
+        except provenance.StaleFmuError as exc:
+            problems.append(str(exc))
+        findings[model] = problems
+    return findings
+
+
+def _load_slave_class(script: Path, model: str):
+    """The slave class, loaded under a private module name (for its variable table and documentation)."""
+    spec = importlib.util.spec_from_file_location(f"_evesc_doc_{script.stem}", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return getattr(module, model)
+
+
+_CAUSALITY_ORDER = ("parameter", "input", "output", "local")
+
+
+def _start_text(value) -> str:
+    if value is None:
+        return "computed"   # outputs: set at exitInitializationMode
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, str) else f"{value:g}"
+
+
+def documentation_html(slave_class, digest: str) -> str:
+    """documentation/index.html: what the model is, its assumptions, every variable."""
+    model = slave_class.__name__
+    e = html.escape
+    ports = sorted(slave_class.all_ports(), key=lambda p: _CAUSALITY_ORDER.index(p.causality))
+    rows = []
+    for p in ports:
+        kind = {float: "Real", bool: "Boolean", str: "String"}[p.type]
+        start = digest if p.name == provenance.HASH_VARIABLE else _start_text(p.start)
+        rows.append(f"<tr><td><code>{e(p.name)}</code></td><td>{p.causality}</td><td>{p.variability or 'continuous'}"
+                    f"</td><td>{kind}</td><td>{e(p.unit)}</td><td>{e(start)}</td><td>{e(p.description)}</td></tr>")
+    notes = [f"<li><code>{e(p.name)}</code>: {e(p.note)}</li>" for p in ports if p.note]
+    assumptions = "".join(f"<li>{e(a)}</li>" for a in slave_class.assumptions)
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head><meta charset="utf-8"><title>{model}</title>
+<style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #bbb;padding:2px 6px;text-align:left;vertical-align:top}}</style></head>
+<body>
+<h1>{model}</h1>
+<p>{e(slave_class.description)}.</p>
+<p>FMI 2.0 co-simulation FMU built with pythonfmu from the evesc package (bundled as
+<code>resources/evesc</code>; the host needs Python 3.11+). Units are SI; <code>1</code> is dimensionless.
+Physics sources hash (variable <code>{provenance.HASH_VARIABLE}</code>): <code>{digest}</code>.</p>
+<h2>Assumptions</h2>
+<ul>{assumptions}</ul>
+<h2>Initialisation</h2>
+<p>setupExperiment, enterInitializationMode, set parameters and inputs, exitInitializationMode. In
+initialisation mode the outputs follow the parameters and inputs set so far (getReal recomputes them);
+exitInitializationMode builds the parameter records (an invalid value fails there, naming the parameter)
+and computes the outputs at the start time.</p>
+<h2>Errors</h2>
+<p>A failed doStep returns fmi2Discard with an error-level log message and leaves the instance unchanged;
+an invalid parameter makes exitInitializationMode fail (pythonfmu reports fmi2Fatal) with a log message
+naming it. Every message goes through the FMI logger.</p>
+<h2>Variables</h2>
+<table>
+<tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th><th>start</th><th>description</th></tr>
+{chr(10).join(rows)}
+</table>
+{"<h2>Documented modelling choices</h2><ul>" + "".join(notes) + "</ul>" if notes else ""}
+</body>
+</html>
+"""
