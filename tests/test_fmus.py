@@ -1,0 +1,271 @@
+"""The three co-simulation FMUs, built once into a temporary folder and run under fmpy."""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from ctypes import byref
+
+import numpy as np
+import pytest
+from fmpy import calloc, extract, free, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.validation import validate_fmu
+
+from evesc import driver, esc, vehicle
+from evesc.fmu_build import MODELS, build_fmus
+from evesc.parameters import DriverParams
+from evesc.provenance import StaleFmuError, check_fmu_hash, physics_hash
+from evesc.signals import SIGNALS
+
+STEP = 0.001   # s
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return build_fmus(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def unzipped(fmus, tmp_path_factory):
+    root = tmp_path_factory.mktemp("unzipped")
+    return {name: extract(str(path), unzipdir=str(root / name)) for name, path in fmus.items()}
+
+
+class Instance:
+    """One FMU instance under fmpy with its log captured and variables by name."""
+
+    def __init__(self, fmus, unzipped, model: str, name: str = "instance"):
+        self.md = read_model_description(str(fmus[model]))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.log: list[tuple[int, str]] = []
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipped[model], modelIdentifier=model,
+                               instanceName=name)
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(self.callbacks))
+        except Exception:  # pragma: no cover - fmpy without its logging helper
+            pass
+        self.slave.instantiate(callbacks=self.callbacks, loggingOn=True)
+
+    def _log(self, env, instance, status, category, message):
+        self.log.append((status, message.decode("utf-8", "replace")))
+
+    def log_text(self) -> str:
+        return "\n".join(message for _, message in self.log)
+
+    def initialize(self, real=None, boolean=None, string=None, inputs=None):
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        for values, setter in ((real, self.slave.setReal), (boolean, self.slave.setBoolean),
+                               (string, self.slave.setString), (inputs, self.slave.setReal)):
+            if values:
+                setter([self.vr[n] for n in values], list(values.values()))
+        self.slave.exitInitializationMode()
+
+    def set(self, **values):
+        self.slave.setReal([self.vr[n] for n in values], list(values.values()))
+
+    def get(self, names):
+        return self.slave.getReal([self.vr[n] for n in names])
+
+    def run(self, steps: int, t: float, names):
+        for k in range(steps):
+            self.slave.doStep(t + k * STEP, STEP)
+        return self.get(names)
+
+    def free(self):
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def test_fmus_pass_fmpy_validation(fmus):
+    assert set(fmus) == set(MODELS)
+    for path in fmus.values():
+        assert validate_fmu(str(path)) == []
+
+
+def test_model_descriptions_carry_units_descriptions_and_documentation(fmus):
+    for model, path in fmus.items():
+        md = read_model_description(str(path))
+        units = {u.name for u in md.unitDefinitions}
+        assert float(md.defaultExperiment.stepSize) == STEP
+        for v in md.modelVariables:
+            assert v.description, f"{model}.{v.name} has no description"
+            if v.name in SIGNALS and SIGNALS[v.name][0]:
+                assert v.unit == SIGNALS[v.name][0], f"{model}.{v.name}"
+            if v.unit:
+                assert v.unit in units
+        with zipfile.ZipFile(path) as archive:
+            page = archive.read("documentation/index.html").decode()
+            assert "resources/evesc/vehicle.py" in archive.namelist()
+        assert all(f"<code>{v.name}</code>" in page for v in md.modelVariables)
+    md = read_model_description(str(fmus["EvVehicle"]))
+    assert {v.name: v.unit for v in md.modelVariables}["mass"] == "kg"
+
+
+def test_vehicle_alone_yaws_left_for_left_steer(fmus):
+    steer = np.array([(0.0, 0.02), (1.0, 0.02)], dtype=[("time", float), ("delta", float)])
+    result = simulate_fmu(str(fmus["EvVehicle"]), input=steer, output=["yaw_rate", "vx", "ay"],
+                          stop_time=1.0, step_size=STEP, output_interval=STEP)
+    assert result["yaw_rate"][0] == 0.0   # outputs at t = 0 come from the initial state
+    assert result["yaw_rate"][-1] > 0.1 and result["ay"][-1] > 2.0
+    assert 21.0 < result["vx"][-1] < 22.22   # coasting: drag and tyre forces slow the car
+
+
+def test_driver_alone_steers_the_fmvss126_sine_with_dwell(fmus):
+    p = DriverParams()
+    h = 0.01
+    result = simulate_fmu(str(fmus["Driver"]), output=["steering_wheel_angle", "delta"],
+                          stop_time=4.0, step_size=h, output_interval=h)
+    t = result["time"]
+    # The sample taken at each communication point t_k is held over the step and read at t_k+1.
+    sampled_at = np.concatenate(([t[0]], t[:-1]))
+    expected = [p.direction * driver.sine_with_dwell(s - p.start_time, p.amplitude, p.frequency, p.dwell)
+                for s in sampled_at]
+    np.testing.assert_allclose(result["steering_wheel_angle"], expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(result["delta"], np.asarray(expected) / p.steering_ratio, rtol=0, atol=1e-12)
+    assert result["steering_wheel_angle"].min() == -p.amplitude   # the dwell
+
+
+def test_controller_alone_passes_the_demand_through_when_disabled(fmus):
+    wheel_speed = 22.22 / 0.28
+    names = ("yaw_rate", "drive_torque_demand", "brake_torque_demand", *(f"omega_{w}" for w in vehicle.WHEELS))
+    row = (0.3, 400.0, 1000.0, *[wheel_speed] * 4)   # far more yaw than the straight-ahead reference
+    signals = np.array([(0.0, *row), (1.0, *row)], dtype=[("time", float)] + [(n, float) for n in names])
+    outputs = list(esc.OUTPUT_NAMES)
+    off = simulate_fmu(str(fmus["EscController"]), start_values={"enabled": False}, input=signals,
+                       output=outputs, stop_time=0.1, step_size=STEP, output_interval=STEP)
+    for w in vehicle.WHEELS:
+        assert np.all(off[f"motor_torque_cmd_{w}"] == 100.0)
+    assert np.allclose(off["brake_torque_cmd_fl"], 300.0) and np.allclose(off["brake_torque_cmd_rr"], 200.0)
+    assert np.all(off["yaw_moment_cmd"] == 0.0) and np.all(off["esc_active"] == 0.0)
+    assert np.allclose(off["vx_est"], 22.22)
+    on = simulate_fmu(str(fmus["EscController"]), input=signals, output=outputs, stop_time=0.1,
+                      step_size=STEP, output_interval=STEP)
+    assert np.all(on["esc_active"] == 1.0) and np.all(on["yaw_moment_cmd"] < 0.0)   # clockwise
+
+
+def test_two_vehicle_instances_in_one_process_stay_independent(fmus, unzipped):
+    left, right, twin = (Instance(fmus, unzipped, "EvVehicle", name) for name in ("left", "right", "twin"))
+    try:
+        for instance, delta in ((left, 0.03), (right, -0.03), (twin, 0.03)):
+            instance.initialize(inputs={"delta": delta})
+        for k in range(50):   # interleaved, as a master steps them
+            for instance in (left, right, twin):
+                instance.slave.doStep(k * STEP, STEP)
+        names = list(vehicle.SIGNAL_NAMES)
+        a, b, c = (instance.get(names) for instance in (left, right, twin))
+        assert a[names.index("yaw_rate")] > 0.0 > b[names.index("yaw_rate")]
+        assert a == c
+    finally:
+        for instance in (left, right, twin):
+            instance.free()
+
+
+@pytest.mark.parametrize("model, parameters, inputs", [
+    ("EvVehicle", {}, {"delta": 0.04, "motor_torque_cmd_fl": 300.0, "brake_torque_cmd_rr": 500.0}),
+    ("EscController", {}, {"delta": 0.05, "yaw_rate": 0.4, "ay": 6.0, "omega_fl": 79.0, "omega_fr": 80.0,
+                           "omega_rl": 79.5, "omega_rr": 80.5}),
+    ("Driver", {"speed_control": "cruise"}, {"vx": 20.0}),
+])
+def test_fmu_state_round_trips_exactly(fmus, unzipped, model, parameters, inputs):
+    instance = Instance(fmus, unzipped, model)
+    try:
+        instance.initialize(string=parameters, inputs=inputs)
+        names = [v.name for v in instance.md.modelVariables if v.causality == "output"]
+        at_save = instance.run(7, 0.0, names)
+        t = 7 * STEP
+        saved = instance.slave.getFMUstate()
+        first = instance.run(30, t, names)
+        instance.slave.setFMUstate(saved)
+        again = instance.run(30, t, names)
+        serialized = instance.slave.serializeFMUstate(saved)
+        instance.slave.setFMUstate(instance.slave.deSerializeFMUstate(serialized))
+        from_bytes = instance.run(30, t, names)
+        instance.slave.freeFMUstate(saved)
+        assert first == again == from_bytes   # bitwise
+        assert first != at_save
+    finally:
+        instance.free()
+
+
+def test_nan_input_is_refused_and_the_host_survives(fmus, unzipped):
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    instance.initialize()
+    before = instance.get(vehicle.SIGNAL_NAMES)
+    instance.set(delta=math.nan)
+    with pytest.raises(FMICallException):
+        instance.slave.doStep(0.0, STEP)
+    assert "delta = nan is not finite" in instance.log_text()
+    assert instance.get(vehicle.SIGNAL_NAMES) == before   # the failed step changed nothing
+    instance.set(delta=0.0)
+    instance.slave.doStep(0.0, STEP)   # still usable
+    instance.free()
+    other = Instance(fmus, unzipped, "EvVehicle", "after")
+    other.initialize()
+    other.free()
+
+
+def test_invalid_parameter_fails_at_initialisation_naming_it(fmus, unzipped):
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    instance.slave.setupExperiment(startTime=0.0)
+    instance.slave.enterInitializationMode()
+    instance.slave.setReal([instance.vr["mass"]], [-1.0])
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        instance.slave.exitInitializationMode()
+    assert "invalid parameter mass" in instance.log_text()
+    instance.slave.freeInstance()
+    missing = Instance(fmus, unzipped, "Driver")
+    with pytest.raises(FMICallException):
+        missing.initialize(string={"maneuver": "table", "table_file": "no/such/steering.csv"})
+    assert "no/such/steering.csv" in missing.log_text()
+    missing.slave.freeInstance()
+
+
+def test_parameters_are_fixed_after_initialisation(fmus, unzipped):
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    instance.initialize()
+    with pytest.raises(FMICallException):
+        instance.slave.setReal([instance.vr["mass"]], [1500.0])
+    assert "parameter mass is fixed" in instance.log_text()
+    instance.slave.freeInstance()
+
+
+def test_outputs_follow_inputs_in_initialization_mode(fmus, unzipped):
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    try:
+        instance.slave.setupExperiment(startTime=0.0)
+        instance.slave.enterInitializationMode()
+        straight = instance.get(["fy_fl"])[0]
+        instance.set(delta=0.05)
+        steered = instance.get(["fy_fl"])[0]
+        instance.slave.exitInitializationMode()
+        assert straight == 0.0 < steered == instance.get(["fy_fl"])[0]
+    finally:
+        instance.free()
+
+
+def test_physics_hash_check_rejects_a_tampered_fmu(fmus, unzipped, tmp_path):
+    installed = physics_hash()
+    for path in fmus.values():
+        assert check_fmu_hash(path) == installed
+    instance = Instance(fmus, unzipped, "Driver")
+    reported = instance.slave.getString([instance.vr["physics_hash"]])[0]
+    assert (reported.decode() if isinstance(reported, bytes) else reported) == installed
+    instance.slave.freeInstance()
+    tampered = tmp_path / "EvVehicle.fmu"
+    with zipfile.ZipFile(fmus["EvVehicle"]) as source, zipfile.ZipFile(tampered, "w") as target:
+        for item in source.infolist():
+            data = source.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(installed.encode(), b"0" * 64)
+            target.writestr(item, data)
+    with pytest.raises(StaleFmuError, match=r"EvVehicle.fmu was built from other physics sources .*evesc build"):
+        check_fmu_hash(tampered)
