@@ -18,7 +18,7 @@ from pathlib import Path
 from . import provenance
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-REPOSITORY = PACKAGE_DIR.parents[1]
+REPOSITORY = PACKAGE_DIR.parents[1]   # fmu_src/evesc -> the repository, in a source checkout
 
 # Model name -> (repository folder, slave script).
 MODELS: dict[str, tuple[str, str]] = {
@@ -38,21 +38,32 @@ class BuildError(RuntimeError):
     """The FMUs cannot be built (slave scripts missing, pythonfmu failure)."""
 
 
+def source_root() -> Path | None:
+    """The repository holding the slave scripts: the package's own checkout, else the working directory
+    (an installed, non-editable package run from the repository root)."""
+    for root in (REPOSITORY, Path.cwd()):
+        if all((root / folder / script).is_file() for folder, script in MODELS.values()):
+            return root
+    return None
+
+
 def slave_script(model: str) -> Path:
     """The repository's slave script of `model`."""
     folder, script = MODELS[model]
-    path = REPOSITORY / folder / script
-    if not path.is_file():
-        raise BuildError(f"{model}: slave script {path} not found. `evesc build` needs the evesc source "
-                         f"repository (its {folder}/ folder); an installed package alone cannot build the FMUs")
-    return path
+    root = source_root()
+    if root is None:
+        raise BuildError(f"{model}: slave script {folder}/{script} not found next to the evesc package "
+                         f"({REPOSITORY}) nor in the working directory ({Path.cwd()}). `evesc build` needs the "
+                         f"evesc source repository: run it from the repository root")
+    return root / folder / script
 
 
 def fmu_paths(dest: str | Path | None = None) -> dict[str, Path]:
     """Where build_fmus puts (and a master finds) each FMU: all in `dest`, or the repository folders."""
     if dest is not None:
         return {model: Path(dest) / f"{model}.fmu" for model in MODELS}
-    return {model: REPOSITORY / folder / f"{model}.fmu" for model, (folder, _) in MODELS.items()}
+    root = source_root() or Path.cwd()
+    return {model: root / folder / f"{model}.fmu" for model, (folder, _) in MODELS.items()}
 
 
 def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
