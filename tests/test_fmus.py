@@ -269,3 +269,33 @@ def test_physics_hash_check_rejects_a_tampered_fmu(fmus, unzipped, tmp_path):
             target.writestr(item, data)
     with pytest.raises(StaleFmuError, match=r"EvVehicle.fmu was built from other physics sources .*evesc build"):
         check_fmu_hash(tampered)
+
+
+@pytest.fixture()
+def vehicle_slave():
+    """The EvVehicle slave class instantiated directly in Python, initialised at t = 0."""
+    from evesc.fmu_build import _load_slave_class, slave_script
+    slave = _load_slave_class(slave_script("EvVehicle"), "EvVehicle")(instance_name="direct", resources=None)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    return slave
+
+
+def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch):
+    from evesc import integrator
+
+    def underflow(*args):
+        raise integrator.IntegrationError("step size underflow at t = 0.0005 s")
+    monkeypatch.setattr(integrator, "advance", underflow)
+    assert vehicle_slave.do_step(0.0, STEP) is False
+    message = vehicle_slave.log_queue[-1].msg
+    assert "step size underflow" in message and "at t = 0.0 s" in message
+    assert any(f"{name} = " in message for name in vehicle.STATE_NAMES)
+
+
+def test_non_finite_state_names_the_state(vehicle_slave, monkeypatch):
+    from evesc import integrator
+    monkeypatch.setattr(integrator, "advance", lambda f, t, y, t_end, *rest: ([math.inf] + y[1:], 0.001, 7))
+    assert vehicle_slave.do_step(0.0, STEP) is False
+    assert "state vx = inf at t = 0.001 s is not finite" in vehicle_slave.log_queue[-1].msg
