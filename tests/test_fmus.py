@@ -105,6 +105,9 @@ def test_model_descriptions_carry_units_descriptions_and_documentation(fmus):
         with zipfile.ZipFile(path) as archive:
             page = archive.read("documentation/index.html").decode()
             assert "resources/evesc/vehicle.py" in archive.namelist()
+            xml = archive.read("modelDescription.xml").decode()
+        # No direct feedthrough: every output declares that it depends on no input.
+        assert xml.count('dependencies=""') == len(md.outputs) > 0
         assert all(f"<code>{v.name}</code>" in page for v in md.modelVariables)
     md = read_model_description(str(fmus["EvVehicle"]))
     assert {v.name: v.unit for v in md.modelVariables}["mass"] == "kg"

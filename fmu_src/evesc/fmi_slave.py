@@ -263,6 +263,10 @@ class EvescSlave(Fmi2Slave):
     def to_xml(self, model_options=dict()):
         root = super().to_xml(model_options)
         add_units(root, {p.name: p.unit for p in self.all_ports() if p.type is float and p.unit})
+        # No output is direct feedthrough (they change only at exitInitializationMode and doStep): say so, since
+        # an Unknown without `dependencies` is taken to depend on every input.
+        for unknown in root.iterfind("ModelStructure/Outputs/Unknown"):
+            unknown.set("dependencies", "")
         return root
 
     # -- get/set over the buffers
