@@ -57,10 +57,8 @@ class Connection:
 
 def default_fmu_paths(fmu_dir: str | Path | None = None) -> dict[str, Path]:
     """Where the FMUs are: all in `fmu_dir`, or the repository's vehicle_fmu/, controller_fmu/, driver_fmu/."""
-    if fmu_dir is not None:
-        return {name: Path(fmu_dir) / f"{name}.fmu" for name in FMU_NAMES}
-    root = Path(__file__).resolve().parents[2]
-    return {name: root / FMU_FOLDERS[name] / f"{name}.fmu" for name in FMU_NAMES}
+    from .fmu_build import fmu_paths
+    return fmu_paths(fmu_dir)
 
 
 def parameter_values(scn: Scenario) -> dict[str, dict[str, object]]:

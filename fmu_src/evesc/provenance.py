@@ -23,15 +23,22 @@ HASH_VARIABLE = "physics_hash"
 UNKNOWN_HASH = "unknown"                # what a slave reports without build information
 
 
+# Modules that only the host side runs (command line, master, analysis): editing them does not make an FMU stale.
+HOST_ONLY_MODULES = frozenset({"api.py", "cli.py", "compare.py", "criteria.py", "demo.py", "fmu_build.py",
+                               "master.py", "monolithic.py", "plots.py", "results.py", "scenario.py", "ssp.py"})
+
+
 class StaleFmuError(RuntimeError):
     """The FMU was built from other sources than the installed evesc package."""
 
 
 def physics_hash(package_dir: str | Path | None = None) -> str:
-    """sha256 (hex) over the sorted ``.py`` sources of the evesc package: relative paths and contents."""
+    """sha256 (hex) over the sorted ``.py`` sources an FMU runs (the package less HOST_ONLY_MODULES):
+    relative paths and contents."""
     root = Path(package_dir) if package_dir is not None else PACKAGE_DIR
     digest = hashlib.sha256()
-    sources = sorted((p for p in root.rglob("*.py") if "__pycache__" not in p.parts),
+    sources = sorted((p for p in root.rglob("*.py")
+                      if "__pycache__" not in p.parts and p.relative_to(root).as_posix() not in HOST_ONLY_MODULES),
                      key=lambda p: p.relative_to(root).as_posix())
     for path in sources:
         # Length prefixes keep (path, content) pairs unambiguous.
