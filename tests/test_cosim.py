@@ -1,0 +1,120 @@
+"""The co-simulation master against the monolithic reference: coupling semantics that must hold."""
+
+import dataclasses
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+
+from evesc import api, master
+from evesc.fmu_build import build_fmus
+from evesc.scenario import Scenario
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+def sine(**overrides) -> Scenario:
+    values = {"duration": 4.0}
+    values.update(overrides)
+    return Scenario(name="sine_with_dwell").with_overrides(values)
+
+
+def max_diff(a, b, name):
+    assert np.allclose(a.time, b.time)
+    return float(np.max(np.abs(a[name] - b[name])))
+
+
+@pytest.mark.parametrize("step", [0.001, 0.002, 0.005])
+def test_gauss_seidel_reproduces_the_monolithic_run_when_h_divides_the_sample_periods(fmu_dir, step):
+    # H divides both the ECU's and the steering robot's period (10 ms here).
+    scn = sine(**{"cosim.step": step, "driver.sample_time": 0.01})
+    co = api.run(scn, mode="cosim", fmu_dir=fmu_dir)
+    mono = api.run(scn, mode="mono")
+    peak = np.max(np.abs(mono["yaw_rate"]))
+    # Same sampling instants, same solver: only integration tolerance separates them.
+    assert max_diff(co, mono, "yaw_rate") < 1e-5 * peak
+    assert max_diff(co, mono, "y") < 1e-4
+    assert max_diff(co, mono, "yaw_moment_cmd") < 1e-3 * np.max(np.abs(mono["yaw_moment_cmd"]))
+    assert co.columns == mono.columns
+
+
+def test_done_criterion_at_one_millisecond(fmu_dir):
+    scn = sine(duration=6.0)
+    co, mono = api.run(scn, mode="cosim", fmu_dir=fmu_dir), api.run(scn, mode="mono")
+    assert max_diff(co, mono, "yaw_rate") <= 0.01 * np.max(np.abs(mono["yaw_rate"]))
+    assert max_diff(co, mono, "y") <= 0.02
+
+
+def test_jacobi_delays_by_one_step_and_converges_as_h_shrinks(fmu_dir):
+    # ESC off: the steering path alone, sampled every step, so the delay is the coupling's.
+    errors = []
+    for step in (0.004, 0.002, 0.001):
+        scn = sine(**{"cosim.step": step, "cosim.coupling": "jacobi", "esc.enabled": False, "duration": 2.5})
+        co, mono = api.run(scn, mode="cosim", fmu_dir=fmu_dir), api.run(scn, mode="mono")
+        errors.append(max_diff(co, mono, "yaw_rate"))
+        # what the plant is given at t is what the driver sampled one communication step earlier
+        assert np.allclose(co["delta"][1:], mono["delta"][:-1], rtol=0, atol=1e-12)
+        assert not np.allclose(co["delta"], mono["delta"], rtol=0, atol=1e-6)
+    assert errors[0] > errors[1] > errors[2] > 0
+    # zero-order hold: first order in H
+    order = np.log(errors[0] / errors[2]) / np.log(4.0)
+    assert 0.7 < order < 1.3, errors
+
+
+def test_same_files_as_mono_and_connections_by_name(fmu_dir, tmp_path, capsys):
+    scn = sine(duration=1.0)
+    co = api.run(scn, mode="cosim", fmu_dir=fmu_dir, debug=True)
+    printed = capsys.readouterr().out
+    assert "Driver.delta -> EvVehicle.delta" in printed
+    assert "EscController.motor_torque_cmd_fl -> EvVehicle.motor_torque_cmd_fl" in printed
+    api.write_run(co, scn, tmp_path / "co")
+    api.write_run(api.run(scn, mode="mono"), scn, tmp_path / "mono")
+    headers = [(tmp_path / d / "timeseries.csv").read_text().splitlines()[0] for d in ("co", "mono")]
+    assert headers[0] == headers[1]
+    assert sorted(p.name for p in (tmp_path / "co").iterdir()) == sorted(p.name for p in (tmp_path / "mono").iterdir())
+
+
+def test_a_stale_fmu_is_refused(fmu_dir, tmp_path):
+    stale = tmp_path / "stale"
+    shutil.copytree(fmu_dir, stale)
+    src = stale / "EscController.fmu"
+    tampered = stale / "tampered.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(tampered, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                # as if built from other sources: another hash in the constant String variable
+                head, tail = data.split(b'name="physics_hash"', 1)
+                start = tail.index(b'start="') + len(b'start="')
+                data = head + b'name="physics_hash"' + tail[:start] + b"0" * 64 + tail[start + 64:]
+            zout.writestr(item, data)
+    tampered.replace(src)
+    with pytest.raises(Exception, match="other physics sources|stale|hash"):
+        api.run(sine(duration=0.1), mode="cosim", fmu_dir=stale)
+
+
+def test_an_fmu_error_is_reported_with_its_log(fmu_dir):
+    scn = sine(duration=0.1)
+    body = dataclasses.replace(scn.vehicle.body)
+    object.__setattr__(body, "mass", -5.0)  # bypass the scenario's own check to reach the FMU's
+    broken = dataclasses.replace(scn, vehicle=dataclasses.replace(scn.vehicle, body=body))
+    with pytest.raises(master.CosimError) as info:
+        api.run(broken, mode="cosim", fmu_dir=fmu_dir)
+    assert "EvVehicle" in str(info.value) and "mass" in str(info.value)
+
+
+def test_extrapolation_orders_run_and_stay_close(fmu_dir):
+    base = sine(**{"cosim.step": 0.002, "cosim.coupling": "jacobi", "esc.enabled": False, "duration": 2.5})
+    mono = api.run(base, mode="mono")
+    errs = {}
+    for order in (0, 1, 2):
+        co = api.run(base.with_overrides({"cosim.extrapolation": order}), mode="cosim", fmu_dir=fmu_dir)
+        errs[order] = max_diff(co, mono, "yaw_rate")
+    # on this smooth path, predicting the held input beats holding the last one
+    assert errs[1] < errs[0] and errs[2] < errs[0], errs
