@@ -3,10 +3,11 @@
 For each H, coupling and extrapolation order, the co-simulation's yaw rate and
 lateral position are compared with one monolithic run on the finest grid, at
 the co-simulation's communication points. The observed order is the slope of
-log(error) against log(H). Two variants: the scenario as given (sampled ECU),
-and the ECU evaluated continuously (``esc.sample_time = 0``: at every
-communication point in co-simulation, inside the right-hand side in the
-monolithic run), where the coupling error of the control loop shows.
+log(error) against log(H). Two variants: the scenario as given (sampled ECU
+and steering robot), and both blocks evaluated continuously
+(``esc.sample_time = 0``, ``driver.sample_time = 0``: at every communication
+point in co-simulation, inside the right-hand side in the monolithic run),
+where the coupling error of the control loop shows.
 """
 
 from __future__ import annotations
@@ -38,9 +39,14 @@ def errors(cosim: Result, mono: Result) -> dict[str, float]:
     return out
 
 
+# Errors at or below this are solver noise, not coupling error; they are left out of the order fit.
+NOISE_FLOOR = 1e-7  # rad/s
+
+
 def observed_order(steps, errs) -> float | None:
-    """Least-squares slope of log(error) against log(H); None if fewer than two usable points."""
-    pts = [(math.log(h), math.log(e)) for h, e in zip(steps, errs) if e > 0 and math.isfinite(e)]
+    """Least-squares slope of log(error) against log(H) over the errors above the solver's noise floor;
+    None if fewer than two such points."""
+    pts = [(math.log(h), math.log(e)) for h, e in zip(steps, errs) if e > NOISE_FLOOR and math.isfinite(e)]
     if len(pts) < 2:
         return None
     x, y = np.array(pts).T
@@ -51,10 +57,12 @@ def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLI
             variants=("sampled", "continuous")) -> dict:
     steps = sorted(steps or DEFAULT_STEPS)
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     report = {"scenario": scn.name, "steps": steps, "runs": [], "observed_order": {}}
     overlays: dict[str, Result] = {}
     for variant in variants:
-        base = scn if variant == "sampled" else scn.with_overrides({"esc.sample_time": 0.0})
+        base = scn if variant == "sampled" else scn.with_overrides({"esc.sample_time": 0.0,
+                                                                    "driver.sample_time": 0.0})
         mono = api.run(base.with_overrides({"cosim.step": steps[0]}), mode="mono")
         overlays[f"{variant}: mono"] = mono
         for coupling in couplings:
@@ -150,10 +158,16 @@ def _markdown(report: dict) -> str:
                          f"{r['peak_yaw_rate_bias']:+.3g} | {r['peak_sideslip_bias']:+.3g} | "
                          f"{r['final_lateral_position_bias']:+.3g} |")
         lines.append("")
-    lines += ["Where the ECU samples at a fixed period, its outputs are piecewise constant: extrapolating them "
-              "(order 1 or 2) across a sample jump adds error instead of removing it, and the switching of the "
-              "ESC thresholds and tyre saturation lower the observed order below the smooth-coupling theory "
-              "(order k + 1 for degree-k extrapolation).", "",
+    lines += ["How to read the orders. Smooth-coupling theory says degree-k extrapolation converges at order "
+              "k + 1. With the ECU and the steering robot sampled at fixed periods, the monolithic reference "
+              "holds their outputs too, so Gauss-Seidel with zero-order hold reproduces it exactly whenever H "
+              "divides both periods (errors at the solver's noise floor, left out of the fit), and "
+              "extrapolating a piecewise-constant signal across a sample jump adds error instead of removing "
+              "it. In the continuous variant, zero-order hold gives order 1 and linear extrapolation order 2; "
+              "quadratic extrapolation stays at order 2 because the steering input has kinks (its slope jumps "
+              "at the beginning and end of the steer, and at the dwell), and the switching of the ESC "
+              "thresholds (its dead band) and tyre saturation lower the orders further on harsh manoeuvres.",
+              "",
               "![error, sampled ESC](error_vs_step_sampled.png)", "",
               "![error, continuous ESC](error_vs_step_continuous.png)", "", "![trajectories](trajectories.png)", ""]
     return "\n".join(lines)

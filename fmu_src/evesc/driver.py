@@ -27,7 +27,7 @@ class SteeringTable(NamedTuple):
 
 class DriverState(NamedTuple):
     cruise_integral: float = 0.0      # integral of the speed error (m)
-    last_error: float = 0.0           # speed error at the last sample (m/s)
+    integral_rate: float = 0.0        # its rate at the last sample: the speed error, 0 while saturated (m/s)
     last_time: float = math.nan       # time of the last sample (s)
 
 
@@ -174,22 +174,31 @@ def steering_wheel_angle(t: float, sensors, p: DriverParams, table: SteeringTabl
     return max(-limit, min(limit, angle))
 
 
+def evaluate(t: float, sensors, cruise_integral: float, p: DriverParams,
+             table: SteeringTable | None = None) -> tuple[tuple[float, float, float, float], float]:
+    """The driver's outputs (OUTPUT_NAMES order) at time t, and d(cruise_integral)/dt (m/s)."""
+    swa = steering_wheel_angle(t, sensors, p, table)
+    drive, brake_demand, integral_rate = 0.0, 0.0, 0.0
+    if p.speed_control == "cruise":
+        error = p.speed - sensors[0]
+        drive = p.cruise_gain * error + p.cruise_integral_gain * cruise_integral
+        limit = p.drive_torque_max
+        if abs(drive) > limit:
+            drive = math.copysign(limit, drive)  # anti-windup: no integration while saturated
+        else:
+            integral_rate = error
+    return (swa, swa / p.steering_ratio, drive, brake_demand), integral_rate
+
+
 def sample(state: DriverState, t: float, sensors, p: DriverParams,
            table: SteeringTable | None = None) -> tuple[DriverState, tuple[float, float, float, float]]:
-    """One sample of the steering robot and the speed control at time t.
+    """One sample of the steering robot and the speed control at time t: advance the cruise integral by
+    forward Euler over the time since the previous sample, then evaluate.
 
     Returns the new state and the outputs (OUTPUT_NAMES order) to hold until the next sample.
     """
-    swa = steering_wheel_angle(t, sensors, p, table)
-    drive, brake_demand = 0.0, 0.0
     integral = state.cruise_integral
-    error = p.speed - sensors[0]
-    if p.speed_control == "cruise":
-        if not math.isnan(state.last_time):
-            integral += (t - state.last_time) * state.last_error
-        drive = p.cruise_gain * error + p.cruise_integral_gain * integral
-        limit = p.drive_torque_max
-        if abs(drive) > limit:
-            drive = math.copysign(limit, drive)
-            integral = state.cruise_integral  # anti-windup: no integration while saturated
-    return DriverState(integral, error, t), (swa, swa / p.steering_ratio, drive, brake_demand)
+    if not math.isnan(state.last_time):
+        integral += (t - state.last_time) * state.integral_rate
+    outputs, rate = evaluate(t, sensors, integral, p, table)
+    return DriverState(integral, rate, t), outputs

@@ -48,12 +48,12 @@ def _grid(period: float, duration: float) -> np.ndarray:
 
 
 def event_times(scn: Scenario) -> np.ndarray:
-    """Every instant at which some block samples or a row is recorded, up to the duration."""
-    grids = [_grid(scn.cosim.step, scn.duration), _grid(scn.driver.sample_time, scn.duration)]
-    if scn.esc.sample_time > 0.0:
-        grids.append(_grid(scn.esc.sample_time, scn.duration))
-    times = np.unique(np.round(np.concatenate(grids), 12))
-    return times
+    """Every instant at which some sampled block samples or a row is recorded, up to the duration."""
+    grids = [_grid(scn.cosim.step, scn.duration)]
+    for period in (scn.driver.sample_time, scn.esc.sample_time):
+        if period > 0.0:
+            grids.append(_grid(period, scn.duration))
+    return np.unique(np.round(np.concatenate(grids), 12))
 
 
 def _ecu_sensors(plant_signals, driver_out) -> tuple:
@@ -76,30 +76,47 @@ def simulate(scn: Scenario) -> Result:
     rtol, atol, max_step = scn.solver.rtol, scn.solver.atol, scn.solver.max_step
     table = driver_model.load_steering_table(drv.table_file) if drv.maneuver == "table" else None
     continuous_ecu = esc_p.sample_time == 0.0
+    continuous_driver = drv.sample_time == 0.0
     record_step = scn.cosim.step
 
+    # State: the plant, then the continuous blocks' own states (sideslip estimate, cruise integral).
     state = vehicle.initial_state(drv.speed, p)
+    i_beta = i_cruise = None
     if continuous_ecu:
-        state.append(0.0)  # the ECU's sideslip estimate
+        i_beta = len(state)
+        state.append(0.0)
+    if continuous_driver:
+        i_cruise = len(state)
+        state.append(0.0)
     inputs = [0.0] * len(vehicle.INPUT_NAMES)  # what the plant saw before t0: the FMU start values
     driver_state, driver_out = driver_model.DriverState(), (0.0, 0.0, 0.0, 0.0)
     ecu_state = esc_model.EcuState()
     ecu_out = None
 
-    # The continuous right-hand side with the sampled outputs held.
-    def rhs_sampled(t, y):
-        return vehicle.derivatives(y.tolist(), held_inputs, p, road)
+    def driver_now(t, y_list):
+        """The continuous driver's outputs and integral rate (it reads vx, x, y, psi: plant states)."""
+        sensors = (y_list[0], y_list[3], y_list[4], y_list[5])
+        return driver_model.evaluate(t, sensors, y_list[i_cruise], drv, table)
 
-    def continuous_ecu_outputs(y_list, drv_out):
-        plant_y = y_list[:_N_PLANT]
-        sig = vehicle.signals(plant_y, [drv_out[1]] + [0.0] * 8, p, road)  # ay does not depend on the commands
-        return esc_model.evaluate(y_list[_N_PLANT], _ecu_sensors(sig, drv_out), p, esc_p)
+    def ecu_now(y_list, drv_out):
+        """The continuous ECU's outputs and sideslip-estimate rate."""
+        sig = vehicle.signals(y_list[:_N_PLANT], [drv_out[1]] + [0.0] * 8, p, road)  # ay ignores the commands
+        return esc_model.evaluate(y_list[i_beta], _ecu_sensors(sig, drv_out), p, esc_p)
 
-    def rhs_continuous(t, y):
+    def rhs(t, y):
         y_list = y.tolist()
-        out, beta_rate = continuous_ecu_outputs(y_list, driver_out)
-        d = vehicle.derivatives(y_list[:_N_PLANT], _plant_inputs(driver_out, out), p, road)
-        d.append(beta_rate)
+        drv_out = driver_out
+        extra = []
+        if continuous_driver:
+            drv_out, cruise_rate = driver_now(t, y_list)
+        ctl_out = ecu_out
+        if continuous_ecu:
+            ctl_out, beta_rate = ecu_now(y_list, drv_out)
+            extra.append(beta_rate)
+        if continuous_driver:
+            extra.append(cruise_rate)
+        d = vehicle.derivatives(y_list[:_N_PLANT], _plant_inputs(drv_out, ctl_out), p, road)
+        d.extend(extra)
         return d
 
     rows = []
@@ -111,11 +128,13 @@ def simulate(scn: Scenario) -> Result:
     for i, t in enumerate(times):
         t = float(t)
         plant_y = vehicle.signals(state[:_N_PLANT], inputs, p, road)
-        if sample_due(t, driver_state.last_time, drv.sample_time):
+        if continuous_driver:
+            driver_out = driver_now(t, state)[0]
+        elif sample_due(t, driver_state.last_time, drv.sample_time):
             driver_state, driver_out = driver_model.sample(
                 driver_state, t, tuple(plant_y[j] for j in _DRIVER_SENSORS), drv, table)
         if continuous_ecu:
-            ecu_out = continuous_ecu_outputs(state, driver_out)[0]
+            ecu_out = ecu_now(state, driver_out)[0]
         elif sample_due(t, ecu_state.last_time, esc_p.sample_time):
             ecu_state, ecu_out = esc_model.sample(ecu_state, t, _ecu_sensors(plant_y, driver_out), p, esc_p)
         if round(t, 12) in record_every:
@@ -123,9 +142,8 @@ def simulate(scn: Scenario) -> Result:
         if i == len(times) - 1:
             break
         t_next = float(times[i + 1])
-        held_inputs = _plant_inputs(driver_out, ecu_out)
-        solver = RK45(rhs_continuous if continuous_ecu else rhs_sampled, t, np.asarray(state), t_next,
-                      rtol=rtol, atol=atol, max_step=max_step, first_step=min(h_abs, t_next - t) if h_abs else None)
+        solver = RK45(rhs, t, np.asarray(state), t_next, rtol=rtol, atol=atol, max_step=max_step,
+                      first_step=min(h_abs, t_next - t) if h_abs else None)
         while solver.status == "running":
             solver.step()
             if solver.status == "failed":
@@ -135,7 +153,8 @@ def simulate(scn: Scenario) -> Result:
         evaluations += solver.nfev
         state = solver.y.tolist()
         _check_finite(t_next, state)
-        inputs = held_inputs
+        # The plant's inputs over the interval, as its sensors see them at the next instant.
+        inputs = _plant_inputs(driver_out, ecu_out)
     wall = wallclock.perf_counter() - start
     return Result(columns=COLUMNS, data=np.asarray(rows, dtype=float), mode="mono", wall_time_s=wall,
                   extra={"rhs_evaluations": evaluations})

@@ -334,8 +334,9 @@ class DriverParams(Record):
                                lo=0.0)
     cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0)
     drive_torque_max: float = param(3600.0, "N.m", "Largest total drive torque the driver demands", lo=0.0)
-    sample_time: float = param(0.001, "s", "Period of the steering robot and speed control", lo=0.0, hi=0.1,
-                               lo_open=True, gap="A steering robot commands at about 1 kHz.")
+    sample_time: float = param(0.001, "s", "Period of the steering robot and speed control; 0 = evaluated "
+                               "continuously (every communication point)", lo=0.0, hi=0.1,
+                               gap="A steering robot commands at about 1 kHz.")
 
 
 @dataclass(frozen=True, slots=True)
