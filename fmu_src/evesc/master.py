@@ -16,7 +16,7 @@ preallocated ctypes arrays (fmi.md: the floor cost of a pythonfmu FMU).
 
 from __future__ import annotations
 
-import ctypes
+import atexit
 import math
 import shutil
 import tempfile
@@ -71,14 +71,30 @@ def parameter_values(scn: Scenario) -> dict[str, dict[str, object]]:
     }
 
 
+_UNZIPPED: dict[tuple, tuple[str, object]] = {}
+
+
+def unzipped(path: Path) -> tuple[str, object]:
+    """The FMU extracted once per process (a sweep worker runs many scenarios), with its model description.
+
+    Keyed by path, size and modification time, so a rebuilt FMU is extracted anew.
+    """
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _UNZIPPED:
+        root = tempfile.mkdtemp(prefix=f"evesc-{path.stem}-")
+        atexit.register(shutil.rmtree, root, True)
+        _UNZIPPED[key] = (extract(str(path), unzipdir=root), read_model_description(str(path)))
+    return _UNZIPPED[key]
+
+
 class Component:
     """One FMU instance with its value references and preallocated exchange buffers."""
 
-    def __init__(self, name: str, path: Path, workdir: Path, inputs, outputs):
+    def __init__(self, name: str, path: Path, inputs, outputs):
         self.name = name
         self.path = path
-        self.md = read_model_description(str(path))
-        self.unzipdir = extract(str(path), unzipdir=str(workdir / name))
+        self.unzipdir, self.md = unzipped(path)
         self.variables = {v.name: v for v in self.md.modelVariables}
         missing = [n for n in (*inputs, *outputs) if n not in self.variables]
         if missing:
@@ -254,14 +270,13 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     jacobi = scn.cosim.coupling == "jacobi"
     params = parameter_values(scn)
 
-    workdir = Path(tempfile.mkdtemp(prefix="evesc-cosim-"))
     comps: dict[str, Component] = {}
     try:
         io = {"EvVehicle": (vehicle.INPUT_NAMES, vehicle.SIGNAL_NAMES),
               "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
               "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)}
         for name in FMU_NAMES:
-            comps[name] = Component(name, paths[name], workdir, *io[name])
+            comps[name] = Component(name, paths[name], *io[name])
         connections = derive_connections(comps)
         if debug:
             for c in connections:
@@ -368,4 +383,3 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         for comp in comps.values():
             if comp._set_real is not None:
                 comp.free()
-        shutil.rmtree(workdir, ignore_errors=True)
