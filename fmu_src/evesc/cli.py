@@ -103,11 +103,68 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_fmvss126(args) -> int:
+    from . import fmvss126
+    from .scenario import Scenario
+    overrides = list(args.set or [])
+    for option, key in (("step", "cosim.step"), ("coupling", "cosim.coupling"),
+                        ("extrapolation", "cosim.extrapolation")):
+        value = getattr(args, option, None)
+        if value is not None:
+            overrides.append(f"{key}={json.dumps(value) if isinstance(value, str) else value}")
+    base = load(args.scenario) if args.scenario else None
+    base = fmvss126.base_scenario(overrides, base)
+    amplitudes = None
+    if args.amplitudes:
+        try:
+            amplitudes = [float(a) for a in args.amplitudes.split(",")]
+        except ValueError:
+            raise UsageError(f"--amplitudes {args.amplitudes!r}: expected comma-separated multiples of A "
+                             f"(e.g. 1.5,5,6.5)") from None
+        if not amplitudes or any(not 0.0 < a <= 20.0 for a in amplitudes):
+            raise UsageError(f"--amplitudes {args.amplitudes!r}: multiples of A must be in 0 < value <= 20")
+    reference = None
+    if args.reference_angle_deg is not None:
+        if not 0.0 < args.reference_angle_deg <= 300.0:
+            raise UsageError(f"--reference-angle-deg {args.reference_angle_deg}: expected 0 < value <= 300")
+        import math
+        reference = math.radians(args.reference_angle_deg)
+    esc_states = (True, False) if args.esc is None else (args.esc == "on",)
+    out = _out_dir(args.out)
+    result, kept = fmvss126.run_procedure(base, esc_states=esc_states, mode=args.mode, fmu_dir=args.fmu_dir,
+                                          amplitudes=amplitudes, reference=reference)
+    command = "evesc " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("evesc") else ""
+    fmvss126.write(result, kept, base, out, command=command)
+    print()
+    print("\n".join(fmvss126.table(result)))
+    print(f"\nresults in {out} (fmvss126.json, report.md, plots)")
+    return 0
+
+
 def cmd_ssp(args) -> int:
     from .ssp import export_ssp
     scn = _scenario(args)
     path = export_ssp(scn, Path(args.out), fmu_dir=args.fmu_dir)
     print(f"wrote {path}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import parse_grid, robustness_map, sweep
+    scn = _scenario(args)
+    grid = parse_grid(args.grid or [])
+    if not grid:
+        raise UsageError("sweep: give at least one --grid SECTION.KEY=V1,V2,...")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: expected 1 or more")
+    out = _out_dir(args.out)
+    rows = sweep(scn, grid, out, workers=args.workers, scheduler=args.scheduler, mode=args.mode,
+                 fmu_dir=args.fmu_dir)
+    failed = sum(1 for r in rows if r.get("error"))
+    passed = sum(1 for r in rows if str(r.get("passed")).lower() == "true")
+    figure = robustness_map(rows, grid, out, metric=args.metric)
+    print(f"sweep: {len(rows)} rows in {out / 'runs.csv'}: {passed} passed, {failed} failed to run"
+          + (f"; map {figure}" if figure else ""))
     return 0
 
 
@@ -147,6 +204,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", help="comma-separated communication steps in s (default 0.0005,...,0.02)")
     p.add_argument("--out", default="out/compare")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("sweep", help="a grid of runs on Dask (a local cluster by default)")
+    _add_scenario_options(p)
+    p.add_argument("--grid", action="append", metavar="SECTION.KEY=V1,V2,...", help="a grid axis (repeatable)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://HOST:8786")
+    p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
+    p.add_argument("--metric", help="colour the robustness map by this runs.csv column instead of pass/fail")
+    p.add_argument("--out", default="out/sweep")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("fmvss126", help="the whole FMVSS 126 procedure: reference angle from the slowly "
+                                        "increasing steer, then the sine with dwell series, ESC on and off")
+    _add_scenario_options(p)
+    p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
+    p.add_argument("--amplitudes", metavar="K1,K2,...",
+                   help="a reduced series: these multiples of A instead of the standard's 1.5A ... 270-300 deg")
+    p.add_argument("--reference-angle-deg", type=float, metavar="A",
+                   help="use this reference angle A (deg) instead of running the slowly increasing steer")
+    p.add_argument("--out", default="out/fmvss126", help="output directory")
+    p.set_defaults(func=cmd_fmvss126)
 
     p = sub.add_parser("ssp", help="export the closed loop as an SSP 1.0 archive")
     _add_scenario_options(p)

@@ -215,8 +215,24 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
             raise ScenarioError(f"{where}: {detail}") from None
         except TypeError as exc:  # pragma: no cover - guarded by the field checks above
             raise ScenarioError(f"{source}: [{section}]: {exc}") from None
+    records["driver"] = _resolve_table_file(records["driver"], source, text)
     return Scenario(name=top.get("name", Path(source).stem if source.endswith(".toml") else "scenario"),
                     description=top.get("description", ""), duration=float(duration), source=source, **records)
+
+
+def _resolve_table_file(drv: DriverParams, source: str, text: str) -> DriverParams:
+    """The 'table' manoeuvre names one CSV file, relative to the scenario file; it must exist."""
+    if drv.maneuver != "table":
+        return drv
+    if not drv.table_file:
+        raise ScenarioError(f"{_where(source, text, 'driver', 'maneuver')}: maneuver 'table' needs "
+                            f"driver.table_file (a CSV of time, steering_wheel_angle)")
+    path = Path(drv.table_file)
+    if not path.is_absolute() and source.endswith(".toml"):
+        path = Path(source).parent / path
+    if not path.is_file():
+        raise ScenarioError(f"{_where(source, text, 'driver', 'table_file')}: no such file {str(path)!r}")
+    return dataclasses.replace(drv, table_file=str(path.resolve()))
 
 
 def load(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenario:
