@@ -1,11 +1,19 @@
 """Metrics and pass/fail criteria computed from a run's time series (analysis: numpy and scipy).
 
-FMVSS 126 (sine with dwell), with the standard's definitions: BOS is the
-beginning of steer, COS its completion; the yaw rate is filtered with a 6 Hz
-12-pole phaseless Butterworth (a 6th-order filter run forwards and backwards);
-the yaw-rate ratios are taken against the first peak produced by the reversal of
-the steering; the lateral displacement of the CG is measured at BOS + 1.07 s in
-the frame of the car's heading at BOS.
+FMVSS 126 (sine with dwell), with the standard's definitions (49 CFR 571.126
+S7.9, S7.11): the steering-wheel angle is filtered with a 10 Hz and the yaw rate
+with a 6 Hz 12-pole phaseless Butterworth (a 6th-order filter run forwards and
+backwards); the beginning of steer (BOS) is the first instant the filtered
+steering-wheel angle reaches 5 deg in the direction of the first steer, the
+completion of steer (COS) the instant it returns to zero at the end of the
+manoeuvre (both interpolated); the yaw-rate ratios at COS + 1.00 s and
+COS + 1.75 s are taken against the first peak of the yaw rate after the
+steering-wheel angle changes sign; the lateral displacement of the CG is
+measured at BOS + 1.07 s in the frame of the car's heading at BOS (from the
+positions, where a test track double-integrates the lateral acceleration).
+
+The criteria of a run follow its scenario's ``procedure`` (``PROCEDURES``),
+or, when it names none, its manoeuvre (``criteria``).
 """
 
 from __future__ import annotations
@@ -23,7 +31,9 @@ YAW_RATIO_1S_LIMIT = 0.35        # yaw rate at COS + 1.00 s over its peak
 YAW_RATIO_1_75S_LIMIT = 0.20     # yaw rate at COS + 1.75 s over its peak
 LATERAL_DISPLACEMENT_LIMIT = 1.83  # m at BOS + 1.07 s, vehicles up to 3500 kg
 LATERAL_DISPLACEMENT_TIME = 1.07   # s after BOS
-FILTER_CUTOFF_HZ = 6.0
+FILTER_CUTOFF_HZ = 6.0             # yaw rate and lateral acceleration
+STEERING_FILTER_CUTOFF_HZ = 10.0   # steering-wheel angle
+BOS_STEERING_ANGLE = math.radians(5.0)  # the filtered steering-wheel angle that marks the beginning of steer
 
 
 def phaseless_lowpass(signal: np.ndarray, time: np.ndarray, cutoff_hz: float, order: int = 6) -> np.ndarray:
@@ -41,34 +51,83 @@ def _at(result: Result, name: str, t: float, values: np.ndarray | None = None) -
     return float(np.interp(t, result.time, series))
 
 
-def fmvss126(result: Result, scn: Scenario) -> dict[str, dict]:
-    """The three FMVSS 126 criteria of one sine-with-dwell run, each {value, limit, pass}."""
+def _crossing(time: np.ndarray, values: np.ndarray, level: float, start: int, rising: bool) -> float | None:
+    """First interpolated instant at or after index `start` where `values` crosses `level`."""
+    v = values[start:] - level
+    hits = np.flatnonzero(v >= 0.0) if rising else np.flatnonzero(v <= 0.0)
+    if len(hits) == 0:
+        return None
+    i = start + int(hits[0])
+    if i == 0 or i == start:
+        return float(time[i])
+    v0, v1 = values[i - 1] - level, values[i] - level
+    return float(time[i - 1] + (time[i] - time[i - 1]) * v0 / (v0 - v1)) if v0 != v1 else float(time[i])
+
+
+def sine_with_dwell_instants(result: Result, scn: Scenario) -> dict[str, float]:
+    """BOS, the steering reversal and COS (s) from the 10 Hz filtered steering-wheel angle, as the
+    standard defines them; the waveform's nominal instants where the signal does not show them."""
     drv = scn.driver
-    bos = drv.start_time
-    cos = completion_of_steer(drv)
     time = result.time
+    swa = phaseless_lowpass(result["steering_wheel_angle"], time, STEERING_FILTER_CUTOFF_HZ) * drv.direction
+    nominal_bos, nominal_cos = drv.start_time, completion_of_steer(drv)
+    bos = _crossing(time, swa, BOS_STEERING_ANGLE, 0, rising=True)
+    if bos is None:
+        return {"bos": nominal_bos, "reversal": nominal_bos + 0.5 / drv.frequency, "cos": nominal_cos,
+                "measured": False}
+    i_bos = int(np.searchsorted(time, bos))
+    reversal = _crossing(time, swa, 0.0, i_bos, rising=False)
+    cos = None
+    if reversal is not None:
+        # The second (opposite) lobe, dwell included, ends where the angle climbs back to zero.
+        i_rev = int(np.searchsorted(time, reversal))
+        i_min = i_rev + int(np.argmin(swa[i_rev:np.searchsorted(time, nominal_cos + 0.5)]))
+        cos = _crossing(time, swa, 0.0, i_min, rising=True)
+    return {"bos": bos,
+            "reversal": reversal if reversal is not None else nominal_bos + 0.5 / drv.frequency,
+            "cos": cos if cos is not None else nominal_cos,
+            "measured": reversal is not None and cos is not None}
+
+
+def first_peak(time: np.ndarray, values: np.ndarray, start: float, end: float) -> tuple[float, float]:
+    """(time, value) of the first local maximum of `values` with a positive value in [start, end];
+    the largest value there if it rises throughout."""
+    window = np.flatnonzero((time >= start) & (time <= end))
+    if len(window) < 3:
+        return math.nan, math.nan
+    v = values[window]
+    inner = np.flatnonzero((v[1:-1] > 0.0) & (v[1:-1] >= v[:-2]) & (v[1:-1] > v[2:])) + 1
+    k = int(inner[0]) if len(inner) else int(np.argmax(v))
+    return float(time[window[k]]), float(v[k])
+
+
+def fmvss126(result: Result, scn: Scenario) -> dict[str, dict]:
+    """The three FMVSS 126 criteria of one sine-with-dwell run, each {value, limit, pass, ...}."""
+    drv = scn.driver
+    time = result.time
+    instants = sine_with_dwell_instants(result, scn)
+    bos, cos = instants["bos"], instants["cos"]
     sign = -drv.direction  # the yaw after the reversal has the opposite sign of the first steer
     yaw = phaseless_lowpass(result["yaw_rate"], time, FILTER_CUTOFF_HZ) * sign
-    reversal = bos + 0.5 / drv.frequency
-    window = (time >= reversal) & (time <= cos + 1.75)
-    peak = float(np.max(yaw[window])) if np.any(window) else float("nan")
+    t_peak, peak = first_peak(time, yaw, instants["reversal"], cos + 1.75)
     out = {}
     for key, delay, limit in (("yaw_ratio_1s", 1.0, YAW_RATIO_1S_LIMIT),
                               ("yaw_ratio_1_75s", 1.75, YAW_RATIO_1_75S_LIMIT)):
         t = cos + delay
         if t > time[-1] + 1e-9 or not peak > 0.0:
-            out[key] = {"value": None, "limit": limit, "pass": False,
+            out[key] = {"value": None, "limit": limit, "pass": False, "time": t,
                         "note": "run too short or no yaw-rate peak after the reversal"}
             continue
-        ratio = _at(result, "yaw_rate", t, yaw) / peak
-        out[key] = {"value": ratio, "limit": limit, "pass": bool(ratio <= limit)}
+        yaw_t = _at(result, "yaw_rate", t, yaw)
+        out[key] = {"value": yaw_t / peak, "limit": limit, "pass": bool(yaw_t / peak <= limit), "time": t,
+                    "yaw_rate": yaw_t, "yaw_rate_peak": peak, "yaw_rate_peak_time": t_peak}
     t_lat = bos + LATERAL_DISPLACEMENT_TIME
     x0, y0, psi0 = (_at(result, n, bos) for n in ("x", "y", "psi"))
     x1, y1 = _at(result, "x", t_lat), _at(result, "y", t_lat)
     lateral = (-(x1 - x0) * math.sin(psi0) + (y1 - y0) * math.cos(psi0)) * drv.direction
     out["lateral_displacement"] = {"value": lateral, "limit": LATERAL_DISPLACEMENT_LIMIT,
-                                   "pass": bool(lateral >= LATERAL_DISPLACEMENT_LIMIT)}
-    out["yaw_rate_peak_after_reversal"] = peak
+                                   "pass": bool(lateral >= LATERAL_DISPLACEMENT_LIMIT), "time": t_lat,
+                                   "bos": bos, "cos": cos}
     return out
 
 
@@ -133,9 +192,7 @@ def criteria(result: Result, scn: Scenario) -> dict[str, dict]:
     """The pass/fail criteria that apply to this scenario's manoeuvre."""
     drv = scn.driver
     if drv.maneuver == "sine_with_dwell":
-        found = fmvss126(result, scn)
-        found.pop("yaw_rate_peak_after_reversal")
-        return found
+        return fmvss126(result, scn)
     if drv.maneuver == "constant" and drv.steer != 0.0:
         return steady_state_bicycle(result, scn)
     if drv.maneuver == "constant" and drv.speed_control == "coast":

@@ -134,6 +134,21 @@ def lane_change_centerline(x: float, p: DriverParams) -> float:
     return exit_
 
 
+def lane_change_gates(p: DriverParams) -> tuple[tuple[float, float, float, float], ...]:
+    """The cone lines of ISO 3888-2: (x_start, x_end, y_right, y_left) in road coordinates (m) of the
+    entry lane, the side lane and the exit lane; the lane-change sections between them have no cones."""
+    w = p.vehicle_width
+    entry_half = 0.5 * (1.1 * w + 0.25)
+    side, exit_ = lane_change_offsets(p)
+    side_half = 0.5 * (w + 1.0)
+    exit_half = 0.5 * max(3.0, 1.3 * w + 0.25)
+    s1, s2, s3, s4, s5 = ISO3888_2_SECTIONS
+    x0 = p.lane_change_start
+    return ((x0, x0 + s1, -entry_half, entry_half),
+            (x0 + s1 + s2, x0 + s1 + s2 + s3, side - side_half, side + side_half),
+            (x0 + s1 + s2 + s3 + s4, x0 + s1 + s2 + s3 + s4 + s5, exit_ - exit_half, exit_ + exit_half))
+
+
 def path_following_steer(vx: float, x: float, y: float, psi: float, p: DriverParams) -> float:
     """Pure pursuit: steering-wheel angle (rad) towards the centreline point one preview ahead."""
     look_ahead = max(5.0, abs(vx) * p.preview_time)
@@ -176,10 +191,19 @@ def steering_wheel_angle(t: float, sensors, p: DriverParams, table: SteeringTabl
 
 def evaluate(t: float, sensors, cruise_integral: float, p: DriverParams,
              table: SteeringTable | None = None) -> tuple[tuple[float, float, float, float], float]:
-    """The driver's outputs (OUTPUT_NAMES order) at time t, and d(cruise_integral)/dt (m/s)."""
+    """The driver's outputs (OUTPUT_NAMES order) at time t, and d(cruise_integral)/dt (m/s).
+
+    Speed control: coast (no torque), cruise (PI on the speed error, with anti-windup) or throttle
+    (drive_torque_max from start_time on). From brake_start_time on a driver with brake_torque > 0
+    demands that total brake torque and no drive torque.
+    """
     swa = steering_wheel_angle(t, sensors, p, table)
     drive, brake_demand, integral_rate = 0.0, 0.0, 0.0
-    if p.speed_control == "cruise":
+    if p.brake_torque > 0.0 and t >= p.brake_start_time:
+        brake_demand = p.brake_torque  # foot on the brake, off the throttle; the cruise integral rests
+    elif p.speed_control == "throttle":
+        drive = p.drive_torque_max if t >= p.start_time else 0.0
+    elif p.speed_control == "cruise":
         error = p.speed - sensors[0]
         drive = p.cruise_gain * error + p.cruise_integral_gain * cruise_integral
         limit = p.drive_torque_max

@@ -299,7 +299,7 @@ class EscParams(Record):
 
 MANEUVERS = ("constant", "step_steer", "ramp_steer", "slowly_increasing_steer", "sine_with_dwell",
              "double_lane_change", "table")
-SPEED_CONTROLS = ("coast", "cruise")
+SPEED_CONTROLS = ("coast", "cruise", "throttle")
 
 
 @dataclass(frozen=True, slots=True)
@@ -308,7 +308,8 @@ class DriverParams(Record):
 
     maneuver: str = param("sine_with_dwell", "", "Steering manoeuvre", choices=MANEUVERS)
     speed: float = param(22.22, "m/s", "Initial speed, and the cruise target", lo=0.0, hi=70.0)
-    speed_control: str = param("coast", "", "coast: no drive torque; cruise: hold `speed`", choices=SPEED_CONTROLS)
+    speed_control: str = param("coast", "", "coast: no drive torque; cruise: hold `speed`; throttle: demand "
+                               "drive_torque_max from start_time on (full throttle)", choices=SPEED_CONTROLS)
     steer: float = param(0.0, "rad", "Road-wheel angle held by 'constant'", lo=-0.7, hi=0.7)
     amplitude: float = param(3.5, "rad", "Steering-wheel amplitude (sine_with_dwell, step_steer, ramp_steer "
                              "end value)", lo=0.0, hi=12.0)
@@ -334,6 +335,9 @@ class DriverParams(Record):
                                lo=0.0)
     cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0)
     drive_torque_max: float = param(3600.0, "N.m", "Largest total drive torque the driver demands", lo=0.0)
+    brake_torque: float = param(0.0, "N.m", "Total friction brake torque the driver demands from brake_start_time "
+                                "on, throttle released (0 = no braking)", lo=0.0)
+    brake_start_time: float = param(1.0, "s", "Time the driver starts braking (with brake_torque > 0)", lo=0.0)
     sample_time: float = param(0.001, "s", "Period of the steering robot and speed control; 0 = evaluated "
                                "continuously (every communication point)", lo=0.0, hi=0.1,
                                gap="A steering robot commands at about 1 kHz.")

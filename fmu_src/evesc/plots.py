@@ -24,22 +24,45 @@ def turn_radius(result: Result) -> np.ndarray:
     return np.minimum(radius, RADIUS_PLOT_LIMIT)
 
 
-def run_plots(runs: dict[str, Result], out_dir: Path, title: str = "") -> list[Path]:
-    """Path, speed and radius (the paper's Fig. 11), yaw rate against its reference; one line per run."""
+def run_plots(runs: dict[str, Result], out_dir: Path, title: str = "", reference_path: bool = False) -> list[Path]:
+    """Path, speed and radius (the paper's Fig. 11), yaw rate against its reference; one line per run.
+    With `reference_path`, the path plot also shows where each run's reference yaw rate would have taken
+    the car (the driver's intended path, as in the paper's Fig. 12)."""
     out_dir = Path(out_dir)
-    written = []
+    return [path_plot(runs, out_dir / "path.png", title, reference_path),
+            speed_radius_plot(runs, out_dir / "speed_radius.png", title),
+            yaw_rate_plot(runs, out_dir / "yaw_rate.png", title)]
 
+
+def reference_path(res: Result) -> tuple[np.ndarray, np.ndarray]:
+    """Road (x, y) of a point moving at the run's speed whose direction of travel turns at the reference
+    yaw rate (steady-state kinematics, trapezoidal integration of recorded signals; for the plot only)."""
+    t, r_ref, speed = res.time, res["yaw_rate_ref"], res["speed"]
+    dt = np.diff(t)
+    psi = res["psi"][0] + np.concatenate(([0.0], np.cumsum(0.5 * (r_ref[1:] + r_ref[:-1]) * dt)))
+    course = psi + res["beta"][0]  # the direction of travel turns at the reference yaw rate
+    vx, vy = speed * np.cos(course), speed * np.sin(course)
+    x = res["x"][0] + np.concatenate(([0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)))
+    y = res["y"][0] + np.concatenate(([0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * dt)))
+    return x, y
+
+
+def path_plot(runs: dict[str, Result], path: Path, title: str = "", with_reference: bool = False) -> Path:
     fig, ax = plt.subplots(figsize=(8, 4))
     for label, res in runs.items():
-        ax.plot(res["x"], res["y"], label=label)
+        line, = ax.plot(res["x"], res["y"], label=label)
+        if with_reference:
+            ax.plot(*reference_path(res), ":", color=line.get_color(), label=f"{label}: path of the reference yaw rate")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{title}: path on the road plane".strip(": "))
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.legend()
-    written.append(_save(fig, out_dir / "path.png"))
+    ax.legend(fontsize=8)
+    return _save(fig, path)
 
+
+def speed_radius_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for label, res in runs.items():
         a1.plot(res.time, res["speed"] * 3.6, label=label)
@@ -51,8 +74,10 @@ def run_plots(runs: dict[str, Result], out_dir: Path, title: str = "") -> list[P
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
         a.legend()
-    written.append(_save(fig, out_dir / "speed_radius.png"))
+    return _save(fig, path)
 
+
+def yaw_rate_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     first = next(iter(runs.values()))
     a1.plot(first.time, np.degrees(first["steering_wheel_angle"]), color="k")
@@ -67,8 +92,7 @@ def run_plots(runs: dict[str, Result], out_dir: Path, title: str = "") -> list[P
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
     a2.legend(fontsize=8)
-    written.append(_save(fig, out_dir / "yaw_rate.png"))
-    return written
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:
@@ -78,3 +102,80 @@ def _save(fig, path: Path) -> Path:
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+# --------------------------------------------------------------------------- FMVSS 126 procedure
+
+_SERIES_STYLE = {("on", "left"): ("C0", "o", "-"), ("on", "right"): ("C0", "s", "--"),
+                 ("off", "left"): ("C3", "o", "-"), ("off", "right"): ("C3", "s", "--")}
+
+
+def _series(runs: list[dict], key: str):
+    for (esc, direction), (color, marker, style) in _SERIES_STYLE.items():
+        chosen = [r for r in runs if r["esc"] == esc and r["direction"] == direction]
+        if not chosen:
+            continue
+        amplitude = [r["amplitude_deg"] for r in chosen]
+        value = [np.nan if r["criteria"][key]["value"] is None else r["criteria"][key]["value"] for r in chosen]
+        yield f"ESC {esc}, {direction}", amplitude, value, dict(color=color, marker=marker, linestyle=style)
+
+
+def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
+    """Yaw-rate ratios and lateral displacement against the steering-wheel amplitude, ESC on and off."""
+    out_dir = Path(out_dir)
+    runs, limits = result["runs"], result["limits"]
+    a_deg = result["reference_angle"]["deg"]
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for ax, key, label in ((axes[0], "yaw_ratio_1s", "COS + 1.00 s"), (axes[1], "yaw_ratio_1_75s", "COS + 1.75 s")):
+        for name, amp, value, style in _series(runs, key):
+            ax.plot(amp, value, label=name, markersize=4, **style)
+        ax.axhline(limits[key], color="k", linewidth=1)
+        ax.text(ax.get_xlim()[0], limits[key], f" limit {limits[key]:.2f}", va="bottom", fontsize=8)
+        ax.set_ylabel(f"yaw-rate ratio at {label}")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"FMVSS 126 yaw-rate ratios (A = {a_deg:.1f} deg)")
+    axes[1].set_xlabel("steering-wheel amplitude [deg]")
+    written = [_save(fig, out_dir / "yaw_rate_ratios.png")]
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for name, amp, value, style in _series(runs, "lateral_displacement"):
+        ax.plot(amp, value, label=name, markersize=4, **style)
+    ax.axhline(limits["lateral_displacement"], color="k", linewidth=1)
+    ax.axvline(limits["lateral_displacement_from_a"] * a_deg, color="grey", linestyle=":", linewidth=1)
+    ax.text(limits["lateral_displacement_from_a"] * a_deg, limits["lateral_displacement"],
+            f" required from {limits['lateral_displacement_from_a']:g}A, >= {limits['lateral_displacement']} m",
+            va="bottom", fontsize=8)
+    ax.set_xlabel("steering-wheel amplitude [deg]")
+    ax.set_ylabel("lateral displacement at BOS + 1.07 s [m]")
+    ax.set_title("FMVSS 126 responsiveness")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    written.append(_save(fig, out_dir / "lateral_displacement.png"))
+    return written
+
+
+def reference_angle_plot(res: Result, reference: dict, gravity: float, out_dir: Path) -> Path:
+    """Filtered lateral acceleration against filtered steering-wheel angle of the leftward slowly increasing
+    steer, the regression line over its range and A at 0.3 g."""
+    from .criteria import FILTER_CUTOFF_HZ, STEERING_FILTER_CUTOFF_HZ, phaseless_lowpass
+    fit = reference["per_direction"]["left"]
+    swa = np.degrees(phaseless_lowpass(res["steering_wheel_angle"], res.time, STEERING_FILTER_CUTOFF_HZ))
+    ay = phaseless_lowpass(res["ay"], res.time, FILTER_CUTOFF_HZ) / gravity
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.plot(swa, ay, color="C0", label="slowly increasing steer, left (filtered)")
+    lo, hi = fit["swa_range_deg"]
+    line = np.linspace(0.0, max(hi, fit["deg"]) * 1.1, 2)
+    ax.plot(line, fit["slope_g_per_deg"] * line + fit["intercept_g"], "--", color="C1",
+            label=f"regression over {reference['regression_range_g'][0]}-{reference['regression_range_g'][1]} g")
+    ax.axvspan(lo, hi, color="C1", alpha=0.1)
+    ax.plot([fit["deg"]], [reference["lateral_acceleration_g"]], "ko")
+    ax.annotate(f"A = {reference['deg']:.1f} deg", (fit["deg"], reference["lateral_acceleration_g"]),
+                textcoords="offset points", xytext=(8, -12))
+    ax.set_xlabel("steering-wheel angle [deg]")
+    ax.set_ylabel("lateral acceleration [g]")
+    ax.set_xlim(0.0, float(np.max(swa)))
+    ax.set_ylim(0.0, float(np.max(ay)) * 1.05)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    return _save(fig, Path(out_dir) / "reference_angle.png")

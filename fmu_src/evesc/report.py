@@ -1,0 +1,100 @@
+"""report.md beside a run's files: the headline criteria table, the plots and the parameters that differ
+from the defaults. Markdown only; the numbers come from the summaries the runs wrote."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable
+
+from .results import atomic_write
+from .scenario import Scenario
+
+# Plot files a run writes (plots.run_plots), with their captions.
+RUN_PLOTS = (("path.png", "Path on the road plane"),
+             ("speed_radius.png", "Speed and turn radius (the paper's Fig. 11)"),
+             ("yaw_rate.png", "Yaw rate against its reference"))
+
+
+def fmt(value: Any, digits: int = 3) -> str:
+    """A number for a table cell: n/a for None, booleans as yes/no, floats with `digits` significant digits."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def parameter_differences(scn: Scenario) -> list[tuple[str, Any, Any]]:
+    """(SECTION.KEY, value, default) of every resolved parameter that differs from the built-in default."""
+    ours, defaults = scn.parameters(), Scenario().parameters()
+    out = []
+    for section, values in ours.items():
+        if not isinstance(values, dict):
+            continue
+        for key, value in values.items():
+            default = defaults.get(section, {}).get(key)
+            if value != default:
+                out.append((f"{section}.{key}", value, default))
+    return out
+
+
+def parameters_section(scn: Scenario) -> list[str]:
+    diffs = parameter_differences(scn)
+    lines = ["## Parameters that differ from the defaults", ""]
+    if not diffs:
+        return lines + ["None: the paper's car on the default road, driver and controller.", ""]
+    lines += ["| parameter | value | default |", "|---|---|---|"]
+    lines += [f"| `{key}` | {fmt(value, 6)} | {fmt(default, 6)} |" for key, value, default in diffs]
+    return lines + [""]
+
+
+def criteria_table(rows: dict[str, dict[str, dict]]) -> list[str]:
+    """One row per criterion and one column per run label: value, limit and verdict."""
+    names: list[str] = []
+    for found in rows.values():
+        names += [n for n in found if n not in names]
+    if not names:
+        return ["No pass/fail criteria apply to this manoeuvre (see the metrics in summary.json).", ""]
+    labels = list(rows)
+    limit_of = {n: next(found[n].get("limit") for found in rows.values() if n in found) for n in names}
+    lines = ["| criterion | limit | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+    for name in names:
+        cells = []
+        for label in labels:
+            c = rows[label].get(name)
+            cells.append("" if c is None else f"{fmt(c['value'])} {'pass' if c['pass'] else '**FAIL**'}")
+        lines.append(f"| `{name}` | {fmt(limit_of[name])} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def plots_section(plots: Iterable[tuple[str, str]], folder: Path) -> list[str]:
+    lines = ["## Plots", ""]
+    for name, caption in plots:
+        if (Path(folder) / name).exists():
+            lines += [f"![{caption}]({name})", "", f"*{caption}*", ""]
+    return lines
+
+
+def run_report(summary: dict[str, Any], scn: Scenario, folder: Path) -> str:
+    """report.md of one `evesc run`."""
+    esc = "on" if summary["esc"] else "off"
+    lines = [f"# {summary['scenario']}: {summary['mode']}, ESC {esc}", ""]
+    if summary.get("description"):
+        lines += [summary["description"], ""]
+    verdict = "passed" if summary["passed"] else "**failed**"
+    lines += [f"{summary['duration']:g} s simulated in {summary['wall_time_s']:.2f} s; {verdict}.", "",
+              "## Criteria", ""]
+    lines += criteria_table({f"{summary['mode']}, ESC {esc}": summary["criteria"]})
+    m = summary["metrics"]
+    lines += ["## Headline metrics", "", "| metric | value |", "|---|---|"]
+    lines += [f"| `{k}` | {fmt(v)} |" for k, v in m.items()]
+    lines += [""] + plots_section(RUN_PLOTS, folder) + parameters_section(scn)
+    return "\n".join(lines)
+
+
+def write_report(text: str, folder: Path) -> Path:
+    path = Path(folder) / "report.md"
+    atomic_write(path, lambda handle: handle.write(text))
+    return path
