@@ -54,7 +54,8 @@ def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
         "metrics": criteria.metrics(result, scn),
         "criteria": found,
         "passed": all(c["pass"] for c in found.values()),
-        **({"run": result.extra} if result.extra else {}),
+        **({"realtime": result.extra["realtime"]} if "realtime" in result.extra else {}),
+        **({"run": {k: v for k, v in result.extra.items() if k != "realtime"}} if result.extra else {}),
     }
 
 

@@ -45,7 +45,13 @@ def cmd_run(args) -> int:
     from . import api
     scn = _scenario(args)
     out = _out_dir(args.out)
-    options = {"realtime": args.realtime} if args.realtime else {}
+    if args.realtime_factor is not None and not args.realtime_factor > 0:
+        raise UsageError(f"--realtime-factor {args.realtime_factor}: expected a positive number")
+    if (args.realtime or args.realtime_factor) and args.mode == "mono":
+        raise UsageError("--realtime paces the co-simulation; it does not apply to --mode mono")
+    options = {}
+    if args.realtime or args.realtime_factor:
+        options = {"realtime": True, "realtime_factor": args.realtime_factor or 1.0}
     result = api.run(scn, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
     summary = api.write_run(result, scn, out)
     _print_summary(summary, out)
@@ -188,6 +194,8 @@ def parser() -> argparse.ArgumentParser:
     _add_scenario_options(p)
     p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
     p.add_argument("--realtime", action="store_true", help="pace the co-simulation to the wall clock")
+    p.add_argument("--realtime-factor", type=float, metavar="F",
+                   help="with --realtime: run F times faster than real time (implies --realtime)")
     p.add_argument("--out", default="out/run", help="output directory")
     p.set_defaults(func=cmd_run)
 

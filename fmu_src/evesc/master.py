@@ -38,6 +38,7 @@ from .signals import COLUMNS
 FMU_NAMES = ("EvVehicle", "Driver", "EscController")   # Gauss-Seidel order after the vehicle's outputs
 FMU_FOLDERS = {"EvVehicle": "vehicle_fmu", "EscController": "controller_fmu", "Driver": "driver_fmu"}
 _FMI_OK, _FMI_WARNING = 0, 1
+_SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step
 
 
 class CosimError(RuntimeError):
@@ -245,6 +246,49 @@ class Recorder:
                       wall_time_s=wall_time_s, extra=extra)
 
 
+class RealtimePacer:
+    """Holds every communication step to the wall clock, as a hardware-in-the-loop bench needs.
+
+    Step k ends at start + k * H / factor; a step whose computation ends after that instant is an overrun
+    (the pacer then does not sleep, and later steps try to catch up to the same schedule).
+    """
+
+    def __init__(self, wall_step: float, factor: float):
+        if not factor > 0:
+            raise ValueError(f"realtime factor must be positive, got {factor}")
+        self.wall_step, self.factor = wall_step, factor
+        self.start = self.last = wallclock.perf_counter()
+        self.step_times: list[float] = []
+        self.overruns = 0
+        self.max_lateness = 0.0
+
+    def wait(self, k: int) -> None:
+        now = wallclock.perf_counter()
+        self.step_times.append(now - self.last)
+        deadline = self.start + k * self.wall_step
+        delay = deadline - now
+        if delay > 0:
+            # The OS sleeps coarsely: sleep most of the way, then spin to the deadline.
+            if delay > _SPIN_WINDOW:
+                wallclock.sleep(delay - _SPIN_WINDOW)
+            while wallclock.perf_counter() < deadline:
+                pass
+        else:
+            self.overruns += 1
+            self.max_lateness = max(self.max_lateness, -delay)
+        self.last = wallclock.perf_counter()
+
+    def report(self) -> dict:
+        times = np.asarray(self.step_times)
+        elapsed = self.last - self.start
+        return {"factor": self.factor, "wall_time_s": elapsed,
+                "simulated_s": len(times) * self.wall_step * self.factor,
+                "overruns": self.overruns, "max_lateness_s": self.max_lateness,
+                "step_time_s": {"mean": float(times.mean()), "p50": float(np.percentile(times, 50)),
+                                "p95": float(np.percentile(times, 95)), "p99": float(np.percentile(times, 99)),
+                                "max": float(times.max())} if len(times) else {}}
+
+
 def _route(connections, components, target: str, values_by_source: dict[str, object]) -> None:
     buf = components[target].in_buf
     for c in connections:
@@ -317,7 +361,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
 
         # Samples of the plant's inputs, time-stamped with the instant they were computed for.
         vehicle_inputs.push(0.0, gather_vehicle_inputs())
-        pace_start = wallclock.perf_counter()
+        pacer = RealtimePacer(h / realtime_factor, realtime_factor) if realtime else None
         start = wallclock.perf_counter()
         for k in range(n_steps + 1):
             t = k * h
@@ -371,14 +415,13 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             for value, name in zip(v_out, veh.output_names):
                 if not math.isfinite(value):
                     raise CosimError(f"the run diverged at t = {t + h:.4f} s: EvVehicle.{name} = {value}")
-            if realtime:
-                target = pace_start + (k + 1) * h / realtime_factor
-                delay = target - wallclock.perf_counter()
-                if delay > 0:
-                    wallclock.sleep(delay)
+            if pacer is not None:
+                pacer.wait(k + 1)
         wall = wallclock.perf_counter() - start
-        return recorder.result(wall, {"steps": n_steps, "coupling": scn.cosim.coupling,
-                                      "connections": len(connections)})
+        extra = {"steps": n_steps, "coupling": scn.cosim.coupling, "connections": len(connections)}
+        if pacer is not None:
+            extra["realtime"] = pacer.report()
+        return recorder.result(wall, extra)
     finally:
         for comp in comps.values():
             if comp._set_real is not None:
