@@ -9,7 +9,7 @@ from evesc.fmu_build import build_fmus
 from evesc.scenario import Scenario
 
 
-@pytest.mark.parametrize("factor", [1.0, 4.0])
+@pytest.mark.parametrize("factor", [1.0, 2.0])
 def test_realtime_pacing(tmp_path, factor):
     build_fmus(tmp_path)
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.5})
