@@ -18,6 +18,7 @@ from fmpy.ssp.ssd import read_ssd
 from evesc import api
 from evesc.fmu_build import build_fmus
 from evesc.master import FMU_NAMES, parameter_values
+from evesc.provenance import StaleFmuError
 from evesc.ssp import export_ssp, read_experiment, read_parameter_bindings, run_with_libcosim
 
 SCENARIO = "scenarios/sine_with_dwell.toml"
@@ -176,3 +177,28 @@ def test_a_binding_libcosim_cannot_apply_is_an_error(libcosim, ssp_file, tmp_pat
             dst.writestr(item, data)
     with pytest.raises(RuntimeError, match="mu_typo"):
         run_with_libcosim(broken, duration=0.01, variables=["x"], log_level="error")
+
+
+def test_a_stale_fmu_in_the_ssp_is_refused(libcosim, ssp_file, tmp_path):
+    # The FMUs run on the host's evesc (fmi.md): one built from other sources would silently run other code.
+    stale = tmp_path / "stale.ssp"
+    with zipfile.ZipFile(ssp_file) as src, zipfile.ZipFile(stale, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "resources/Driver.fmu":
+                inner_path = tmp_path / "Driver.fmu"
+                inner_path.write_bytes(data)
+                patched = tmp_path / "Driver_stale.fmu"
+                with zipfile.ZipFile(inner_path) as fin, zipfile.ZipFile(patched, "w") as fout:
+                    for entry in fin.infolist():
+                        content = fin.read(entry)
+                        if entry.filename == "modelDescription.xml":
+                            text = content.decode()
+                            start = text.index('name="physics_hash"')
+                            at = text.index('start="', start) + len('start="')
+                            content = (text[:at] + "0" * 12 + text[at + 12:]).encode()
+                        fout.writestr(entry, content)
+                data = patched.read_bytes()
+            dst.writestr(item, data)
+    with pytest.raises(StaleFmuError, match="Driver.fmu"):
+        run_with_libcosim(stale, duration=0.01, variables=["x"])

@@ -165,8 +165,37 @@ class LibcosimRun(dict):
 _LOG_LEVELS = ("trace", "debug", "info", "warning", "error", "fatal")
 
 
+def check_ssp_fmu_hashes(ssp_path) -> None:
+    """Raise StaleFmuError unless every FMU the .ssd names was built from the installed physics sources.
+
+    A pythonfmu FMU hosted in this process runs the host's ``evesc`` if one is imported (fmi.md), so a stale
+    FMU would silently run other code, as under evesc's own master (which checks the same hash).
+    """
+    import shutil
+    import tempfile
+
+    from .provenance import check_fmu_hash, physics_hash
+
+    path = Path(ssp_path)
+    installed = physics_hash()
+    sources = [c.get("source") for c in _ssd_root(path).iterfind("ssd:System/ssd:Elements/ssd:Component", NS)]
+    folder = path if path.is_dir() else path.parent
+    if zipfile.is_zipfile(path):
+        tmp = Path(tempfile.mkdtemp(prefix="evesc-ssp-"))
+        try:
+            with zipfile.ZipFile(path) as archive:
+                for source in sources:
+                    check_fmu_hash(archive.extract(source, tmp), installed)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    else:
+        for source in sources:
+            check_fmu_hash(folder / source, installed)
+
+
 def run_with_libcosim(ssp_path, duration: float | None = None, variables=None, step_size: float | None = None,
-                      check_parameters: bool = True, log_level: str = "warning") -> LibcosimRun:
+                      check_parameters: bool = True, check_hash: bool = True,
+                      log_level: str = "warning") -> LibcosimRun:
     """Run an exported system (``.ssp`` archive, unpacked folder or ``.ssd``) in libcosim (Open Simulation Platform).
 
     libcosim reads the .ssd itself: components, connections, the inline parameter bindings and the
@@ -177,7 +206,8 @@ def run_with_libcosim(ssp_path, duration: float | None = None, variables=None, s
     ``variables``: output names to record (names are unique across the FMUs); default: every output of every
     component. ``duration``: default the DefaultExperiment's stopTime. With ``check_parameters`` the parameter
     values are read back from the instances and compared with the .ssd's bindings (libcosim only logs a warning
-    when it cannot apply a binding): any difference raises RuntimeError.
+    when it cannot apply a binding): any difference raises RuntimeError. With ``check_hash`` FMUs built from
+    other physics sources than the installed package are refused (StaleFmuError), as by evesc's master.
     """
     import ctypes
     import time as wallclock
@@ -198,6 +228,8 @@ def run_with_libcosim(ssp_path, duration: float | None = None, variables=None, s
     ssp_path = Path(ssp_path)
     if not ssp_path.exists():
         raise FileNotFoundError(f"{ssp_path}: no such SSP file or folder")
+    if check_hash:
+        check_ssp_fmu_hashes(ssp_path)
     experiment = read_experiment(ssp_path)
     duration = experiment["stop_time"] if duration is None else float(duration)
     if duration is None or not duration > 0.0:
