@@ -19,6 +19,17 @@ def _scenario(args) -> Scenario:
     overrides = list(args.set or [])
     if getattr(args, "esc", None):
         overrides.append(f"esc.enabled={'true' if args.esc == 'on' else 'false'}")
+    step = getattr(args, "step", None)
+    if step == "auto":
+        overrides.append("cosim.adaptive=true")
+        args.step = None
+    elif step is not None:
+        try:
+            args.step = float(step)
+        except ValueError:
+            raise UsageError(f"--step {step!r}: expected a step size in seconds or 'auto'") from None
+    if getattr(args, "tolerance", None) is not None:
+        overrides.append(f"cosim.tolerance={args.tolerance}")
     for option, key in (("step", "cosim.step"), ("coupling", "cosim.coupling"),
                         ("extrapolation", "cosim.extrapolation")):
         value = getattr(args, option, None)
@@ -113,6 +124,17 @@ def cmd_fmvss126(args) -> int:
     from . import fmvss126
     from .scenario import Scenario
     overrides = list(args.set or [])
+    step = getattr(args, "step", None)
+    if step == "auto":
+        overrides.append("cosim.adaptive=true")
+        args.step = None
+    elif step is not None:
+        try:
+            args.step = float(step)
+        except ValueError:
+            raise UsageError(f"--step {step!r}: expected a step size in seconds or 'auto'") from None
+    if getattr(args, "tolerance", None) is not None:
+        overrides.append(f"cosim.tolerance={args.tolerance}")
     for option, key in (("step", "cosim.step"), ("coupling", "cosim.coupling"),
                         ("extrapolation", "cosim.extrapolation")):
         value = getattr(args, option, None)
@@ -179,7 +201,8 @@ def _add_scenario_options(p, with_cosim: bool = True) -> None:
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
     p.add_argument("--esc", choices=("on", "off"), help="shorthand for --set esc.enabled=true|false")
     if with_cosim:
-        p.add_argument("--step", type=float, help="communication step H (s)")
+        p.add_argument("--step", help="communication step H (s), or 'auto' for the adaptive step")
+        p.add_argument("--tolerance", type=float, help="with --step auto: the error tolerance")
         p.add_argument("--coupling", choices=("gauss-seidel", "jacobi"))
         p.add_argument("--extrapolation", type=int, choices=(0, 1, 2))
     p.add_argument("--fmu-dir", help="directory holding the built FMUs (default: the repository's FMU folders)")

@@ -53,8 +53,11 @@ def observed_order(steps, errs) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
+ADAPTIVE_TOLERANCES = (1e-2, 1e-3)
+
+
 def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLINGS, orders=ORDERS,
-            variants=("sampled", "continuous")) -> dict:
+            variants=("sampled", "continuous"), tolerances=ADAPTIVE_TOLERANCES) -> dict:
     steps = sorted(steps or DEFAULT_STEPS)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -88,6 +91,25 @@ def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLI
                 target = report["observed_order"] if variant == "sampled" else \
                     report.setdefault("observed_order_continuous_esc", {})
                 target[key] = observed_order(steps, errs)
+        # The adaptive step (Gauss-Seidel, step doubling with rollback) against the fixed steps above.
+        for tolerance in tolerances:
+            variant_scn = base.with_overrides({"cosim.adaptive": True, "cosim.tolerance": tolerance,
+                                               "cosim.coupling": "gauss-seidel", "cosim.extrapolation": 0,
+                                               "cosim.step": steps[0]})
+            try:
+                res = api.run(variant_scn, mode="cosim", fmu_dir=fmu_dir)
+            except Exception as exc:
+                report["runs"].append({"variant": variant, "adaptive": True, "tolerance": tolerance,
+                                       "step_size": None, "coupling": "gauss-seidel", "extrapolation": 0,
+                                       "error": str(exc).splitlines()[0]})
+                continue
+            report["runs"].append({"variant": variant, "adaptive": True, "tolerance": tolerance,
+                                   "step_size": None, "coupling": "gauss-seidel", "extrapolation": 0,
+                                   **errors(res, mono), "wall_time_s": res.wall_time_s,
+                                   "accepted_steps": res.extra["steps"],
+                                   "rejected_steps": res.extra["rejected_steps"],
+                                   "step_size_min": res.extra["step_size_min"],
+                                   "step_size_max": res.extra["step_size_max"]})
     write_json(report, out / "compare.json")
     _plots(report, overlays, out)
     atomic_write(out / "report.md", lambda h: h.write(_markdown(report)))
@@ -105,7 +127,7 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
             for coupling in COUPLINGS:
                 for order in ORDERS:
                     rows = [r for r in report["runs"] if r["variant"] == variant and r["coupling"] == coupling
-                            and r["extrapolation"] == order and metric in r]
+                            and r["extrapolation"] == order and metric in r and not r.get("adaptive")]
                     if not rows:
                         continue
                     hs = [r["step_size"] for r in rows]
@@ -120,6 +142,24 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
         fig.suptitle(f"{report['scenario']} ({variant} ESC): co-simulation error against H")
         fig.tight_layout()
         fig.savefig(out / f"error_vs_step_{variant}.png", dpi=110)
+        plt.close(fig)
+    for variant in {r["variant"] for r in report["runs"]}:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        fixed = [r for r in report["runs"] if r["variant"] == variant and not r.get("adaptive")
+                 and r["coupling"] == "gauss-seidel" and r["extrapolation"] == 0 and "yaw_rate_max_error" in r]
+        adaptive = [r for r in report["runs"] if r["variant"] == variant and r.get("adaptive")
+                    and "yaw_rate_max_error" in r]
+        for rows, style, label in ((fixed, "s--", "fixed H (gauss-seidel/0)"), (adaptive, "o-", "adaptive")):
+            if rows:
+                ax.loglog([r["wall_time_s"] for r in rows], [max(r["yaw_rate_max_error"], 1e-16) for r in rows],
+                          style, label=label)
+        ax.set_xlabel("wall time [s]")
+        ax.set_ylabel("yaw-rate error [rad/s]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        ax.set_title(f"accuracy per wall time ({variant} ESC)")
+        fig.tight_layout()
+        fig.savefig(out / f"accuracy_vs_wall_time_{variant}.png", dpi=110)
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(9, 4))
     for label, res in overlays.items():
@@ -149,6 +189,8 @@ def _markdown(report: dict) -> str:
                   "peak yaw-rate bias [rad/s] | peak sideslip bias [rad] | final y bias [m] |",
                   "|---|---|---|---|---|---|---|---|"]
         for r in rows:
+            if r.get("adaptive"):
+                continue
             if "error" in r:
                 lines.append(f"| {r['step_size'] * 1000:g} | {r['coupling']} | {r['extrapolation']} | "
                              f"failed: {r['error']} | | | | |")
@@ -157,6 +199,19 @@ def _markdown(report: dict) -> str:
                          f"{r['yaw_rate_max_error']:.3g} | {r['lateral_position_max_error']:.3g} | "
                          f"{r['peak_yaw_rate_bias']:+.3g} | {r['peak_sideslip_bias']:+.3g} | "
                          f"{r['final_lateral_position_bias']:+.3g} |")
+        adaptive = [r for r in rows if r.get("adaptive")]
+        if adaptive:
+            lines += ["", "Adaptive step (Gauss-Seidel, step doubling with rollback):", "",
+                      "| tolerance | yaw-rate error [rad/s] | lateral error [m] | accepted / rejected steps | "
+                      "H min-max [ms] | wall time [s] |", "|---|---|---|---|---|---|"]
+            for r in adaptive:
+                if "error" in r:
+                    lines.append(f"| {r['tolerance']:g} | failed: {r['error']} | | | | |")
+                    continue
+                lines.append(f"| {r['tolerance']:g} | {r['yaw_rate_max_error']:.3g} | "
+                             f"{r['lateral_position_max_error']:.3g} | {r['accepted_steps']} / "
+                             f"{r['rejected_steps']} | {r['step_size_min'] * 1000:.3g}-{r['step_size_max'] * 1000:.3g} "
+                             f"| {r['wall_time_s']:.2f} |")
         lines.append("")
     lines += ["How to read the orders. Smooth-coupling theory says degree-k extrapolation converges at order "
               "k + 1. With the ECU and the steering robot sampled at fixed periods, the monolithic reference "

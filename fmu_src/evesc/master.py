@@ -237,9 +237,12 @@ class Recorder:
         self.buffers = [components[n].out_buf for n in ("EvVehicle", "Driver", "EscController")]
         self.rows: list[tuple] = []
 
-    def record(self, t: float) -> None:
+    def snapshot(self, t: float) -> tuple:
         v, d, c = self.buffers
-        self.rows.append((t, *v, *d, *c))
+        return (t, *v, *d, *c)
+
+    def record(self, t: float) -> None:
+        self.rows.append(self.snapshot(t))
 
     def result(self, wall_time_s: float, extra: dict) -> Result:
         return Result(columns=COLUMNS, data=np.asarray(self.rows, dtype=float), mode="cosim",
@@ -289,6 +292,85 @@ class RealtimePacer:
                                 "max": float(times.max())} if len(times) else {}}
 
 
+# Plant outputs whose step-doubling difference the adaptive step controls.
+_ERROR_SIGNALS = ("vx", "vy", "yaw_rate", "x", "y", "psi")
+
+
+def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> dict:
+    """Step doubling with rollback (as PyFMI's master does): one step of H against two of H/2 from the
+    same saved FMU states; the difference estimates the coupling error of the half steps, which are kept
+    when it is within the tolerance. The step never crosses the next sample instant of a sampled block,
+    so the ECU and the steering robot sample on their own grids."""
+    cfg = scn.cosim
+    names = comps["EvVehicle"].output_names
+    watched = [names.index(n) for n in _ERROR_SIGNALS]
+    periods = [p for p in (scn.esc.sample_time, scn.driver.sample_time) if p > 0.0]
+    t, h, end = 0.0, min(cfg.step, cfg.max_step), scn.duration
+    accepted = rejected = 0
+    steps_taken: list[float] = []
+
+    def states():
+        return {name: comp.call("fmi2GetFMUstate", comp.slave.getFMUstate) for name, comp in comps.items()}
+
+    def restore(saved):
+        for name, comp in comps.items():
+            comp.call("fmi2SetFMUstate", comp.slave.setFMUstate, saved[name])
+            comp.pull()  # the master's copy of the outputs goes back with the FMU
+
+    def release(saved):
+        for name, comp in comps.items():
+            comp.slave.freeFMUstate(saved[name])
+
+    def discard(_t):
+        pass
+
+    first = True
+    while end - t > 1e-12 * max(1.0, end):
+        step = min(h, cfg.max_step, end - t)
+        for period in periods:
+            next_sample = (math.floor(t / period + 1e-9) + 1) * period
+            step = min(step, next_sample - t)
+        saved = states()
+        extrapolation = (list(vehicle_inputs.times), [list(v) for v in vehicle_inputs.values])
+        communicate(t, step, discard, first)
+        coarse = [v_out[i] for i in watched]
+        restore(saved)
+        vehicle_inputs.times, vehicle_inputs.values = list(extrapolation[0]), [list(v) for v in extrapolation[1]]
+        rows: list[tuple] = []
+
+        def keep(row_time):
+            rows.append(recorder.snapshot(row_time))
+        communicate(t, 0.5 * step, keep, first)
+        communicate(t + 0.5 * step, 0.5 * step, keep, False)
+        fine = [v_out[i] for i in watched]
+        # Error per unit step (per second of simulated time): held inputs make the local error go as H^2,
+        # and what adds up over the run is the local error over the step, so this controls the global error.
+        error = max(abs(a - b) / (cfg.tolerance * (1.0 + abs(b)) * step) for a, b in zip(coarse, fine))
+        factor = 2.0 if error == 0.0 else min(2.0, max(0.2, 0.9 / error))
+        if error <= 1.0:
+            release(saved)
+            recorder.rows.extend(rows)
+            t += step
+            first = False
+            accepted += 1
+            steps_taken.append(step)
+            h = step * factor if step >= 0.999 * h else h  # a step clipped by a sample instant says little
+        else:
+            restore(saved)
+            release(saved)
+            vehicle_inputs.times, vehicle_inputs.values = list(extrapolation[0]), [list(v) for v in extrapolation[1]]
+            rejected += 1
+            h = step * factor
+            if h < cfg.min_step:
+                raise CosimError(f"the adaptive step fell below min_step = {cfg.min_step} s at t = {t:.6g} s "
+                                 f"(error {error:.3g} times the tolerance)")
+    communicate(t, h, recorder.record, first, True)
+    return {"steps": accepted, "rejected_steps": rejected, "communication_points": 2 * accepted + 1,
+            "fmu_steps": 3 * (accepted + rejected),
+            "step_size_min": min(steps_taken) if steps_taken else None,
+            "step_size_max": max(steps_taken) if steps_taken else None}
+
+
 def _route(connections, components, target: str, values_by_source: dict[str, object]) -> None:
     buf = components[target].in_buf
     for c in connections:
@@ -308,9 +390,14 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         for path in paths.values():
             check_fmu_hash(path)
     h = scn.cosim.step
+    adaptive = scn.cosim.adaptive
     n_steps = int(round(scn.duration / h))
-    if abs(n_steps * h - scn.duration) > 1e-9 * max(1.0, scn.duration):
+    if not adaptive and abs(n_steps * h - scn.duration) > 1e-9 * max(1.0, scn.duration):
         raise CosimError(f"duration {scn.duration} s is not a whole number of steps H = {h} s")
+    if adaptive and scn.cosim.coupling == "jacobi":
+        raise CosimError("the adaptive step is implemented for Gauss-Seidel coupling only")
+    if adaptive and realtime:
+        raise CosimError("--realtime needs a fixed communication step")
     jacobi = scn.cosim.coupling == "jacobi"
     params = parameter_values(scn)
 
@@ -362,63 +449,74 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         # Samples of the plant's inputs, time-stamped with the instant they were computed for.
         vehicle_inputs.push(0.0, gather_vehicle_inputs())
         pacer = RealtimePacer(h / realtime_factor, realtime_factor) if realtime else None
-        start = wallclock.perf_counter()
-        for k in range(n_steps + 1):
-            t = k * h
-            last = k == n_steps
-            if jacobi:
-                # Every FMU steps from what the others said at the previous communication point.
-                held = vehicle_inputs.at(t + 0.5 * h)
-                for j, i in drv_conns:
-                    d_in[i] = v_out[j]
-                for buf, j, i in ctl_conns:
-                    c_in[i] = buf[j]
-                recorder.record(t)
-                if last:
-                    break
-                for (buf, j, i), value in zip(veh_conns, held):
-                    v_in[i] = value
-                drv.push()
-                ctl.push()
-                veh.push()
-                drv.step(t, h)
-                ctl.step(t, h)
-                veh.step(t, h)
-                drv.pull()
-                ctl.pull()
-                veh.pull()
-                # Sampled at t from the outputs at t (at t = 0 the samples were taken at initialisation).
-                if k > 0:
-                    vehicle_inputs.push(t, gather_vehicle_inputs())
-            else:
-                # Driver, then controller, sample the plant's outputs at t; the plant then steps with them.
-                for j, i in drv_conns:
-                    d_in[i] = v_out[j]
-                drv.push()
-                drv.step(t, h)
-                drv.pull()
-                for buf, j, i in ctl_conns:
-                    c_in[i] = buf[j]
-                ctl.push()
-                ctl.step(t, h)
-                ctl.pull()
-                recorder.record(t)
-                if last:
-                    break
-                if k > 0:
-                    vehicle_inputs.push(t, gather_vehicle_inputs())
-                for (buf, j, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * h)):
-                    v_in[i] = value
-                veh.push()
-                veh.step(t, h)
-                veh.pull()
+
+        def check_finite(t_end):
             for value, name in zip(v_out, veh.output_names):
                 if not math.isfinite(value):
-                    raise CosimError(f"the run diverged at t = {t + h:.4f} s: EvVehicle.{name} = {value}")
-            if pacer is not None:
-                pacer.wait(k + 1)
+                    raise CosimError(f"the run diverged at t = {t_end:.4f} s: EvVehicle.{name} = {value}")
+
+        def gauss_seidel(t, step, record, first, final=False):
+            """Driver, then controller, sample the plant's outputs at t; the plant then steps with them."""
+            for j, i in drv_conns:
+                d_in[i] = v_out[j]
+            drv.push()
+            drv.step(t, step)
+            drv.pull()
+            for buf, j, i in ctl_conns:
+                c_in[i] = buf[j]
+            ctl.push()
+            ctl.step(t, step)
+            ctl.pull()
+            record(t)
+            if final:
+                return
+            if not first:
+                vehicle_inputs.push(t, gather_vehicle_inputs())
+            for (buf, j, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * step)):
+                v_in[i] = value
+            veh.push()
+            veh.step(t, step)
+            veh.pull()
+            check_finite(t + step)
+
+        def jacobi_step(t, step, record, first, final=False):
+            """Every FMU steps from what the others said at the previous communication point."""
+            held = vehicle_inputs.at(t + 0.5 * step)
+            for j, i in drv_conns:
+                d_in[i] = v_out[j]
+            for buf, j, i in ctl_conns:
+                c_in[i] = buf[j]
+            record(t)
+            if final:
+                return
+            for (buf, j, i), value in zip(veh_conns, held):
+                v_in[i] = value
+            drv.push()
+            ctl.push()
+            veh.push()
+            drv.step(t, step)
+            ctl.step(t, step)
+            veh.step(t, step)
+            drv.pull()
+            ctl.pull()
+            veh.pull()
+            # Sampled at t from the outputs at t (at t = 0 the samples were taken at initialisation).
+            if not first:
+                vehicle_inputs.push(t, gather_vehicle_inputs())
+            check_finite(t + step)
+
+        communicate = jacobi_step if jacobi else gauss_seidel
+        start = wallclock.perf_counter()
+        if adaptive:
+            extra = _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out)
+        else:
+            for k in range(n_steps + 1):  # the last point only samples and records: the run ends there
+                communicate(k * h, h, recorder.record, k == 0, k == n_steps)
+                if pacer is not None and k < n_steps:
+                    pacer.wait(k + 1)
+            extra = {"steps": n_steps}
         wall = wallclock.perf_counter() - start
-        extra = {"steps": n_steps, "coupling": scn.cosim.coupling, "connections": len(connections)}
+        extra.update(coupling=scn.cosim.coupling, connections=len(connections))
         if pacer is not None:
             extra["realtime"] = pacer.report()
         return recorder.result(wall, extra)

@@ -350,6 +350,13 @@ class CosimParams(Record):
     step: float = param(0.001, "s", "Communication step H (and output grid)", lo=1e-5, hi=0.1)
     coupling: str = param("gauss-seidel", "", "Coupling scheme", choices=("gauss-seidel", "jacobi"))
     extrapolation: int = param(0, "", "Input extrapolation order", choices=(0, 1, 2))
+    adaptive: bool = param(False, "", "Adaptive communication step (step doubling with rollback); `step` is then "
+                           "the first step")
+    tolerance: float = param(1e-3, "1", "Adaptive step: error tolerance on the plant's outputs (relative to "
+                             "1 + |value|)", lo=1e-9, hi=1.0)
+    max_step: float = param(0.02, "s", "Adaptive step: largest communication step", lo=1e-5, hi=1.0)
+    min_step: float = param(1e-5, "s", "Adaptive step: smallest communication step before the run fails",
+                            lo=1e-9, hi=0.1)
 
 
 @dataclass(frozen=True, slots=True)
