@@ -23,6 +23,13 @@ def torque_rate(torque: float, torque_cmd: float, omega: float, motor: MotorPara
     return (target - torque) / motor.motor_time_constant
 
 
+def delivered_torque(torque: float, omega: float, motor: MotorParams) -> float:
+    """Torque on the wheel (N m): the lagged torque, cut at once to the limit of the present speed
+    (the inverter limits current instantly, so a wheel spinning up never sees more than P_max)."""
+    limit = torque_limit(omega, motor)
+    return max(-limit, min(limit, torque))
+
+
 def electrical_power(torque: float, omega: float, motor: MotorParams) -> float:
     """Battery-side power (W), positive when motoring, negative when regenerating."""
     mechanical = torque * omega

@@ -74,7 +74,8 @@ def _evaluate(state, inputs, p: VehicleParams, road: RoadParams, want_signals: b
     cos_d, sin_d = math.cos(delta), math.sin(delta)
     cos_psi, sin_psi = math.cos(psi), math.sin(psi)
     omegas = (w_fl, w_fr, w_rl, w_rr)
-    motor_torques = (tm_fl, tm_fr, tm_rl, tm_rr)
+    motor_states = (tm_fl, tm_fr, tm_rl, tm_rr)
+    motor_torques = tuple(motor.delivered_torque(motor_states[i], omegas[i], p.motor) for i in range(4))
     brake_torques = (tb_fl, tb_fr, tb_rl, tb_rr)
     fx_body = [0.0] * 4
     fy_body = [0.0] * 4
@@ -123,7 +124,7 @@ def _evaluate(state, inputs, p: VehicleParams, road: RoadParams, want_signals: b
     ]
     cmds = inputs[1:5]
     for i in range(4):
-        derivs.append(motor.torque_rate(motor_torques[i], cmds[i], omegas[i], p.motor))
+        derivs.append(motor.torque_rate(motor_states[i], cmds[i], omegas[i], p.motor))
     bcmds = inputs[5:9]
     for i in range(4):
         derivs.append(brake.torque_rate(brake_torques[i], bcmds[i], p.brake))
@@ -141,7 +142,7 @@ def _evaluate(state, inputs, p: VehicleParams, road: RoadParams, want_signals: b
         w_fl, w_fr, w_rl, w_rr,
         fz[0], fz[1], fz[2], fz[3],
         *fx_wheel, *fy_wheel, *slips, *alphas,
-        tm_fl, tm_fr, tm_rl, tm_rr,
+        *motor_torques,
         brake_torques[0], brake_torques[1], brake_torques[2], brake_torques[3],
         power, drag,
     )
