@@ -414,6 +414,8 @@ class EvescSlave(Fmi2Slave):
                 raise SlaveError("doStep before exitInitializationMode")
             if not (step_size > 0.0 and math.isfinite(step_size)):
                 raise SlaveError(f"communication step size {step_size!r} s must be positive and finite")
+            if abs(current_time - self._time) > 1e-9 * max(1.0, abs(self._time)):
+                raise SlaveError(f"out of time order: this instance is at t = {self._time!r} s")
             inputs = self._real[self._in_lo:self._in_hi]
             bad = first_non_finite(inputs, self._input_names)
             if bad:
