@@ -89,3 +89,21 @@ def test_full_lock_at_speed():
     assert finite(run)
     assert max(abs(a) for a in run.signal("ay")) <= DRY.mu * G * 1.05
     assert all(fz >= 0.0 for fz in run.signal("fz_fl"))
+
+
+def test_a_diverging_run_stops_naming_the_time_and_the_signal(monkeypatch):
+    from evesc import api, monolithic, vehicle
+    from evesc.scenario import Scenario
+    real = vehicle.derivatives
+
+    def blows_up(state, inputs_, p, road):
+        d = real(state, inputs_, p, road)
+        if state[3] > 10.0:            # past x = 10 m the yaw acceleration becomes infinite
+            d[2] = math.inf
+        return d
+    monkeypatch.setattr(vehicle, "derivatives", blows_up)
+    with pytest.raises(monolithic.DivergenceError) as info:
+        api.run(Scenario().with_overrides({"duration": 2.0}), mode="mono")
+    message = str(info.value)
+    assert "t = 0.4" in message or "t = 0.5" in message, message   # 10 m at 22 m/s
+    assert "yaw_rate" in message or "solver" in message

@@ -55,13 +55,21 @@ def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, at
         h = min(h, max_step)
         last = t + h >= t_end - 1e-12 * max(1.0, abs(t_end))
         step = t_end - t if last else h
-        k2 = f(t + C2 * step, _axpy(y, step, (A21,), (k1,)))
-        k3 = f(t + C3 * step, _axpy(y, step, (A31, A32), (k1, k2)))
-        k4 = f(t + C4 * step, _axpy(y, step, (A41, A42, A43), (k1, k2, k3)))
-        k5 = f(t + C5 * step, _axpy(y, step, (A51, A52, A53, A54), (k1, k2, k3, k4)))
-        k6 = f(t + step, _axpy(y, step, (A61, A62, A63, A64, A65), (k1, k2, k3, k4, k5)))
-        y_new = _axpy(y, step, (B1, 0.0, B3, B4, B5, B6), (k1, k2, k3, k4, k5, k6))
-        k7 = f(t + step, y_new)
+        try:
+            k2 = f(t + C2 * step, _axpy(y, step, (A21,), (k1,)))
+            k3 = f(t + C3 * step, _axpy(y, step, (A31, A32), (k1, k2)))
+            k4 = f(t + C4 * step, _axpy(y, step, (A41, A42, A43), (k1, k2, k3)))
+            k5 = f(t + C5 * step, _axpy(y, step, (A51, A52, A53, A54), (k1, k2, k3, k4)))
+            k6 = f(t + step, _axpy(y, step, (A61, A62, A63, A64, A65), (k1, k2, k3, k4, k5)))
+            y_new = _axpy(y, step, (B1, 0.0, B3, B4, B5, B6), (k1, k2, k3, k4, k5, k6))
+            k7 = f(t + step, y_new)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            # A trial state too far off for the model's math: treat it as an infinite error.
+            evaluations += 6
+            h = step * MIN_FACTOR
+            if h < 1e-12 * max(1.0, abs(t)):
+                raise IntegrationError(f"step size underflow at t = {t:.6g} s") from None
+            continue
         evaluations += 6
         err_sq = 0.0
         for j in range(n):

@@ -64,6 +64,18 @@ def _plant_inputs(driver_out, ecu_out) -> list[float]:
     return [driver_out[1], *ecu_out[:8]]
 
 
+def _fastest_state(solver) -> str:
+    """The state that is non-finite, or else the one changing fastest relative to its size."""
+    y = solver.y.tolist()
+    names = [*vehicle.STATE_NAMES, "beta_est", "cruise_integral"]
+    for name, value in zip(names, y):
+        if not math.isfinite(value):
+            return f"{name} = {value}"
+    rates = [abs(v) for v in solver.f] if getattr(solver, "f", None) is not None else [0.0] * len(y)
+    i = max(range(len(y)), key=lambda j: rates[j] / (1.0 + abs(y[j])) if math.isfinite(rates[j]) else math.inf)
+    return f"{names[i]} = {y[i]:.6g}, d/dt = {rates[i]:.3g}"
+
+
 def _check_finite(t: float, state) -> None:
     for name, value in zip(vehicle.STATE_NAMES, state):
         if not math.isfinite(value):
@@ -117,8 +129,12 @@ def simulate(scn: Scenario) -> Result:
             extra.append(cruise_rate)
         d = vehicle.derivatives(y_list[:_N_PLANT], _plant_inputs(drv_out, ctl_out), p, road)
         d.extend(extra)
+        if not non_finite and not math.isfinite(sum(d)):  # the first thing that blew up, for the message
+            names = [*vehicle.STATE_NAMES, "beta_est", "cruise_integral"]
+            non_finite[:] = [f"d({n})/dt = {v}" for n, v in zip(names, d) if not math.isfinite(v)][:1]
         return d
 
+    non_finite: list[str] = []
     rows = []
     times = event_times(scn)
     record_every = {round(k * record_step, 12) for k in range(len(_grid(record_step, scn.duration)))}
@@ -145,9 +161,16 @@ def simulate(scn: Scenario) -> Result:
         solver = RK45(rhs, t, np.asarray(state), t_next, rtol=rtol, atol=atol, max_step=max_step,
                       first_step=min(h_abs, t_next - t) if h_abs else None)
         while solver.status == "running":
-            solver.step()
+            try:
+                solver.step()
+            except (ValueError, OverflowError, ZeroDivisionError) as exc:
+                # A non-finite trial state reached a math function: the run has diverged.
+                culprit = non_finite[0] if non_finite else _fastest_state(solver)
+                raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} ({exc})") from None
             if solver.status == "failed":
-                raise DivergenceError(f"the solver failed at t = {solver.t:.4f} s: {solver.message}")
+                culprit = non_finite[0] if non_finite else _fastest_state(solver)
+                raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} "
+                                      f"({solver.message})")
             if solver.t < t_next:
                 h_abs = solver.h_abs  # keep the controller's step, not the clipped last one
         evaluations += solver.nfev
