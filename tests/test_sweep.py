@@ -59,3 +59,32 @@ def test_robustness_map_over_two_axes(tmp_path):
              "error": ""} for m in ("0.5", "0.9") for a in ("2", "3") for e in ("true", "false")]
     path = robustness_map(rows, grid, tmp_path)
     assert path is not None and path.stat().st_size > 0
+
+
+def kill_worker_once(marker, scn, point, mode, fmu_dir):
+    """The first call anywhere kills its worker process outright; later calls run normally."""
+    import os
+    from evesc.sweep import run_point
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL)
+    except FileExistsError:
+        return run_point(scn, point, mode, fmu_dir)
+    os.close(fd)
+    os._exit(17)
+
+
+def test_a_killed_worker_loses_no_row(fmus, tmp_path):
+    import functools
+    import sys
+
+    import cloudpickle
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.0})
+    grid = parse_grid(["road.mu=0.5,0.7,0.9"])
+    runner = functools.partial(kill_worker_once, str(tmp_path / "killed"))
+    rows = sweep(scn, grid, tmp_path / "out", workers=2, mode="mono", fmu_dir=fmus, progress=False,
+                 runner=runner)
+    assert (tmp_path / "killed").exists()                 # a worker really died
+    on_disk = read_rows(tmp_path / "out" / "runs.csv")
+    assert len(rows) == len(on_disk) == 3
+    assert all(r["error"] == "" for r in on_disk)          # its point was retried elsewhere

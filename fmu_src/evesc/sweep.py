@@ -114,8 +114,12 @@ class RunsFile:
 
 def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | None = None,
           scheduler: str | None = None, mode: str = "cosim", fmu_dir: str | None = None,
-          progress: bool = True) -> list[dict[str, Any]]:
-    """Run every grid point (skipping those runs.csv already holds); returns all rows, old and new."""
+          progress: bool = True, runner=run_point) -> list[dict[str, Any]]:
+    """Run every grid point (skipping those runs.csv already holds); returns all rows, old and new.
+
+    `runner(scn, point, mode, fmu_dir) -> row` runs one point on a worker (run_point unless a caller
+    wraps it). A worker that dies is replaced and its point retried (Dask's retries).
+    """
     from dask.distributed import Client, LocalCluster, as_completed
 
     out = Path(out)
@@ -147,7 +151,7 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
                                    processes=True, dashboard_address=None)
             client = Client(cluster)
         try:
-            futures = [client.submit(run_point, scn, p, mode, None if fmu_dir is None else str(fmu_dir),
+            futures = [client.submit(runner, scn, p, mode, None if fmu_dir is None else str(fmu_dir),
                                      pure=False, retries=2) for p in todo]
             start = wallclock.perf_counter()
             for i, future in enumerate(as_completed(futures), start=1):
