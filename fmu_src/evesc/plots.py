@@ -4,13 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+# Figures without pyplot: drawing PNGs must not switch the backend of a user's session.
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .results import Result  # noqa: E402
+from .results import Result
 
 # Radii beyond this are shown as straight running.
 RADIUS_PLOT_LIMIT = 500.0  # m
@@ -48,7 +46,8 @@ def reference_path(res: Result) -> tuple[np.ndarray, np.ndarray]:
 
 
 def path_plot(runs: dict[str, Result], path: Path, title: str = "", with_reference: bool = False) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = Figure(figsize=(8, 4))
+    ax = fig.subplots()
     for label, res in runs.items():
         line, = ax.plot(res["x"], res["y"], label=label)
         if with_reference:
@@ -63,7 +62,8 @@ def path_plot(runs: dict[str, Result], path: Path, title: str = "", with_referen
 
 
 def speed_radius_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    (a1, a2) = fig.subplots(2, 1, sharex=True)
     for label, res in runs.items():
         a1.plot(res.time, res["speed"] * 3.6, label=label)
         a2.plot(res.time, turn_radius(res), label=label)
@@ -78,7 +78,8 @@ def speed_radius_plot(runs: dict[str, Result], path: Path, title: str = "") -> P
 
 
 def yaw_rate_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    (a1, a2) = fig.subplots(2, 1, sharex=True)
     first = next(iter(runs.values()))
     a1.plot(first.time, np.degrees(first["steering_wheel_angle"]), color="k")
     a1.set_ylabel("steering-wheel angle [deg]")
@@ -99,7 +100,6 @@ def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     tmp = path.with_name(f".{path.stem}.part.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     tmp.replace(path)
     return path
 
@@ -125,7 +125,8 @@ def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     runs, limits = result["runs"], result["limits"]
     a_deg = result["reference_angle"]["deg"]
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    fig = Figure(figsize=(8, 6.5))
+    axes = fig.subplots(2, 1, sharex=True)
     for ax, key, label in ((axes[0], "yaw_ratio_1s", "COS + 1.00 s"), (axes[1], "yaw_ratio_1_75s", "COS + 1.75 s")):
         for name, amp, value, style in _series(runs, key):
             ax.plot(amp, value, label=name, markersize=4, **style)
@@ -138,7 +139,8 @@ def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
     axes[1].set_xlabel("steering-wheel amplitude [deg]")
     written = [_save(fig, out_dir / "yaw_rate_ratios.png")]
 
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = Figure(figsize=(8, 4))
+    ax = fig.subplots()
     for name, amp, value, style in _series(runs, "lateral_displacement"):
         ax.plot(amp, value, label=name, markersize=4, **style)
     ax.axhline(limits["lateral_displacement"], color="k", linewidth=1)
@@ -162,7 +164,8 @@ def reference_angle_plot(res: Result, reference: dict, gravity: float, out_dir: 
     fit = reference["per_direction"]["left"]
     swa = np.degrees(phaseless_lowpass(res["steering_wheel_angle"], res.time, STEERING_FILTER_CUTOFF_HZ))
     ay = phaseless_lowpass(res["ay"], res.time, FILTER_CUTOFF_HZ) / gravity
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     ax.plot(swa, ay, color="C0", label="slowly increasing steer, left (filtered)")
     lo, hi = fit["swa_range_deg"]
     line = np.linspace(0.0, max(hi, fit["deg"]) * 1.1, 2)
