@@ -118,11 +118,10 @@ def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLI
 
 
 def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the user's backend stays as it is
     for variant in {r["variant"] for r in report["runs"]}:
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        fig = Figure(figsize=(11, 4))
+        axes = fig.subplots(1, 2)
         for metric, ax in zip(("yaw_rate_max_error", "lateral_position_max_error"), axes):
             for coupling in COUPLINGS:
                 for order in ORDERS:
@@ -142,9 +141,9 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
         fig.suptitle(f"{report['scenario']} ({variant} ESC): co-simulation error against H")
         fig.tight_layout()
         fig.savefig(out / f"error_vs_step_{variant}.png", dpi=110)
-        plt.close(fig)
     for variant in {r["variant"] for r in report["runs"]}:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = Figure(figsize=(6, 4))
+        ax = fig.subplots()
         fixed = [r for r in report["runs"] if r["variant"] == variant and not r.get("adaptive")
                  and r["coupling"] == "gauss-seidel" and r["extrapolation"] == 0 and "yaw_rate_max_error" in r]
         adaptive = [r for r in report["runs"] if r["variant"] == variant and r.get("adaptive")
@@ -160,8 +159,8 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
         ax.set_title(f"accuracy per wall time ({variant} ESC)")
         fig.tight_layout()
         fig.savefig(out / f"accuracy_vs_wall_time_{variant}.png", dpi=110)
-        plt.close(fig)
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig = Figure(figsize=(9, 4))
+    ax = fig.subplots()
     for label, res in overlays.items():
         ax.plot(res.time, np.degrees(res["yaw_rate"]), label=label)
     ax.set_xlabel("time [s]")
@@ -170,7 +169,6 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "trajectories.png", dpi=110)
-    plt.close(fig)
 
 
 def _markdown(report: dict) -> str:

@@ -182,14 +182,13 @@ def robustness_map(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out: 
     axes = [k for k in grid if k != "esc.enabled"]
     if len(axes) < 2:
         return None
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the user's backend stays as it is
     import numpy as np
 
     x_key, y_key = axes[:2]
     states = [_cell(v) for v in grid.get("esc.enabled", [None])]
-    fig, panels = plt.subplots(1, len(states), figsize=(5 * len(states), 4), squeeze=False)
+    fig = Figure(figsize=(5 * len(states), 4))
+    panels = fig.subplots(1, len(states), squeeze=False)
     for panel, state in zip(panels[0], states):
         values = np.full((len(grid[y_key]), len(grid[x_key])), np.nan)
         for row in rows:
@@ -222,5 +221,4 @@ def robustness_map(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out: 
     fig.tight_layout()
     path = out / "robustness_map.png"
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
