@@ -22,17 +22,8 @@ HERE = Path(__file__).resolve().parent
 
 def ensure_fmus(fmu_dir=None) -> dict[str, Path]:
     """The three FMUs in `fmu_dir` (default: the repository's folders), built if missing or stale."""
-    from evesc.fmu_build import build_fmus, fmu_paths
-    from evesc.provenance import StaleFmuError, check_fmu_hash
-
-    paths = fmu_paths(fmu_dir)
-    try:
-        for path in paths.values():
-            check_fmu_hash(path)   # also fails on a missing file
-    except StaleFmuError:
-        print(f"building the FMUs into {fmu_dir or 'the repository folders'} ...")
-        paths = build_fmus(fmu_dir)
-    return paths
+    from evesc.fmu_build import ensure_fmus as ensure
+    return ensure(fmu_dir)
 
 
 def run_closed_loop(show_plot=True, scenario="sine_with_dwell.toml", esc=True, fmu_dir=None, settings=()):

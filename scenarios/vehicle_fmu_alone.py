@@ -25,17 +25,8 @@ OUTPUTS = ["delta", "yaw_rate", "ay", "vx", "vy", "x", "y", "psi", "beta"]
 
 def ensure_fmus(fmu_dir=None) -> dict[str, Path]:
     """The three FMUs in `fmu_dir` (default: the repository's folders), built if missing or stale."""
-    from evesc.fmu_build import build_fmus, fmu_paths
-    from evesc.provenance import StaleFmuError, check_fmu_hash
-
-    paths = fmu_paths(fmu_dir)
-    try:
-        for path in paths.values():
-            check_fmu_hash(path)   # also fails on a missing file
-    except StaleFmuError:
-        print(f"building the FMUs into {fmu_dir or 'the repository folders'} ...")
-        paths = build_fmus(fmu_dir)
-    return paths
+    from evesc.fmu_build import ensure_fmus as ensure
+    return ensure(fmu_dir)
 
 
 # The other inputs of the FMU; given as zero columns so fmpy does not warn about inputs missing from the table.

@@ -66,6 +66,17 @@ def fmu_paths(dest: str | Path | None = None) -> dict[str, Path]:
     return {model: root / folder / f"{model}.fmu" for model, (folder, _) in MODELS.items()}
 
 
+def ensure_fmus(dest: str | Path | None = None) -> dict[str, Path]:
+    """The three FMUs in `dest` (default: the repository's folders), built if missing or stale."""
+    paths = fmu_paths(dest)
+    try:
+        for path in paths.values():
+            provenance.check_fmu_hash(path)   # also fails on a missing file
+    except provenance.StaleFmuError:
+        paths = build_fmus(dest)
+    return paths
+
+
 def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
     """Build EvVehicle.fmu, EscController.fmu and Driver.fmu; returns model name -> FMU path."""
     from pythonfmu import FmuBuilder

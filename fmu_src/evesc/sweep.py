@@ -135,14 +135,9 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
               file=sys.stderr)
     if todo:
         if mode == "cosim":
-            # Missing FMUs are built; stale ones stop the sweep here, not in every row.
-            from .fmu_build import build_fmus, fmu_paths
-            from .provenance import check_fmu_hash
-            paths = fmu_paths(fmu_dir)
-            if not all(p.exists() for p in paths.values()):
-                build_fmus(fmu_dir)
-            for path in paths.values():
-                check_fmu_hash(path)
+            # Missing or stale FMUs are built here, once, not found out in every row.
+            from .fmu_build import ensure_fmus
+            ensure_fmus(fmu_dir)
         cluster = None
         if scheduler:
             client = Client(scheduler)
