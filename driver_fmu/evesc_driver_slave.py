@@ -24,11 +24,13 @@ class Driver(EvescSlave):
     """Steering robot for the standard manoeuvres (FMVSS 126 sine with dwell, ISO 3888-2, ...) and speed control."""
 
     description = ("Driver: steering robot for the standard manoeuvres (constant, step, ramp, slowly increasing, "
-                   "FMVSS 126 sine with dwell, ISO 3888-2 double lane change, table) and coast or cruise "
-                   "speed control; sampled with period sample_time")
+                   "FMVSS 126 sine with dwell, ISO 3888-2 double lane change, lane keeping, table), coast, cruise "
+                   "or full-throttle speed control and a brake demand; sampled with period sample_time")
     assumptions = (
-        "Open-loop manoeuvres are functions of time from start_time; the double lane change is a pure-pursuit "
-        "path follower closed over the car's position and heading.",
+        "Open-loop manoeuvres are functions of time from start_time; the double lane change and lane keeping "
+        "are pure-pursuit path followers closed over the car's position and heading.",
+        "With brake_torque > 0 the driver demands that total brake torque from brake_start_time on, and no "
+        "drive torque.",
         "The road-wheel angle delta is the steering-wheel angle over steering_ratio (no steering compliance).",
         "It samples at the start time and at the first communication point of each new period k * sample_time, "
         "using the inputs set at that point; outputs are held in between.",

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from . import criteria, plots
+from . import criteria, plots, report
 from .results import Result, write_csv, write_json
 from .scenario import Scenario, load
 
@@ -71,8 +71,39 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
         label = f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"
         plots.run_plots({label: result}, out, title=scn.name)
     summary = summarize(result, scn)
+    report.write_report(report.run_report(summary, scn, out), out)
     write_json(summary, out / "summary.json")
     return summary
+
+
+def compare_esc(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir: str | Path | None = None,
+                **master_options) -> dict[str, Any]:
+    """The scenario with the ESC on and off: each run in esc_on/ and esc_off/, and beside them the two on
+    one set of plots (the paper's Figs. 11 and 12: speed and radius; both paths with the paths of their
+    reference yaw rates), esc_comparison.json and report.md."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stale = out / "esc_comparison.json"
+    if stale.exists():
+        stale.unlink()
+    runs, summaries = {}, {}
+    for esc in (True, False):
+        state = "on" if esc else "off"
+        variant = scn.with_overrides({"esc.enabled": esc})
+        runs[f"ESC {state}"] = result = run(variant, mode=mode, fmu_dir=fmu_dir, **master_options)
+        summaries[state] = write_run(result, variant, out / f"esc_{state}")
+    plots.run_plots(runs, out, title=scn.name, reference_path=True)
+    on, off = summaries["on"]["metrics"], summaries["off"]["metrics"]
+    effect = {key: {"on": on[key], "off": off[key],
+                    "reduction": (off[key] - on[key]) / off[key] if off[key] else None}
+              for key in ("yaw_rate_tracking_rms", "max_sideslip", "peak_yaw_rate", "max_lateral_acceleration")}
+    comparison = {"scenario": scn.name, "description": scn.description, "mode": mode,
+                  "passed": {state: s["passed"] for state, s in summaries.items()},
+                  "criteria": {state: s["criteria"] for state, s in summaries.items()},
+                  "esc_effect": effect, "parameters": scn.parameters()}
+    report.write_report(report.comparison_report(comparison, scn, out), out)
+    write_json(comparison, out / "esc_comparison.json")
+    return comparison
 
 
 def read_run(out_dir: str | Path) -> tuple[Result, dict[str, Any]]:

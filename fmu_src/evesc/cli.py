@@ -63,6 +63,17 @@ def cmd_run(args) -> int:
     options = {}
     if args.realtime or args.realtime_factor:
         options = {"realtime": True, "realtime_factor": args.realtime_factor or 1.0}
+    if args.compare_esc:
+        if args.esc:
+            raise UsageError("--compare-esc runs the ESC on and off; leave out --esc")
+        comparison = api.compare_esc(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
+        for state in ("on", "off"):
+            _print_summary(json.loads((out / f"esc_{state}" / "summary.json").read_text()), out / f"esc_{state}")
+        for key, e in comparison["esc_effect"].items():
+            if e["reduction"] is not None:
+                print(f"  ESC on against off: {key} {e['off']:.4g} -> {e['on']:.4g} ({e['reduction']:+.0%} reduction)")
+        print(f"comparison in {out} (esc_comparison.json, report.md, plots)")
+        return 0
     result = api.run(scn, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
     summary = api.write_run(result, scn, out)
     _print_summary(summary, out)
@@ -75,7 +86,8 @@ def _print_summary(summary: dict, out: Path) -> None:
           f"(real-time factor {summary['real_time_factor']:.1f})")
     for name, c in summary["criteria"].items():
         value = "n/a" if c["value"] is None else f"{c['value']:.3f}"
-        print(f"  {name:24s} {value:>8s}  limit {c['limit']:<6}  {'pass' if c['pass'] else 'FAIL'}")
+        limit = f"{c['limit']:.4g}" if isinstance(c["limit"], float) else str(c["limit"])
+        print(f"  {name:24s} {value:>8s}  limit {limit:<6}  {'pass' if c['pass'] else 'FAIL'}")
     m = summary["metrics"]
     print(f"  peak yaw rate {m['peak_yaw_rate']:.3f} rad/s, max sideslip {m['max_sideslip']:.3f} rad; "
           f"{'passed' if summary['passed'] else 'failed'}; results in {out}")
@@ -217,6 +229,8 @@ def parser() -> argparse.ArgumentParser:
     _add_scenario_options(p)
     p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
     p.add_argument("--realtime", action="store_true", help="pace the co-simulation to the wall clock")
+    p.add_argument("--compare-esc", action="store_true",
+                   help="run with the ESC on and off: both runs, one set of plots and a comparison report")
     p.add_argument("--realtime-factor", type=float, metavar="F",
                    help="with --realtime: run F times faster than real time (implies --realtime)")
     p.add_argument("--out", default="out/run", help="output directory")

@@ -181,20 +181,250 @@ def coast_down(result: Result, scn: Scenario) -> dict[str, dict]:
     grade = b.mass * b.gravity * math.sin(road.grade)
     expected = (drag + rolling + grade) / (b.mass + 4.0 * w.wheel_inertia / w.wheel_radius ** 2)
     measured = -float(np.gradient(result["vx"], result.time)[i])
-    error = abs(measured - expected) / expected
+    error = abs(measured - expected) / abs(expected)   # downhill the expected deceleration is negative
     return {"coast_down_deceleration_error": {"value": float(error), "limit": COAST_DOWN_TOLERANCE,
                                               "pass": bool(error <= COAST_DOWN_TOLERANCE),
                                               "deceleration": measured, "expected": float(expected),
                                               "speed": float(vx)}}
 
 
+# --------------------------------------------------------------------------- ISO 3888-2 double lane change
+
+def footprint_corners(result: Result, scn: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Road x and y (m) of the four corners of the car's footprint at every sample, shape (samples, 4):
+    the wheelbase long (wheel centres, no overhangs) and the lane-sizing vehicle width W wide."""
+    b, half_w = scn.vehicle.body, 0.5 * scn.driver.vehicle_width
+    local = np.array([(b.lf, half_w), (b.lf, -half_w), (-b.lr, half_w), (-b.lr, -half_w)])
+    cos, sin = np.cos(result["psi"])[:, None], np.sin(result["psi"])[:, None]
+    x = result["x"][:, None] + local[:, 0] * cos - local[:, 1] * sin
+    y = result["y"][:, None] + local[:, 0] * sin + local[:, 1] * cos
+    return x, y
+
+
+GATE_NAMES = ("entry lane", "side lane", "exit lane")
+
+
+def lane_change(result: Result, scn: Scenario) -> dict[str, dict]:
+    """ISO 3888-2: a cone is hit where a corner of the footprint crosses a cone line of a gated section;
+    the run must also get through the whole course."""
+    from .driver import lane_change_gates
+    x, y = footprint_corners(result, scn)
+    gates = []
+    for name, (x0, x1, y_right, y_left) in zip(GATE_NAMES, lane_change_gates(scn.driver)):
+        inside = (x >= x0) & (x <= x1)
+        intrusion = np.where(inside, np.maximum(np.maximum(y_right - y, y - y_left), 0.0), 0.0)
+        worst = float(np.max(intrusion)) if intrusion.size else 0.0
+        gates.append({"gate": name, "x": [x0, x1], "y": [y_right, y_left], "hit": worst > 0.0,
+                      "max_intrusion": worst})
+    hits = sum(g["hit"] for g in gates)
+    exit_end = lane_change_gates(scn.driver)[-1][1]
+    beyond = float(np.max(result["x"]) - exit_end)
+    at_entry = np.flatnonzero(result["x"] >= lane_change_gates(scn.driver)[0][0])
+    entry_speed = float(result["speed"][at_entry[0]]) if len(at_entry) else None
+    return {"cone_gates_hit": {"value": hits, "limit": 0, "pass": hits == 0, "gates": gates,
+                               "entry_speed": entry_speed},
+            "course_completed": {"value": beyond, "limit": 0.0, "pass": bool(beyond >= 0.0),
+                                 "note": "m the CG got past the end of the exit lane"}}
+
+
+# --------------------------------------------------------------------------- ISO 7401 step steer
+
+STEP_RESPONSE_LEVEL = 0.9            # response time: to 90 % of the steady-state value ...
+STEP_INPUT_LEVEL = 0.5               # ... from 50 % of the steering-wheel step
+STEADY_WINDOW = 1.0                  # s at the end of the run that define the steady state
+YAW_RESPONSE_TIME_LIMIT = 0.35       # s: typical of passenger cars at 80 km/h (ISO 7401 itself sets no limit)
+YAW_OVERSHOOT_LIMIT = 0.25           # the same: a well-damped car
+ISO7401_LATERAL_ACCELERATION = 4.0   # m/s^2 steady state the standard's step aims for
+ISO7401_LATERAL_ACCELERATION_TOLERANCE = 0.1
+
+
+def step_response(time: np.ndarray, values: np.ndarray, t_input: float, steady: float) -> dict[str, float]:
+    """Response time (to 90 % of `steady`), peak response time, peak and overshoot of a step response."""
+    sign = 1.0 if steady >= 0 else -1.0
+    v = values * sign
+    i0 = int(np.searchsorted(time, t_input))
+    t90 = _crossing(time, v, STEP_RESPONSE_LEVEL * abs(steady), i0, rising=True)
+    k = i0 + int(np.argmax(v[i0:]))
+    peak = float(v[k])
+    return {"response_time": None if t90 is None else t90 - t_input, "peak_time": float(time[k]) - t_input,
+            "peak": peak * sign, "overshoot": (peak - abs(steady)) / abs(steady) if steady else float("nan")}
+
+
+def step_steer(result: Result, scn: Scenario) -> dict[str, dict]:
+    """ISO 7401 step steer: yaw-rate response time and overshoot, and the steady lateral acceleration."""
+    time = result.time
+    swa = np.abs(result["steering_wheel_angle"])
+    t_input = _crossing(time, swa, STEP_INPUT_LEVEL * float(np.max(swa)), 0, rising=True) or scn.driver.start_time
+    steady = time >= time[-1] - STEADY_WINDOW
+    yaw = phaseless_lowpass(result["yaw_rate"], time, FILTER_CUTOFF_HZ)
+    ay = phaseless_lowpass(result["ay"], time, FILTER_CUTOFF_HZ)
+    r_ss, ay_ss = float(np.mean(yaw[steady])), float(np.mean(ay[steady]))
+    yaw_step = step_response(time, yaw, t_input, r_ss)
+    ay_step = step_response(time, ay, t_input, ay_ss)
+    beta_ss = float(np.mean(result["beta"][steady]))
+    target = ISO7401_LATERAL_ACCELERATION
+    return {
+        "yaw_rate_response_time": {"value": yaw_step["response_time"], "limit": YAW_RESPONSE_TIME_LIMIT,
+                                   "pass": bool(yaw_step["response_time"] is not None
+                                                and yaw_step["response_time"] <= YAW_RESPONSE_TIME_LIMIT),
+                                   "peak_response_time": yaw_step["peak_time"],
+                                   "lateral_acceleration_response_time": ay_step["response_time"],
+                                   "steady_yaw_rate": r_ss,
+                                   "tb_value": yaw_step["peak_time"] * abs(beta_ss),
+                                   "note": "s from 50 % of the steering step to 90 % of the steady yaw rate; "
+                                           "the limit is typical of passenger cars, ISO 7401 sets none"},
+        "yaw_rate_overshoot": {"value": yaw_step["overshoot"], "limit": YAW_OVERSHOOT_LIMIT,
+                               "pass": bool(yaw_step["overshoot"] <= YAW_OVERSHOOT_LIMIT),
+                               "peak_yaw_rate": yaw_step["peak"],
+                               "lateral_acceleration_overshoot": ay_step["overshoot"]},
+        "steady_lateral_acceleration": {"value": abs(ay_ss), "limit": target,
+                                        "pass": bool(abs(abs(ay_ss) - target)
+                                                     <= ISO7401_LATERAL_ACCELERATION_TOLERANCE * target),
+                                        "note": f"m/s^2; ISO 7401 steps to {target:g} m/s^2 "
+                                                f"(within {ISO7401_LATERAL_ACCELERATION_TOLERANCE:.0%} here)"},
+    }
+
+
+# --------------------------------------------------------------------------- ISO 4138 steady-state circular
+
+UNDERSTEER_RANGE = (0.05, 0.35)      # lateral acceleration range of the fit, in units of mu g (linear range)
+UNDERSTEER_TOLERANCE = 0.10          # relative, against the analytic K_v
+
+
+def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:
+    """ISO 4138, constant speed with a slowly increasing steer: K = d(delta)/d(ay) - d(L/R)/d(ay)
+    (rad per m/s^2) fitted over the linear range, against K_v = m (l_r - l_f) / (2 C_alpha L)."""
+    from .esc import understeer_gradient as analytic_gradient
+    b = scn.vehicle.body
+    time, ay = result.time, np.abs(result["ay"])
+    lo, hi = (f * scn.road.mu * b.gravity for f in UNDERSTEER_RANGE)
+    use = (time > scn.driver.start_time) & (ay >= lo) & (ay <= hi)
+    past = np.flatnonzero((time > scn.driver.start_time) & (ay > hi))
+    if len(past):
+        use[past[0]:] = False   # the first pass through the range only
+    if np.count_nonzero(use) < 10:
+        return {"understeer_gradient_error": {"value": None, "limit": UNDERSTEER_TOLERANCE, "pass": False,
+                                              "note": "the run does not cover the linear range"}}
+    speed = np.maximum(result["speed"], 0.1)
+    curvature_term = b.wheelbase * np.abs(result["yaw_rate"]) / speed   # L / R with R = V / r
+    d_delta = float(np.polyfit(ay[use], np.abs(result["delta"])[use], 1)[0])
+    d_ackermann = float(np.polyfit(ay[use], curvature_term[use], 1)[0])
+    simulated = d_delta - d_ackermann
+    expected = analytic_gradient(scn.vehicle)
+    error = abs(simulated - expected) / abs(expected)
+    return {"understeer_gradient_error": {
+        "value": error, "limit": UNDERSTEER_TOLERANCE, "pass": bool(error <= UNDERSTEER_TOLERANCE),
+        "understeer_gradient": simulated, "analytic": expected,
+        "understeer_gradient_deg_per_g": math.degrees(simulated) * b.gravity,
+        "lateral_acceleration_range": [lo, hi], "speed": float(np.mean(speed[use]))}}
+
+
+# --------------------------------------------------------------------------- a ramp into a steady turn
+
+TRACKING_ERROR_LIMIT = 0.20          # rms yaw-rate error over the largest reference yaw rate
+
+
+def steady_turn(result: Result, scn: Scenario) -> dict[str, dict]:
+    """A ramp into a steady turn (the paper's Figs. 11-12): the yaw rate follows its friction-bounded
+    reference and the sideslip stays inside the bound of paper eq. 10 for the road's friction."""
+    import dataclasses
+    from .esc import sideslip_bound
+    steering = result.time >= scn.driver.start_time
+    r, r_ref = result["yaw_rate"][steering], result["yaw_rate_ref"][steering]
+    scale = float(np.max(np.abs(r_ref))) or 1.0
+    rms = float(np.sqrt(np.mean((r - r_ref) ** 2)))
+    bound = sideslip_bound(scn.vehicle, dataclasses.replace(scn.esc, mu_estimate=scn.road.mu))
+    beta = float(np.max(np.abs(result["beta"])))
+    return {"yaw_rate_tracking_error": {"value": rms / scale, "limit": TRACKING_ERROR_LIMIT,
+                                        "pass": bool(rms / scale <= TRACKING_ERROR_LIMIT),
+                                        "rms": rms, "max_reference": scale,
+                                        "note": "rms of yaw rate - reference over the largest reference"},
+            "max_sideslip": {"value": beta, "limit": bound, "pass": bool(beta <= bound),
+                             "note": "rad; the limit is atan(0.02 mu g) of paper eq. 10 at the road's mu"}}
+
+
+# --------------------------------------------------------------------------- straight-line braking, split mu
+
+LANE_WIDTH = 3.5                     # m: the car must stay in its lane
+HEADING_CHANGE_LIMIT = math.radians(10.0)   # evesc's: the car does not turn away (a spin is ~180 deg)
+# ECE R13-H Annex 6 (braking on split mu): the steering correction the driver may need.
+STEERING_CORRECTION_2S_LIMIT = math.radians(120.0)   # within the first 2 s
+STEERING_CORRECTION_LIMIT = math.radians(240.0)      # in total
+STEERING_CORRECTION_WINDOW = 2.0     # s after the brake (or the throttle) is applied
+
+
+def straight_line(result: Result, scn: Scenario) -> dict[str, dict]:
+    """Straight-line braking or acceleration (split mu): the footprint stays in a LANE_WIDTH lane, the
+    heading changes by no more than HEADING_CHANGE_LIMIT, and, when the driver keeps the lane (maneuver
+    lane_keeping), the steering correction stays within the limits of ECE R13-H Annex 6."""
+    drv = scn.driver
+    _, y = footprint_corners(result, scn)
+    half_w = 0.5 * drv.vehicle_width
+    deviation = float(np.max(np.abs(y - result["y"][0]))) - half_w
+    margin = 0.5 * LANE_WIDTH - half_w
+    heading = float(np.max(np.abs(result["psi"] - result["psi"][0])))
+    moving = result["speed"] > 1.0
+    out = {"lateral_deviation": {"value": deviation, "limit": margin, "pass": bool(deviation <= margin),
+                                 "note": f"m the footprint moved sideways; the limit keeps it in a "
+                                         f"{LANE_WIDTH} m lane"},
+           "heading_change": {"value": heading, "limit": HEADING_CHANGE_LIMIT,
+                              "pass": bool(heading <= HEADING_CHANGE_LIMIT),
+                              "max_yaw_rate": float(np.max(np.abs(result["yaw_rate"]))),
+                              "mean_longitudinal_acceleration": float(np.mean(result["ax"][moving]))
+                              if np.any(moving) else 0.0,
+                              "distance": float(result["x"][-1] - result["x"][0]),
+                              "final_speed": float(result["speed"][-1])}}
+    if drv.maneuver == "lane_keeping":
+        onset = drv.brake_start_time if drv.brake_torque > 0.0 else drv.start_time
+        swa = np.abs(result["steering_wheel_angle"])
+        early = (result.time >= onset) & (result.time <= onset + STEERING_CORRECTION_WINDOW)
+        first = float(np.max(swa[early])) if np.any(early) else 0.0
+        total = float(np.max(swa[result.time >= onset])) if np.any(result.time >= onset) else 0.0
+        out["steering_correction_2s"] = {"value": first, "limit": STEERING_CORRECTION_2S_LIMIT,
+                                         "pass": bool(first <= STEERING_CORRECTION_2S_LIMIT),
+                                         "note": "rad steering-wheel angle in the first 2 s (ECE R13-H Annex 6)"}
+        out["steering_correction"] = {"value": total, "limit": STEERING_CORRECTION_LIMIT,
+                                      "pass": bool(total <= STEERING_CORRECTION_LIMIT),
+                                      "note": "rad steering-wheel angle in total (ECE R13-H Annex 6)"}
+    return out
+
+
+# --------------------------------------------------------------------------- dispatch
+
+PROCEDURES = {
+    "fmvss126": fmvss126,
+    "iso3888_2": lane_change,
+    "iso7401": step_steer,
+    "iso4138": circular_driving,
+    "steady_turn": steady_turn,
+    "straight_line": straight_line,
+    "steady_state_bicycle": steady_state_bicycle,
+    "coast_down": coast_down,
+}
+
+# The procedure each manoeuvre is judged by; "constant" depends on what the car does (procedure_of).
+MANEUVER_PROCEDURES = {"sine_with_dwell": "fmvss126", "double_lane_change": "iso3888_2",
+                       "step_steer": "iso7401", "slowly_increasing_steer": "iso4138",
+                       "ramp_steer": "steady_turn", "lane_keeping": "straight_line"}
+
+
+def procedure_of(scn: Scenario) -> str | None:
+    """The name (PROCEDURES) of the criteria that apply to the scenario, or None."""
+    drv = scn.driver
+    if drv.maneuver in MANEUVER_PROCEDURES:
+        return MANEUVER_PROCEDURES[drv.maneuver]
+    if drv.maneuver != "constant":
+        return None
+    if drv.steer != 0.0:
+        return "steady_state_bicycle"
+    if scn.road.split_mu > 0.0 or drv.brake_torque > 0.0 or drv.speed_control == "throttle":
+        return "straight_line"
+    if drv.speed_control == "coast":
+        return "coast_down"
+    return None
+
+
 def criteria(result: Result, scn: Scenario) -> dict[str, dict]:
     """The pass/fail criteria that apply to this scenario's manoeuvre."""
-    drv = scn.driver
-    if drv.maneuver == "sine_with_dwell":
-        return fmvss126(result, scn)
-    if drv.maneuver == "constant" and drv.steer != 0.0:
-        return steady_state_bicycle(result, scn)
-    if drv.maneuver == "constant" and drv.speed_control == "coast":
-        return coast_down(result, scn)
-    return {}
+    name = procedure_of(scn)
+    return PROCEDURES[name](result, scn) if name else {}

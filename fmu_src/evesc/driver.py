@@ -2,7 +2,9 @@
 
 Open-loop manoeuvres are functions of time (the FMVSS 126 waveform exactly); the
 double lane change is a pure-pursuit path follower of the ISO 3888-2 centreline,
-closed over the car's position on the road. Angles are steering-wheel angles
+closed over the car's position on the road, and lane keeping the same follower of
+the road's x axis (the split-mu tests). The speed control coasts, cruises or
+gives full throttle; a brake demand from a set time on serves the braking tests. Angles are steering-wheel angles
 (rad) unless a name says road-wheel; the road-wheel angle delta is the
 steering-wheel angle over the steering ratio.
 """
@@ -150,11 +152,12 @@ def lane_change_gates(p: DriverParams) -> tuple[tuple[float, float, float, float
 
 
 def path_following_steer(vx: float, x: float, y: float, psi: float, p: DriverParams) -> float:
-    """Pure pursuit: steering-wheel angle (rad) towards the centreline point one preview ahead."""
+    """Pure pursuit: steering-wheel angle (rad) towards the path point one preview ahead; the path is the
+    ISO 3888-2 centreline, or the road's x axis (y = 0) when the manoeuvre is lane keeping."""
     look_ahead = max(5.0, abs(vx) * p.preview_time)
     target_x = x + look_ahead
     dx = target_x - x
-    dy = lane_change_centerline(target_x, p) - y
+    dy = (lane_change_centerline(target_x, p) if p.maneuver == "double_lane_change" else 0.0) - y
     local_x = dx * math.cos(psi) + dy * math.sin(psi)
     local_y = -dx * math.sin(psi) + dy * math.cos(psi)
     alpha = math.atan2(local_y, local_x)
@@ -176,7 +179,7 @@ def steering_wheel_angle(t: float, sensors, p: DriverParams, table: SteeringTabl
         angle = p.direction * _ramp(tau, p.ramp_rate, p.amplitude)
     elif m == "slowly_increasing_steer":
         angle = p.direction * _ramp(tau, p.ramp_rate, p.steering_wheel_max)
-    elif m == "double_lane_change":
+    elif m in ("double_lane_change", "lane_keeping"):
         vx, x, y, psi = sensors
         angle = path_following_steer(vx, x, y, psi, p)
     elif m == "table":

@@ -298,7 +298,7 @@ class EscParams(Record):
 
 
 MANEUVERS = ("constant", "step_steer", "ramp_steer", "slowly_increasing_steer", "sine_with_dwell",
-             "double_lane_change", "table")
+             "double_lane_change", "lane_keeping", "table")
 SPEED_CONTROLS = ("coast", "cruise", "throttle")
 
 

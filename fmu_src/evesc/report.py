@@ -94,6 +94,26 @@ def run_report(summary: dict[str, Any], scn: Scenario, folder: Path) -> str:
     return "\n".join(lines)
 
 
+def comparison_report(comparison: dict[str, Any], scn: Scenario, folder: Path) -> str:
+    """report.md of `evesc run --compare-esc`: the criteria side by side, what the ESC changes, the plots."""
+    lines = [f"# {comparison['scenario']}: ESC on against off ({comparison['mode']})", ""]
+    if comparison.get("description"):
+        lines += [comparison["description"], ""]
+    verdicts = ", ".join(f"ESC {s}: {'passed' if v else '**failed**'}" for s, v in comparison["passed"].items())
+    lines += [f"{verdicts}.", "", "## Criteria", ""]
+    lines += criteria_table({f"ESC {s}": c for s, c in comparison["criteria"].items()})
+    lines += ["## What the ESC changes", "", "| metric | ESC on | ESC off | reduction with ESC |", "|---|---|---|---|"]
+    for key, e in comparison["esc_effect"].items():
+        reduction = "n/a" if e["reduction"] is None else f"{e['reduction']:.0%}"
+        lines.append(f"| `{key}` | {fmt(e['on'])} | {fmt(e['off'])} | {reduction} |")
+    lines += [""] + plots_section((("path.png", "Both paths, with the paths their reference yaw rates would "
+                                                "give (dotted; the paper's Fig. 12)"),) + RUN_PLOTS[1:], folder)
+    lines += ["Each run's files (timeseries.csv, summary.json, report.md, plots) are in `esc_on/` and "
+              "`esc_off/`.", ""]
+    lines += [line for line in parameters_section(scn) if "`esc.enabled`" not in line]  # on and off by design
+    return "\n".join(lines)
+
+
 def write_report(text: str, folder: Path) -> Path:
     path = Path(folder) / "report.md"
     atomic_write(path, lambda handle: handle.write(text))

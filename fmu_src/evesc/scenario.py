@@ -137,6 +137,13 @@ def _apply_overrides(doc: dict, overrides, source: str) -> None:
                 hint = f"; did you mean '{near[0]}'?" if near else ""
                 raise ScenarioError(f"--set {dotted}: unknown section '{section}'{hint}")
             doc.setdefault(section, {})[key] = value
+            if (section, key) == ("road", "surface"):
+                # A new surface replaces the friction values of the old one, unless they are also given.
+                for name in ("mu", "mu_sliding"):
+                    if f"road.{name}" not in explicit:
+                        doc["road"].pop(name, None)
+                if "esc.mu_estimate" not in explicit:
+                    doc.get("esc", {}).pop("mu_estimate", None)
             if (section, key) == ("road", "mu"):
                 # A new peak friction re-derives the values that default from it, unless also given.
                 if "road.mu_sliding" not in explicit and "mu_sliding" in doc["road"]:
