@@ -204,7 +204,7 @@ def _cell(run: dict) -> str:
 
     def value(key, unit=""):
         v = c[key]["value"]
-        return "n/a" if v is None else f"{v:.2f}{unit}"
+        return "n/a" if v is None else f"{round(v, 2) + 0.0:.2f}{unit}"   # + 0.0: no "-0.00"
     lateral = value("lateral_displacement", " m")
     if not c["lateral_displacement"]["required"]:
         lateral = f"({lateral})"

@@ -1,0 +1,217 @@
+"""The standard tests as engineers run them: FMVSS 126, ISO 3888-2, ISO 7401, ISO 4138, split mu, the paper's turn."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evesc import api, cli, criteria, driver, fmvss126
+from evesc.fmu_build import build_fmus
+from evesc.parameters import DriverParams
+from evesc.results import Result
+from evesc.scenario import Scenario
+
+SCENARIOS = Path(__file__).parents[1] / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+def esc_pair(name: str, mode: str = "mono", fmu_dir=None):
+    """The scenario file run with the ESC on and off: {True: (scn, result), False: (scn, result)}."""
+    runs = {}
+    for esc in (True, False):
+        scn = api.load_scenario(SCENARIOS / f"{name}.toml", {"esc.enabled": esc})
+        runs[esc] = (scn, api.run(scn, mode=mode, fmu_dir=fmu_dir))
+    return runs
+
+
+# --------------------------------------------------------------------------- FMVSS 126
+
+def test_sine_with_dwell_fails_without_esc_and_passes_with_it_in_cosimulation(fmu_dir, tmp_path):
+    for esc, (scn, result) in esc_pair("sine_with_dwell", "cosim", fmu_dir).items():
+        out = tmp_path / f"esc_{esc}"
+        api.write_run(result, scn, out)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["passed"] is esc, summary["criteria"]
+        c = summary["criteria"]
+        # The summary agrees with the time series as written (raw, unfiltered columns of timeseries.csv).
+        series = Result.read_csv(out / "timeseries.csv")
+        t = series.time
+        bos, cos = c["lateral_displacement"]["bos"], c["lateral_displacement"]["cos"]
+        assert bos == pytest.approx(scn.driver.start_time, abs=0.01)   # the 5 deg crossing of a 200 deg sine
+        assert cos == pytest.approx(driver.completion_of_steer(scn.driver), abs=0.03)
+        lateral = np.interp(bos + 1.07, t, series["y"]) - np.interp(bos, t, series["y"])
+        assert c["lateral_displacement"]["value"] == pytest.approx(lateral, abs=0.01)
+        yaw = -series["yaw_rate"]   # the first steer is to the left: the peak after the reversal is negative
+        window = (t >= bos + 0.5 / scn.driver.frequency) & (t <= cos + 1.75)
+        # The standard's 6 Hz filter rings a little at the sharp corners of the ESC's corrections.
+        assert c["yaw_ratio_1s"]["yaw_rate_peak"] == pytest.approx(np.max(yaw[window]), rel=0.05)
+        for key, delay in (("yaw_ratio_1s", 1.0), ("yaw_ratio_1_75s", 1.75)):
+            raw_ratio = np.interp(cos + delay, t, yaw) / np.max(yaw[window])
+            assert c[key]["value"] == pytest.approx(raw_ratio, abs=0.02)
+        if esc:
+            assert c["yaw_ratio_1s"]["value"] <= 0.35 and c["yaw_ratio_1_75s"]["value"] <= 0.20
+        else:
+            assert c["yaw_ratio_1s"]["value"] > 0.35   # the car without ESC spins
+
+
+def test_reference_angle_gives_0_3_g_in_steady_state():
+    base = fmvss126.base_scenario()
+    sis = fmvss126.slowly_increasing_steer(base, 1.0)
+    fit = fmvss126.regress_reference_angle(api.run(sis, mode="mono"), sis)
+    assert fit["r_squared"] > 0.999   # 0.1-0.375 g is the linear range
+    # Hold the steering wheel at A: the steady lateral acceleration is 0.3 g. The 13.5 deg/s ramp makes the
+    # lateral acceleration lag the steering (about 0.1 s), so A comes out a little large: within 10 %.
+    hold = base.with_overrides({"driver.maneuver": "constant", "driver.steer": fit["rad"] / base.driver.steering_ratio,
+                                "driver.speed_control": "cruise", "duration": 4.0})
+    steady = api.run(hold, mode="mono")
+    ay_g = float(np.mean(steady["ay"][steady.time > 3.0])) / base.vehicle.body.gravity
+    assert ay_g == pytest.approx(0.3, rel=0.10)
+    assert ay_g > 0.3
+
+
+def test_amplitude_series_follows_the_standard():
+    deg = math.radians
+    series = fmvss126.amplitude_series(deg(18.0))
+    assert series[0] == pytest.approx(deg(27.0))
+    assert np.allclose(np.diff(series[:-1]), deg(9.0))
+    assert series[-1] == pytest.approx(deg(270.0))   # 6.5A = 117 deg < 270 deg
+    assert fmvss126.amplitude_series(deg(45.0))[-1] == pytest.approx(deg(292.5))   # 6.5A
+    high = fmvss126.amplitude_series(deg(50.0))
+    assert high[-1] == pytest.approx(deg(300.0)) and max(high) <= deg(300.0) + 1e-12
+
+
+def test_fmvss126_command_on_a_reduced_series(tmp_path):
+    out = tmp_path / "fmvss126"
+    assert cli.main(["fmvss126", "--mode", "mono", "--amplitudes", "1.5,6.5", "--out", str(out)]) == 0
+    report = json.loads((out / "fmvss126.json").read_text())
+    ref = report["reference_angle"]
+    assert 10.0 < ref["deg"] < 30.0 and ref["rad"] == pytest.approx(math.radians(ref["deg"]))
+    assert len(report["runs"]) == 2 * 2 * 2   # amplitudes x directions x ESC states
+    for run in report["runs"]:
+        assert set(run["criteria"]) == {"yaw_ratio_1s", "yaw_ratio_1_75s", "lateral_displacement"}
+        assert all({"value", "limit", "pass"} <= set(c) for c in run["criteria"].values())
+        assert run["criteria"]["lateral_displacement"]["required"] is (run["amplitude_over_a"] >= 5.0)
+    big = {(r["esc"], r["direction"]): r for r in report["runs"] if r["amplitude_over_a"] > 6.0}
+    assert big[("on", "left")]["passed"] and big[("on", "right")]["passed"]
+    assert not big[("off", "left")]["passed"]
+    assert report["passed"] == {"on": True, "off": False, "overall": True}
+    text = (out / "report.md").read_text()
+    assert "| amplitude |" in text and "ESC off, right" in text
+    for name in ("yaw_rate_ratios.png", "lateral_displacement.png", "reference_angle.png"):
+        assert (out / name).stat().st_size > 0 and f"]({name})" in text
+
+
+# --------------------------------------------------------------------------- the paper's turn, ISO 4138, ISO 7401
+
+def test_paper_understeer_esc_cuts_the_yaw_rate_tracking_error_by_at_least_30_percent():
+    runs = esc_pair("paper_understeer")
+    rms = {esc: criteria.metrics(res, scn)["yaw_rate_tracking_rms"] for esc, (scn, res) in runs.items()}
+    assert rms[True] <= 0.7 * rms[False], rms
+    for esc, (scn, res) in runs.items():
+        assert api.summarize(res, scn)["passed"] is esc
+
+
+def test_iso4138_understeer_gradient_within_10_percent_of_the_analytic_one():
+    scn = api.load_scenario(SCENARIOS / "circular_driving.toml")
+    found = criteria.criteria(api.run(scn, mode="mono"), scn)["understeer_gradient_error"]
+    b, tyre = scn.vehicle.body, scn.vehicle.tyre
+    analytic = b.mass * (b.lr - b.lf) / (2.0 * tyre.c_alpha * (b.lf + b.lr))   # K_v, rad per m/s^2
+    assert found["analytic"] == pytest.approx(analytic)
+    assert found["understeer_gradient"] > 0.0   # l_r > l_f with equal stiffness: an understeering car
+    assert found["value"] <= 0.10 and found["pass"]
+
+
+def test_iso7401_step_steer_response():
+    scn = api.load_scenario(SCENARIOS / "step_steer.toml")
+    found = criteria.criteria(api.run(scn, mode="mono"), scn)
+    assert found["steady_lateral_acceleration"]["value"] == pytest.approx(4.0, rel=0.1)
+    response = found["yaw_rate_response_time"]
+    # Reaching 90 % of the steady yaw rate takes longer than the 57 ms steering ramp, and less than the peak.
+    assert 0.057 < response["value"] < response["peak_response_time"] < 0.6
+    assert 0.0 <= found["yaw_rate_overshoot"]["value"] < 0.25
+
+
+# --------------------------------------------------------------------------- ISO 3888-2 cones
+
+def path_result(x, y, psi, speed=20.0) -> Result:
+    t = np.asarray(x) / speed
+    columns = ("time", "x", "y", "psi", "speed")
+    data = np.column_stack([t, x, y, psi, np.full_like(t, speed)])
+    return Result(columns=columns, data=data, mode="synthetic", wall_time_s=0.0)
+
+
+def test_lane_change_cones_catch_an_obviously_failing_path():
+    scn = Scenario().with_overrides({"driver.maneuver": "double_lane_change"})
+    x = np.linspace(0.0, 100.0, 2001)
+    straight = criteria.lane_change(path_result(x, 0 * x, 0 * x), scn)
+    gates = {g["gate"]: g for g in straight["cone_gates_hit"]["gates"]}
+    assert not straight["cone_gates_hit"]["pass"]
+    assert gates["side lane"]["hit"] and not gates["entry lane"]["hit"]
+    # The centreline itself, heading along it, touches no cone (W + 1 m side lane: 0.5 m to spare).
+    y = np.array([driver.lane_change_centerline(v, scn.driver) for v in x])
+    centre = criteria.lane_change(path_result(x, y, np.arctan(np.gradient(y, x))), scn)
+    assert centre["cone_gates_hit"]["value"] == 0 and centre["course_completed"]["pass"]
+    # Half a metre off to the right in the entry lane (0.22 m to spare there) knocks its cones.
+    shifted = criteria.lane_change(path_result(x, y - 0.5, np.arctan(np.gradient(y, x))), scn)
+    assert {g["gate"] for g in shifted["cone_gates_hit"]["gates"] if g["hit"]} >= {"entry lane"}
+    # A car that stops before the exit has not completed the course.
+    short = criteria.lane_change(path_result(x[x < 60], y[x < 60], 0 * x[x < 60]), scn)
+    assert not short["course_completed"]["pass"]
+
+
+def test_lane_change_esc_clears_the_cones_the_car_without_it_hits():
+    runs = esc_pair("lane_change")
+    found = {esc: criteria.criteria(res, scn) for esc, (scn, res) in runs.items()}
+    assert found[True]["cone_gates_hit"]["value"] == 0 and found[True]["course_completed"]["pass"]
+    assert found[False]["cone_gates_hit"]["value"] >= 1
+    assert found[True]["cone_gates_hit"]["entry_speed"] == pytest.approx(60 / 3.6, rel=0.02)
+
+
+# --------------------------------------------------------------------------- split mu and the braking driver
+
+def test_driver_brakes_and_gives_full_throttle_when_told():
+    brake = DriverParams(maneuver="constant", speed_control="cruise", brake_torque=2000.0, brake_start_time=1.0)
+    (_, _, drive, demand), rate = driver.evaluate(0.99, (20.0, 0.0, 0.0, 0.0), 0.0, brake)
+    assert demand == 0.0 and drive > 0.0 and rate > 0.0   # cruising below its 22.22 m/s target
+    (_, _, drive, demand), rate = driver.evaluate(1.0, (20.0, 0.0, 0.0, 0.0), 0.0, brake)
+    assert demand == 2000.0 and drive == 0.0 and rate == 0.0   # foot off the throttle, the integral rests
+    throttle = DriverParams(maneuver="constant", speed_control="throttle", start_time=0.5)
+    assert driver.evaluate(0.4, (10.0, 0.0, 0.0, 0.0), 0.0, throttle)[0][2] == 0.0
+    assert driver.evaluate(0.5, (10.0, 0.0, 0.0, 0.0), 0.0, throttle)[0][2] == throttle.drive_torque_max
+
+
+def test_split_mu_braking_esc_keeps_the_car_straight():
+    runs = esc_pair("split_mu_braking")
+    found = {esc: criteria.criteria(res, scn) for esc, (scn, res) in runs.items()}
+    on, off = found[True], found[False]
+    assert all(c["pass"] for c in on.values()), on
+    assert off["heading_change"]["value"] > math.radians(90.0)   # without the ESC the car spins
+    assert on["steering_correction"]["value"] < 0.5 * off["steering_correction"]["value"]
+    scn, res = runs[True]
+    assert res["speed"][-1] < 0.1 * scn.driver.speed   # it did brake, nearly to a stop
+
+
+# --------------------------------------------------------------------------- the scenario library
+
+def test_every_scenario_says_what_it_shows_and_has_criteria():
+    for path in sorted(SCENARIOS.glob("*.toml")):
+        scn = api.load_scenario(path)
+        assert len(scn.description) > 40, path.name
+        assert criteria.procedure_of(scn) in criteria.PROCEDURES, path.name
+
+
+def test_run_writes_a_report_with_criteria_and_changed_parameters(tmp_path):
+    out = tmp_path / "run"
+    assert cli.main(["run", str(SCENARIOS / "step_steer.toml"), "--mode", "mono", "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "`yaw_rate_response_time`" in text and "](yaw_rate.png)" in text
+    assert "| `driver.maneuver` | step_steer | sine_with_dwell |" in text
+    assert "`esc.enabled`" not in text   # unchanged from the default
