@@ -65,8 +65,9 @@ def tyre_forces(v_long: float, v_lat: float, contact_speed: float, fz: float,
     forward = v_long + contact_speed >= 0.0
     if not forward:
         v_long, contact_speed = -v_long, -contact_speed
-    # A wheel spun backwards while the car moves forwards slides like a locked one.
-    sigma = max(slip_ratio(v_long, contact_speed, v_min), -1.0)
+    # Wheel and ground moving in opposite directions slide fully: Dugoff's law is defined for
+    # |sigma| <= 1 (lock and pure spin), so a larger slip is taken as its limit, in either sense.
+    sigma = max(-1.0, min(1.0, slip_ratio(v_long, contact_speed, v_min)))
     tan_alpha = slip_angle_tan(v_long, v_lat, v_min)
     slip_speed = math.sqrt((contact_speed - v_long) ** 2 + v_lat * v_lat)
     mu = friction(mu_peak, mu_sliding, slip_speed, sliding_speed)
