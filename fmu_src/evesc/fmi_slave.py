@@ -170,6 +170,10 @@ def _fmi_call(method):
 
 def first_non_finite(values, names) -> str | None:
     """Name of the first value that is NaN or infinite, else None."""
+    # Fast path (every step, every FMU): a NaN or an infinity makes the sum NaN or infinite. A finite sum
+    # clears them all; an overflowing one is rare and falls through to the search, which then finds nothing.
+    if math.isfinite(sum(values)):
+        return None
     for value, name in zip(values, names):
         if not math.isfinite(value):
             return f"{name} = {value!r}"
@@ -239,6 +243,10 @@ class EvescSlave(Fmi2Slave):
             raise ValueError(f"{type(self).__name__}: inputs and outputs must be Real")
         self._in_lo, self._in_hi = self._ranges[float][INPUT]
         self._out_lo, self._out_hi = self._ranges[float][OUTPUT]
+        # A master exchanging all inputs and all outputs in declaration order (as evesc's does every step)
+        # gets a slice instead of a per-variable loop.
+        self._all_inputs = list(range(self._in_lo, self._in_hi))
+        self._all_outputs = list(range(self._out_lo, self._out_hi))
         hash_index = self._ranges[str][LOCAL][0]
         self._buffers[str][hash_index] = provenance.build_hash(self.resources)
 
@@ -275,6 +283,8 @@ class EvescSlave(Fmi2Slave):
             if self._dirty and self._mode is INITIALIZATION:
                 self._initial_unknowns()  # outputs follow the parameters and inputs set so far
             buffer = self._real
+            if vrs == self._all_outputs:
+                return buffer[self._out_lo:self._out_hi]
             return [buffer[vr] for vr in vrs]
         except Exception as exc:
             self._fail("fmi2GetReal", exc)
@@ -282,6 +292,10 @@ class EvescSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         try:
+            if vrs == self._all_inputs and len(values) == len(vrs):
+                self._real[self._in_lo:self._in_hi] = values
+                self._dirty = True
+                return
             # Parameters only before exitInitializationMode, inputs always.
             lo = self._in_lo if self._mode is STEPPING else 0
             hi = self._in_hi

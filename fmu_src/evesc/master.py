@@ -19,6 +19,7 @@ from __future__ import annotations
 import atexit
 import math
 import shutil
+import struct
 import tempfile
 import time as wallclock
 from dataclasses import dataclass
@@ -230,23 +231,31 @@ class Extrapolator:
         return [l0 * a + l1 * b + l2 * c for a, b, c in zip(v0, v1, v2)]
 
 
+_TIME = struct.Struct("d")
+
+
 class Recorder:
-    """Rows of (time, plant outputs, driver outputs, controller outputs), separate from the stepping."""
+    """Rows of (time, plant outputs, driver outputs, controller outputs), separate from the stepping.
+
+    A row is kept as the raw bytes of the exchange buffers (one copy, no float objects, nothing for the
+    garbage collector to traverse) and decoded once, at the end.
+    """
 
     def __init__(self, components: dict[str, Component]):
         self.buffers = [components[n].out_buf for n in ("EvVehicle", "Driver", "EscController")]
-        self.rows: list[tuple] = []
+        self.width = 1 + sum(len(b) for b in self.buffers)
+        self.rows: list[bytes] = []
 
-    def snapshot(self, t: float) -> tuple:
+    def snapshot(self, t: float) -> bytes:
         v, d, c = self.buffers
-        return (t, *v, *d, *c)
+        return b"".join((_TIME.pack(t), v, d, c))
 
     def record(self, t: float) -> None:
         self.rows.append(self.snapshot(t))
 
     def result(self, wall_time_s: float, extra: dict) -> Result:
-        return Result(columns=COLUMNS, data=np.asarray(self.rows, dtype=float), mode="cosim",
-                      wall_time_s=wall_time_s, extra=extra)
+        data = np.frombuffer(bytearray(b"".join(self.rows)), dtype=float).reshape(len(self.rows), self.width)
+        return Result(columns=COLUMNS, data=data, mode="cosim", wall_time_s=wall_time_s, extra=extra)
 
 
 class RealtimePacer:
@@ -446,11 +455,21 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         def gather_vehicle_inputs():
             return [buf[j] for buf, j, _ in veh_conns]
 
+        # Zero-order hold: the plant is given the latest samples as they are, which is what the extrapolator
+        # of order 0 returns; copying them straight across saves its bookkeeping on every step.
+        hold = scn.cosim.extrapolation == 0
+
+        def hold_vehicle_inputs():
+            for buf, j, i in veh_conns:
+                v_in[i] = buf[j]
+
         # Samples of the plant's inputs, time-stamped with the instant they were computed for.
         vehicle_inputs.push(0.0, gather_vehicle_inputs())
         pacer = RealtimePacer(h / realtime_factor, realtime_factor) if realtime else None
 
         def check_finite(t_end):
+            if math.isfinite(sum(v_out)):  # a NaN or an infinity anywhere makes the sum non-finite
+                return
             for value, name in zip(v_out, veh.output_names):
                 if not math.isfinite(value):
                     raise CosimError(f"the run diverged at t = {t_end:.4f} s: EvVehicle.{name} = {value}")
@@ -470,10 +489,13 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             record(t)
             if final:
                 return
-            if not first:
-                vehicle_inputs.push(t, gather_vehicle_inputs())
-            for (buf, j, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * step)):
-                v_in[i] = value
+            if hold:
+                hold_vehicle_inputs()
+            else:
+                if not first:
+                    vehicle_inputs.push(t, gather_vehicle_inputs())
+                for (buf, j, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * step)):
+                    v_in[i] = value
             veh.push()
             veh.step(t, step)
             veh.pull()
@@ -481,7 +503,10 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
 
         def jacobi_step(t, step, record, first, final=False):
             """Every FMU steps from what the others said at the previous communication point."""
-            held = vehicle_inputs.at(t + 0.5 * step)
+            if hold:
+                hold_vehicle_inputs()   # the driver's and the controller's outputs at t, not yet stepped
+            else:
+                held = vehicle_inputs.at(t + 0.5 * step)
             for j, i in drv_conns:
                 d_in[i] = v_out[j]
             for buf, j, i in ctl_conns:
@@ -489,8 +514,9 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             record(t)
             if final:
                 return
-            for (buf, j, i), value in zip(veh_conns, held):
-                v_in[i] = value
+            if not hold:
+                for (buf, j, i), value in zip(veh_conns, held):
+                    v_in[i] = value
             drv.push()
             ctl.push()
             veh.push()
@@ -501,7 +527,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             ctl.pull()
             veh.pull()
             # Sampled at t from the outputs at t (at t = 0 the samples were taken at initialisation).
-            if not first:
+            if not first and not hold:
                 vehicle_inputs.push(t, gather_vehicle_inputs())
             check_finite(t + step)
 

@@ -1,0 +1,144 @@
+"""One benchmark measurement per call, each meant to run in a fresh interpreter (run.py starts one per figure).
+
+    python benchmarks/measure.py NAME '{"option": value, ...}'   # prints one JSON object
+
+A fresh process per figure keeps the measurements independent: no FMU already extracted or imported, no
+module cached by an earlier figure, and the pythonfmu slave modules of one kind of FMU never meet another's.
+Wall times are time.perf_counter(); cpu_s is the process's CPU time (less sensitive to other load).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SCENARIO = "scenarios/sine_with_dwell.toml"
+
+
+def _scenario(duration: float, step: float | None = None, coupling: str | None = None):
+    from evesc import api
+    overrides = [f"duration={duration}"]
+    if step is not None:
+        overrides.append(f"cosim.step={step}")
+    if coupling is not None:
+        overrides.append(f"cosim.coupling={coupling}")
+    return api.load_scenario(_repository() / SCENARIO, overrides)
+
+
+def _repository() -> Path:
+    from evesc import fmu_build
+    return fmu_build.source_root() or Path.cwd()
+
+
+def _best(run, repeat: int) -> dict:
+    """The fastest of `repeat` runs (the least disturbed by other load), with every wall time kept."""
+    results = [run() for _ in range(max(1, repeat))]
+    best = min(results, key=lambda r: r["wall_s"])
+    return {**best, "wall_s_all": [r["wall_s"] for r in results]}
+
+
+def cosim(duration: float, step: float, coupling: str, repeat: int = 1, fmu_dir: str | None = None) -> dict:
+    """The master's stepping loop (initialisation excluded: Result.wall_time_s) over the real FMUs."""
+    from evesc import api
+    scn = _scenario(duration, step, coupling)
+    api.run(_scenario(10 * step, step, coupling), mode="cosim", fmu_dir=fmu_dir)  # extract and import once
+
+    def once():
+        cpu = time.process_time()
+        result = api.run(scn, mode="cosim", fmu_dir=fmu_dir)
+        steps = result.extra["steps"]
+        return {"wall_s": result.wall_time_s, "cpu_s": time.process_time() - cpu, "steps": steps,
+                "real_time_factor": duration / result.wall_time_s, "us_per_step": result.wall_time_s / steps * 1e6}
+    return _best(once, repeat)
+
+
+def overhead(duration: float, step: float, coupling: str = "gauss-seidel", repeat: int = 1) -> dict:
+    """The same loop over the physics-less twins (null_fmus.py): master + FMI + slave bookkeeping per FMU."""
+    sys.path.insert(0, str(HERE))
+    from null_fmus import build_null_fmus
+    with tempfile.TemporaryDirectory(prefix="evesc-bench-null-") as tmp:
+        build_null_fmus(tmp)
+        result = cosim(duration, step, coupling, repeat, fmu_dir=tmp)
+    result["us_per_fmu_per_step"] = result["us_per_step"] / 3
+    return result
+
+
+def mono(duration: float, repeat: int = 1) -> dict:
+    """The monolithic reference (Result.wall_time_s: its integration loop)."""
+    from evesc import api
+    scn = _scenario(duration)
+
+    def once():
+        cpu = time.process_time()
+        result = api.run(scn, mode="mono")
+        return {"wall_s": result.wall_time_s, "cpu_s": time.process_time() - cpu,
+                "rhs_evaluations": result.extra.get("rhs_evaluations")}
+    return _best(once, repeat)
+
+
+def libcosim(duration: float, step: float, repeat: int = 1) -> dict:
+    """libcosim (Open Simulation Platform) on the exported SSP, every output observed (as evesc records)."""
+    from evesc import ssp
+    scn = _scenario(duration, step, "jacobi")
+    with tempfile.TemporaryDirectory(prefix="evesc-bench-ssp-") as tmp:
+        archive = ssp.export_ssp(scn, Path(tmp) / "system.ssp")
+
+        def once():
+            cpu = time.process_time()
+            run = ssp.run_with_libcosim(archive, duration=duration, step_size=step)
+            return {"wall_s": run.wall_time_s, "cpu_s": time.process_time() - cpu, "steps": int(round(duration / step)),
+                    "us_per_step": run.wall_time_s / round(duration / step) * 1e6}
+        return _best(once, repeat)
+
+
+def sweep(workers: int, points: int, duration: float) -> dict:
+    """evesc.sweep.sweep on a local Dask cluster: runs per minute, cluster start-up included."""
+    from evesc import sweep as sweeper
+    scn = _scenario(duration)
+    amplitudes = [round(2.0 + 3.0 * i / max(1, points // 2 - 1), 3) for i in range(max(1, points // 2))]
+    grid = {"esc.enabled": [True, False], "driver.amplitude": amplitudes}
+    n = len(sweeper.grid_points(grid))
+    with tempfile.TemporaryDirectory(prefix="evesc-bench-sweep-") as tmp:
+        start = time.perf_counter()
+        rows = sweeper.sweep(scn, grid, Path(tmp), workers=workers, progress=False)
+        wall = time.perf_counter() - start
+    failed = [r for r in rows if r.get("error")]
+    return {"wall_s": wall, "points": n, "failed": len(failed), "runs_per_minute": 60.0 * n / wall,
+            "run_wall_s_mean": sum(float(r["wall_time_s"]) for r in rows) / len(rows)}
+
+
+def build(repeat: int = 1) -> dict:
+    """evesc.fmu_build.build_fmus into a temporary folder: the three FMUs."""
+    from evesc.fmu_build import build_fmus
+
+    def once():
+        with tempfile.TemporaryDirectory(prefix="evesc-bench-build-") as tmp:
+            start = time.perf_counter()
+            build_fmus(tmp)
+            return {"wall_s": time.perf_counter() - start}
+    return _best(once, repeat)
+
+
+def first_step(step: float = 0.001) -> dict:
+    """From nothing to the first communication step done: hash check, extraction, instantiation,
+    parameters, initialisation and one doStep of each FMU. Cold: first run in this process; warm: the next
+    (FMUs already extracted)."""
+    from evesc import api
+    scn = _scenario(step, step)
+    figures = {}
+    for label in ("cold", "warm"):
+        start = time.perf_counter()
+        api.run(scn, mode="cosim")
+        figures[f"{label}_s"] = time.perf_counter() - start
+    return {"wall_s": figures["cold_s"], **figures}
+
+
+MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, mono, libcosim, sweep, build, first_step)}
+
+if __name__ == "__main__":
+    name, options = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}
+    print(json.dumps(MEASUREMENTS[name](**options)))

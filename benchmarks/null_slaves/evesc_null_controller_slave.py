@@ -1,0 +1,9 @@
+"""EscController with the control law taken out (see evesc_null_vehicle_slave): it reports its outputs
+at every step, as the real one does at its samples."""
+
+from evesc_controller_slave import EscController
+
+
+class NullEscController(EscController):
+    def step(self, config, state, time, step_size, inputs):
+        return state, self._real[self._out_lo:self._out_hi]

@@ -1,0 +1,209 @@
+"""evesc benchmarks: every figure of issue 6 in one run, printed side by side and written to JSON.
+
+    python3 tasks.py bench                     # the full set (30 s spans), about two minutes on 2 cores
+    .venv/bin/python benchmarks/run.py --quick # 6 s spans, fewer sweep points: a quick look
+    .venv/bin/python benchmarks/run.py --only cosim,overhead --repeat 3 --baseline old.json
+
+Each figure is measured in a fresh interpreter (measure.py). Times are wall-clock (perf_counter) and the
+machine is shared: --repeat N keeps the fastest of N runs per figure, and the load average before and after
+is recorded beside the figures. Benchmarks print figures; they assert nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SECTIONS = ("cosim", "overhead", "mono", "libcosim", "sweep", "build", "first_step")
+
+# Issue 6's targets on a 2-core machine.
+TARGET_REAL_TIME_FACTOR = 30.0          # Gauss-Seidel, three FMUs, H = 1 ms, 30 s simulated
+TARGET_OVERHEAD_US = 10.0               # master + FMI per FMU per step
+TARGET_LIBCOSIM_RATIO = 3.0             # libcosim wall / evesc wall, same SSP, H and span
+TARGET_MONO_S = 2.0                     # the monolithic sine with dwell (its 6 s)
+
+
+def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
+    """(key, measurement, options) in the order they run."""
+    span = 6.0 if quick else 30.0
+    jobs = []
+    for coupling in ("gauss-seidel", "jacobi"):
+        for step in (0.001, 0.01):
+            jobs.append((f"cosim/{coupling}/{step * 1000:g}ms", "cosim",
+                         {"duration": span, "step": step, "coupling": coupling, "repeat": repeat}))
+    jobs.append(("overhead/gauss-seidel/1ms", "overhead",
+                 {"duration": span, "step": 0.001, "coupling": "gauss-seidel", "repeat": repeat}))
+    for duration in sorted({6.0, span}):
+        jobs.append((f"mono/{duration:g}s", "mono", {"duration": duration, "repeat": repeat}))
+    for step in (0.001, 0.01):
+        jobs.append((f"libcosim/{step * 1000:g}ms", "libcosim", {"duration": span, "step": step, "repeat": repeat}))
+    points = 4 if quick else 8
+    for workers in (1, 2):
+        jobs.append((f"sweep/{workers}", "sweep", {"workers": workers, "points": points, "duration": 6.0}))
+    jobs.append(("build", "build", {"repeat": repeat}))
+    jobs.append(("first_step", "first_step", {"step": 0.001}))
+    return jobs
+
+
+def measure(name: str, options: dict) -> dict:
+    proc = subprocess.run([sys.executable, str(HERE / "measure.py"), name, json.dumps(options)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"nproc": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+            "platform": platform.platform()}
+
+
+def _load() -> list[float] | None:
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
+def _commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=HERE, check=True).stdout.strip() + (
+            "+dirty" if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                       capture_output=True, text=True, cwd=HERE).stdout.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
+    """(label, value, unit, target) rows of the printed table, derived from the raw results."""
+    def get(key, field):
+        r = results.get(key)
+        return None if r is None or "error" in r else r.get(field)
+
+    rows = []
+    for coupling in ("gauss-seidel", "jacobi"):
+        for step in ("1ms", "10ms"):
+            target = f">= {TARGET_REAL_TIME_FACTOR:g}" if (coupling, step) == ("gauss-seidel", "1ms") else ""
+            rows.append((f"co-simulation real-time factor, {coupling}, H = {step}",
+                         get(f"cosim/{coupling}/{step}", "real_time_factor"), "x", target))
+    rows.append(("co-simulation time per step, gauss-seidel, H = 1ms",
+                 get("cosim/gauss-seidel/1ms", "us_per_step"), "us", ""))
+    rows.append(("master + FMI cost per FMU per step (physics-less FMUs)",
+                 get("overhead/gauss-seidel/1ms", "us_per_fmu_per_step"), "us", f"<= {TARGET_OVERHEAD_US:g}"))
+    for key in sorted(k for k in results if k.startswith("mono/")):
+        target = f"<= {TARGET_MONO_S:g}" if key == "mono/6s" else ""
+        rows.append((f"monolithic reference wall time, {key.split('/')[1]} simulated", get(key, "wall_s"), "s",
+                     target))
+    for step in ("1ms", "10ms"):
+        lib = get(f"libcosim/{step}", "wall_s")
+        for coupling in ("jacobi", "gauss-seidel"):
+            ours = get(f"cosim/{coupling}/{step}", "wall_s")
+            ratio = lib / ours if lib and ours else None
+            rows.append((f"libcosim / evesc {coupling} wall time, H = {step}", ratio, "x",
+                         f">= {TARGET_LIBCOSIM_RATIO:g}"))
+        rows.append((f"libcosim wall time, H = {step}", lib, "s", ""))
+    for workers in (1, 2):
+        rows.append((f"sweep throughput, {workers} worker{'s' if workers > 1 else ''} "
+                     f"({get(f'sweep/{workers}', 'points')} runs, cluster start included)",
+                     get(f"sweep/{workers}", "runs_per_minute"), "runs/min", ""))
+    rows.append(("FMU build time (three FMUs)", get("build", "wall_s"), "s", ""))
+    rows.append(("instantiate to first step, cold (extract, hash check, 3 FMUs)", get("first_step", "cold_s"), "s", ""))
+    rows.append(("instantiate to first step, warm (FMUs already extracted)", get("first_step", "warm_s"), "s", ""))
+    return rows
+
+
+def _met(value, target: str) -> str:
+    if value is None or not target:
+        return ""
+    op, bound = target.split()
+    ok = value >= float(bound) if op == ">=" else value <= float(bound)
+    return "met" if ok else "NOT met"
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+
+
+def print_table(results: dict, baseline: dict | None) -> None:
+    rows = figures(results)
+    before = {label: value for label, value, _, _ in figures(baseline["results"])} if baseline else {}
+    width = max(len(r[0]) for r in rows)
+    head = f"{'figure':<{width}}  {'value':>9} {'unit':<9}"
+    if baseline:
+        head += f" {'before':>9}"
+    print(head + f"  {'target':<8} ")
+    print("-" * (len(head) + 20))
+    for label, value, unit, target in rows:
+        line = f"{label:<{width}}  {_fmt(value):>9} {unit:<9}"
+        if baseline:
+            line += f" {_fmt(before.get(label)):>9}"
+        print(line + f"  {target:<8} {_met(value, target)}")
+    errors = {k: r["error"] for k, r in results.items() if "error" in r}
+    for key, message in errors.items():
+        print(f"  {key} failed: {message}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="6 s spans and 4 sweep points instead of 30 s and 8")
+    ap.add_argument("--only", help=f"comma-separated sections to run, of {','.join(SECTIONS)}")
+    ap.add_argument("--repeat", type=int, default=1, help="keep the fastest of N runs of each timed figure")
+    ap.add_argument("--out", default=str(HERE / "results.json"), help="the JSON file to write")
+    ap.add_argument("--baseline", help="an earlier results.json: printed as a 'before' column")
+    args = ap.parse_args(argv)
+    only = set(args.only.split(",")) if args.only else set(SECTIONS)
+    unknown = only - set(SECTIONS)
+    if unknown:
+        ap.error(f"--only: unknown sections {sorted(unknown)}; choose from {','.join(SECTIONS)}")
+    baseline = json.loads(Path(args.baseline).read_text()) if args.baseline else None
+
+    jobs = [job for job in plan(args.quick, args.repeat) if job[1] in only]
+    load_before = _load()
+    results = {}
+    for i, (key, name, options) in enumerate(jobs, start=1):
+        print(f"[{i}/{len(jobs)}] {key} ...", end=" ", flush=True, file=sys.stderr)
+        results[key] = measure(name, options)
+        r = results[key]
+        print("failed" if "error" in r else f"{r.get('wall_s', 0):.2f} s", file=sys.stderr)
+    report = {
+        "command": " ".join([Path(sys.executable).name, "benchmarks/run.py", *(argv if argv is not None else sys.argv[1:])]),
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "commit": _commit(), "machine": machine(), "load_average_before": load_before,
+        "load_average_after": _load(), "quick": args.quick, "repeat": args.repeat,
+        "results": results,
+        "figures": [{"figure": label, "value": value, "unit": unit, "target": target, "met": _met(value, target)}
+                    for label, value, unit, target in figures(results)],
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    print()
+    m = report["machine"]
+    print(f"evesc benchmarks on {m['nproc']} cores, {m['cpu']}, Python {m['python']}; commit {report['commit']}; "
+          f"load average {load_before[0]:.2f} before, {report['load_average_after'][0]:.2f} after"
+          if load_before else "")
+    print_table(results, baseline)
+    print(f"\nwritten to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
