@@ -63,6 +63,15 @@ def cmd_run(args) -> int:
     options = {}
     if args.realtime or args.realtime_factor:
         options = {"realtime": True, "realtime_factor": args.realtime_factor or 1.0}
+    if args.ecu:
+        if args.mode == "mono":
+            raise UsageError("--ecu runs the controller in another process; it does not apply to --mode mono")
+        from .remote_ecu import parse_address
+        try:
+            parse_address(args.ecu)
+        except ValueError as exc:
+            raise UsageError(f"--ecu {exc}") from None
+        options["ecu"] = args.ecu
     if args.compare_esc:
         if args.esc:
             raise UsageError("--compare-esc runs the ESC on and off; leave out --esc")
@@ -208,6 +217,18 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_ecu_serve(args) -> int:
+    from .remote_ecu import EcuServer
+    server = EcuServer(args.host, args.port, fmu_dir=args.fmu_dir)
+    host, port = server.address
+    print(f"evesc ecu-serve: EscController on udp://{host}:{port}", flush=True)
+    try:
+        server.serve_forever(stop_after_free=args.once)
+    finally:
+        server.close()
+    return 0
+
+
 def _add_scenario_options(p, with_cosim: bool = True) -> None:
     p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in sine with dwell)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
@@ -231,6 +252,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="pace the co-simulation to the wall clock")
     p.add_argument("--compare-esc", action="store_true",
                    help="run with the ESC on and off: both runs, one set of plots and a comparison report")
+    p.add_argument("--ecu", metavar="udp://HOST:PORT", help="use the controller of an `evesc ecu-serve` process")
     p.add_argument("--realtime-factor", type=float, metavar="F",
                    help="with --realtime: run F times faster than real time (implies --realtime)")
     p.add_argument("--out", default="out/run", help="output directory")
@@ -270,6 +292,13 @@ def parser() -> argparse.ArgumentParser:
                    help="use this reference angle A (deg) instead of running the slowly increasing steer")
     p.add_argument("--out", default="out/fmvss126", help="output directory")
     p.set_defaults(func=cmd_fmvss126)
+
+    p = sub.add_parser("ecu-serve", help="run the controller FMU behind a UDP port, as a bench ECU")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
+    p.add_argument("--port", type=int, default=0, help="UDP port (default: any free one, printed)")
+    p.add_argument("--fmu-dir", help="directory holding EscController.fmu")
+    p.add_argument("--once", action="store_true", help="stop after the first run ends")
+    p.set_defaults(func=cmd_ecu_serve)
 
     p = sub.add_parser("ssp", help="export the closed loop as an SSP 1.0 archive")
     _add_scenario_options(p)

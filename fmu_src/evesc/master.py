@@ -388,8 +388,11 @@ def _route(connections, components, target: str, values_by_source: dict[str, obj
 
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
-             realtime_factor: float = 1.0, check_hash: bool = True) -> Result:
-    """Co-simulate the scenario; rows at every communication point k * H, as the monolithic run."""
+             realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None) -> Result:
+    """Co-simulate the scenario; rows at every communication point k * H, as the monolithic run.
+
+    ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
+    """
     paths = default_fmu_paths(fmu_dir)
     for name, path in paths.items():
         if not path.exists():
@@ -407,6 +410,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         raise CosimError("the adaptive step is implemented for Gauss-Seidel coupling only")
     if adaptive and realtime:
         raise CosimError("--realtime needs a fixed communication step")
+    if adaptive and ecu:
+        raise CosimError("the adaptive step rolls back FMU states, which a remote ECU does not offer")
     jacobi = scn.cosim.coupling == "jacobi"
     params = parameter_values(scn)
 
@@ -416,7 +421,11 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
               "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
               "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)}
         for name in FMU_NAMES:
-            comps[name] = Component(name, paths[name], *io[name])
+            if name == "EscController" and ecu:
+                from .remote_ecu import RemoteController
+                comps[name] = RemoteController(ecu)
+            else:
+                comps[name] = Component(name, paths[name], *io[name])
         connections = derive_connections(comps)
         if debug:
             for c in connections:

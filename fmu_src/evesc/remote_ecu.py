@@ -1,0 +1,234 @@
+"""An external ECU over the network: the controller FMU in its own process behind a small UDP protocol.
+
+`evesc ecu-serve` runs EscController.fmu (through fmpy) and answers one master at a time;
+`evesc run --ecu udp://HOST:PORT` uses it in place of the in-process controller, as a bench ECU
+would be used. Loopback in the tests.
+
+Protocol (little-endian). A request is ``MAGIC, op (u8), seq (u32), time (f64), step (f64)`` and a
+payload: for INIT a JSON object ``{"parameters": {...}, "inputs": [...], "start_time": t}``, for STEP
+the controller's inputs as f64, for FREE nothing. The reply is ``MAGIC, op, seq, status (u8)`` and the
+outputs as f64 (status 0) or a UTF-8 error message (status 1). A request repeated with the same seq
+gets the same reply again, so the client may resend after a lost datagram without stepping twice.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import socket
+import struct
+from pathlib import Path
+from urllib.parse import urlparse
+
+from . import esc as esc_model
+
+MAGIC = b"EVE1"
+OP_INIT, OP_STEP, OP_FREE = 1, 2, 3
+_REQUEST = struct.Struct("<4sBIdd")
+_REPLY = struct.Struct("<4sBIB")
+_N_IN, _N_OUT = len(esc_model.INPUT_NAMES), len(esc_model.OUTPUT_NAMES)
+_INPUTS = struct.Struct(f"<{_N_IN}d")
+_OUTPUTS = struct.Struct(f"<{_N_OUT}d")
+MAX_DATAGRAM = 65000
+
+
+class RemoteEcuError(RuntimeError):
+    """The remote ECU did not answer, or answered with an error."""
+
+
+def parse_address(url: str) -> tuple[str, int]:
+    """`udp://HOST:PORT` -> (host, port)."""
+    parsed = urlparse(url)
+    if parsed.scheme != "udp" or not parsed.hostname or not parsed.port:
+        raise ValueError(f"{url!r}: expected udp://HOST:PORT")
+    return parsed.hostname, parsed.port
+
+
+# --------------------------------------------------------------------------- server
+
+class EcuServer:
+    """Serves the controller FMU; one instance at a time, created anew by every INIT."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, fmu_dir: str | Path | None = None):
+        from .fmu_build import fmu_paths
+        from .master import Component
+        self.fmu_path = fmu_paths(fmu_dir)["EscController"]
+        if not self.fmu_path.exists():
+            raise FileNotFoundError(f"{self.fmu_path}: FMU not found; build the FMUs with `evesc build`")
+        self._component_type = Component
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.address = self.sock.getsockname()
+        self.component = None
+        self._last: tuple[tuple, int, bytes] | None = None  # (client, seq) -> reply, for resent requests
+
+    def _fresh(self, parameters: dict, inputs: list[float], start_time: float) -> tuple[float, ...]:
+        self._free()
+        comp = self._component_type("EscController", self.fmu_path, esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)
+        comp.call("fmi2Instantiate", comp.instantiate)
+        self.component = comp
+        comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, start_time, None)
+        comp.set_parameters(parameters)
+        comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
+        comp.in_buf[:] = inputs
+        comp.push()
+        comp.call("fmi2ExitInitializationMode", comp.slave.exitInitializationMode)
+        comp.pull()
+        return tuple(comp.out_buf)
+
+    def _free(self) -> None:
+        if self.component is not None:
+            self.component.free()
+            self.component = None
+
+    def handle(self, data: bytes) -> bytes:
+        """One request -> its reply (the server loop's work, testable without a socket)."""
+        if len(data) < _REQUEST.size or data[:4] != MAGIC:
+            return _REPLY.pack(MAGIC, 0, 0, 1) + b"malformed request"
+        magic, op, seq, t, h = _REQUEST.unpack_from(data)
+        payload = data[_REQUEST.size:]
+        try:
+            if op == OP_INIT:
+                request = json.loads(payload.decode("utf-8"))
+                outputs = self._fresh(request["parameters"], request["inputs"], float(request["start_time"]))
+            elif op == OP_STEP:
+                if self.component is None:
+                    raise RemoteEcuError("STEP before INIT")
+                comp = self.component
+                comp.in_buf[:] = _INPUTS.unpack(payload)
+                comp.push()
+                comp.step(t, h)
+                comp.pull()
+                outputs = tuple(comp.out_buf)
+            elif op == OP_FREE:
+                self._free()
+                outputs = (0.0,) * _N_OUT
+            else:
+                raise RemoteEcuError(f"unknown operation {op}")
+        except Exception as exc:  # the reply carries the error; the server keeps serving
+            return _REPLY.pack(MAGIC, op, seq, 1) + str(exc).encode("utf-8")[:MAX_DATAGRAM - 16]
+        return _REPLY.pack(MAGIC, op, seq, 0) + _OUTPUTS.pack(*outputs)
+
+    def serve_forever(self, stop_after_free: bool = False) -> None:
+        while True:
+            data, client = self.sock.recvfrom(MAX_DATAGRAM)
+            seq = struct.unpack_from("<I", data, 5)[0] if len(data) >= 9 else -1
+            if self._last is not None and self._last[0] == (client, seq) and len(data) >= 5 \
+                    and data[4] != OP_INIT:
+                reply = self._last[2]   # a resent request: answer again, do not step again
+            else:
+                reply = self.handle(data)
+                self._last = ((client, seq), seq, reply)
+            self.sock.sendto(reply, client)
+            if stop_after_free and len(data) > 4 and data[4] == OP_FREE:
+                return
+
+    def close(self) -> None:
+        self._free()
+        self.sock.close()
+
+
+# --------------------------------------------------------------------------- client (for the master)
+
+class _RemoteSlave:
+    """The few fmpy FMU2Slave calls the master makes during set-up, answered by the remote ECU."""
+
+    def __init__(self, remote: "RemoteController"):
+        self.remote = remote
+
+    def setupExperiment(self, tolerance=None, startTime=0.0, stopTime=None):
+        self.remote.start_time = startTime
+
+    def enterInitializationMode(self):
+        pass
+
+    def exitInitializationMode(self):
+        self.remote.initialise()
+
+    def terminate(self):
+        pass
+
+    def freeInstance(self):
+        self.remote.close()
+
+
+class RemoteController:
+    """Stands in for the EscController Component in the master: same buffers, same push/step/pull."""
+
+    name = "EscController"
+
+    def __init__(self, url: str, timeout_s: float = 1.0, retries: int = 3):
+        self.host, self.port = parse_address(url)
+        self.url = url
+        self.input_names, self.output_names = esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES
+        # ctypes arrays, as the FMU components have: the master's recorder copies their raw bytes.
+        self.in_buf = (ctypes.c_double * _N_IN)()
+        self.out_buf = (ctypes.c_double * _N_OUT)()
+        self.log: list[str] = []
+        self.parameters: dict = {}
+        self.start_time = 0.0
+        self.slave = _RemoteSlave(self)
+        self._set_real = True           # the master frees components that were instantiated
+        self._seq = 0
+        self.timeout_s, self.retries = timeout_s, retries
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(timeout_s)
+
+    # The Component interface the master uses.
+    def instantiate(self) -> None:
+        pass
+
+    def set_parameters(self, values: dict) -> None:
+        self.parameters = {k: (bool(v) if isinstance(v, bool) else v) for k, v in values.items()}
+
+    def call(self, what, function, *args):
+        try:
+            return function(*args)
+        except RemoteEcuError as exc:
+            raise RemoteEcuError(f"EscController at {self.url}: {what} failed: {exc}") from None
+
+    def push(self) -> None:
+        pass                                  # the inputs travel with the STEP request
+
+    def pull(self) -> None:
+        pass                                  # the outputs came back with the reply
+
+    def step(self, t: float, h: float) -> None:
+        self.out_buf[:] = self._request(OP_STEP, t, h, _INPUTS.pack(*self.in_buf))
+
+    def initialise(self) -> None:
+        payload = json.dumps({"parameters": self.parameters, "inputs": list(self.in_buf),
+                              "start_time": self.start_time}).encode("utf-8")
+        self.out_buf[:] = self._request(OP_INIT, self.start_time, 0.0, payload)
+
+    def free(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.sock is not None:
+            try:
+                self._request(OP_FREE, 0.0, 0.0, b"", retries=0)
+            except RemoteEcuError:
+                pass
+            self.sock.close()
+            self.sock = None
+
+    def _request(self, op: int, t: float, h: float, payload: bytes, retries: int | None = None):
+        self._seq = (self._seq + 1) % 2 ** 32
+        datagram = _REQUEST.pack(MAGIC, op, self._seq, t, h) + payload
+        for _ in range(1 + (self.retries if retries is None else retries)):
+            self.sock.sendto(datagram, (self.host, self.port))
+            try:
+                while True:
+                    reply, _ = self.sock.recvfrom(MAX_DATAGRAM)
+                    magic, r_op, r_seq, status = _REPLY.unpack_from(reply)
+                    if magic == MAGIC and r_seq == self._seq:
+                        break                 # a stale reply to an earlier resend is skipped
+            except socket.timeout:
+                continue
+            body = reply[_REPLY.size:]
+            if status != 0:
+                raise RemoteEcuError(body.decode("utf-8", "replace"))
+            return _OUTPUTS.unpack(body)
+        raise RemoteEcuError(f"no answer from {self.url} after {1 + (self.retries if retries is None else retries)} "
+                             f"tries of {self.timeout_s} s")
