@@ -290,7 +290,7 @@ def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch)
 
     def underflow(*args):
         raise integrator.IntegrationError("step size underflow at t = 0.0005 s")
-    monkeypatch.setattr(integrator, "advance", underflow)
+    monkeypatch.setattr(integrator, "integrate", underflow)
     assert vehicle_slave.do_step(0.0, STEP) is False
     message = vehicle_slave.log_queue[-1].msg
     assert "step size underflow" in message and "at t = 0.0 s" in message
@@ -299,6 +299,7 @@ def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch)
 
 def test_non_finite_state_names_the_state(vehicle_slave, monkeypatch):
     from evesc import integrator
-    monkeypatch.setattr(integrator, "advance", lambda f, t, y, t_end, *rest: ([math.inf] + y[1:], 0.001, 7))
+    monkeypatch.setattr(integrator, "integrate",
+                        lambda f, t, y, t_end, *rest: integrator.Step([math.inf] + y[1:], 0.001, 7, y, None))
     assert vehicle_slave.do_step(0.0, STEP) is False
     assert "state vx = inf at t = 0.001 s is not finite" in vehicle_slave.log_queue[-1].msg

@@ -27,9 +27,13 @@ class Config(NamedTuple):
 
 
 class Integration(NamedTuple):
-    """The plant's state (STATE_NAMES order) and the integrator's next step size (0: not chosen yet)."""
+    """The plant's state (STATE_NAMES order), the integrator's next step size (0: not chosen yet), and
+    d(state)/dt at that state with the inputs it was evaluated for: the next step's first stage while the
+    inputs stay the same."""
     y: list
     h: float
+    dydt: list | None = None
+    inputs: list | None = None
 
 
 class EvVehicle(EvescSlave):
@@ -78,16 +82,23 @@ class EvVehicle(EvescSlave):
         def rhs(t, y):
             return vehicle.derivatives(y, inputs, p, road)
 
+        def rhs_and_outputs(t, y):
+            return vehicle.derivatives_and_signals(y, inputs, p, road)
+
+        # The derivative the last step ended with is this step's first stage if the inputs have not changed.
+        dydt = model.dydt if model.inputs == inputs else None
         try:
-            y, h, _ = integrator.advance(rhs, time, model.y, time + step_size, model.h,
-                                         solver.rtol, solver.atol, solver.max_step)
+            result = integrator.integrate(rhs, time, model.y, time + step_size, model.h, solver.rtol, solver.atol,
+                                          solver.max_step, dydt, rhs_and_outputs)
         except integrator.IntegrationError as exc:
             raise SlaveError(f"{exc}; fastest-changing state at t = {time!r} s: "
                              f"{_limiting_state(model.y, rhs(time, model.y), solver)}") from None
+        y = result.y
         bad = first_non_finite(y, vehicle.STATE_NAMES)
         if bad:
             raise SlaveError(f"state {bad} at t = {time + step_size!r} s is not finite")
-        return Integration(y, h), vehicle.signals(y, inputs, p, road)
+        outputs = result.output if result.output is not None else vehicle.signals(y, inputs, p, road)
+        return Integration(y, result.h, result.dydt, inputs), outputs
 
 
 def _limiting_state(y, dydt, solver):

@@ -3,12 +3,14 @@
 The same method and step-size control as scipy's ``RK45`` (Hairer, Norsett and
 Wanner's DOPRI5), so the vehicle FMU and the monolithic solve_ivp run solve the
 same equations with the same kind of solver. The kernel is pure: it takes and
-returns (y, h) so the caller's whole integrator state is two values.
+returns (y, h), plus the derivative at the end of the step (``Step.dydt``), so the
+caller's whole integrator state is those values.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 # Butcher tableau of DOPRI5.
 C2, C3, C4, C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
@@ -31,24 +33,38 @@ class IntegrationError(RuntimeError):
     """The step size fell below what floating point can resolve (a diverging or stiff system)."""
 
 
-def _axpy(y, h, coeffs, ks):
-    n = len(y)
-    out = list(y)
-    for c, k in zip(coeffs, ks):
-        if c:
-            hc = h * c
-            for j in range(n):
-                out[j] += hc * k[j]
-    return out
+class Step(NamedTuple):
+    """What ``integrate`` returns: everything the caller needs for the next call."""
+
+    y: list[float]        # the state at t_end
+    h: float              # the step size the controller proposes next
+    evaluations: int      # calls of the right-hand side
+    dydt: list[float]     # f(t_end, y): the next call's first stage, as long as f stays the same
+    output: Any           # what f_end returned beside the derivative at (t_end, y); None without f_end
 
 
-def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,
-            max_step: float) -> tuple[list[float], float, int]:
-    """Integrate dy/dt = f(t, y) from t to t_end; returns (y(t_end), next step size, evaluations)."""
+def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float, max_step: float,
+              dydt: list[float] | None = None, f_end=None) -> Step:
+    """Integrate dy/dt = f(t, y) from t to t_end.
+
+    dydt: f(t, y) if the caller has it (the previous call's ``Step.dydt`` with the same f): DOPRI5's first
+    stage is the last stage of the step before ("first same as last"), so a run of calls with an unchanged
+    right-hand side costs six evaluations per step, not seven.
+    f_end(t, y) -> (dy/dt, output): evaluates the last stage of the final step, which is the derivative at
+    (t_end, y(t_end)), and returns something more about that state (the plant's output signals), so the
+    caller needs no extra evaluation at t_end.
+
+    The stages are written out (no loops over coefficient lists); each state component is summed in the
+    same order as the tableau, term by term.
+    """
     n = len(y)
     evaluations = 0
-    k1 = f(t, y)
-    evaluations += 1
+    if dydt is None:
+        k1 = f(t, y)
+        evaluations += 1
+    else:
+        k1 = dydt
+    output = None
     if h <= 0.0:
         h = min(max_step, t_end - t)
     while t < t_end:
@@ -56,13 +72,25 @@ def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, at
         last = t + h >= t_end - 1e-12 * max(1.0, abs(t_end))
         step = t_end - t if last else h
         try:
-            k2 = f(t + C2 * step, _axpy(y, step, (A21,), (k1,)))
-            k3 = f(t + C3 * step, _axpy(y, step, (A31, A32), (k1, k2)))
-            k4 = f(t + C4 * step, _axpy(y, step, (A41, A42, A43), (k1, k2, k3)))
-            k5 = f(t + C5 * step, _axpy(y, step, (A51, A52, A53, A54), (k1, k2, k3, k4)))
-            k6 = f(t + step, _axpy(y, step, (A61, A62, A63, A64, A65), (k1, k2, k3, k4, k5)))
-            y_new = _axpy(y, step, (B1, 0.0, B3, B4, B5, B6), (k1, k2, k3, k4, k5, k6))
-            k7 = f(t + step, y_new)
+            a = step * A21
+            k2 = f(t + C2 * step, [y0 + a * d1 for y0, d1 in zip(y, k1)])
+            a, b = step * A31, step * A32
+            k3 = f(t + C3 * step, [y0 + a * d1 + b * d2 for y0, d1, d2 in zip(y, k1, k2)])
+            a, b, c = step * A41, step * A42, step * A43
+            k4 = f(t + C4 * step, [y0 + a * d1 + b * d2 + c * d3 for y0, d1, d2, d3 in zip(y, k1, k2, k3)])
+            a, b, c, d = step * A51, step * A52, step * A53, step * A54
+            k5 = f(t + C5 * step, [y0 + a * d1 + b * d2 + c * d3 + d * d4
+                                   for y0, d1, d2, d3, d4 in zip(y, k1, k2, k3, k4)])
+            a, b, c, d, e = step * A61, step * A62, step * A63, step * A64, step * A65
+            k6 = f(t + step, [y0 + a * d1 + b * d2 + c * d3 + d * d4 + e * d5
+                              for y0, d1, d2, d3, d4, d5 in zip(y, k1, k2, k3, k4, k5)])
+            a, c, d, e, g = step * B1, step * B3, step * B4, step * B5, step * B6
+            y_new = [y0 + a * d1 + c * d3 + d * d4 + e * d5 + g * d6
+                     for y0, d1, d3, d4, d5, d6 in zip(y, k1, k3, k4, k5, k6)]
+            if last and f_end is not None:
+                k7, step_output = f_end(t + step, y_new)
+            else:
+                k7, step_output = f(t + step, y_new), None
         except (ValueError, OverflowError, ZeroDivisionError):
             # A trial state too far off for the model's math: treat it as an infinite error.
             evaluations += 6
@@ -72,16 +100,16 @@ def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, at
             continue
         evaluations += 6
         err_sq = 0.0
-        for j in range(n):
-            e = step * (E1 * k1[j] + E3 * k3[j] + E4 * k4[j] + E5 * k5[j] + E6 * k6[j] + E7 * k7[j])
-            scale = atol + rtol * max(abs(y[j]), abs(y_new[j]))
-            err_sq += (e / scale) ** 2
+        for y0, y1, d1, d3, d4, d5, d6, d7 in zip(y, y_new, k1, k3, k4, k5, k6, k7):
+            e = step * (E1 * d1 + E3 * d3 + E4 * d4 + E5 * d5 + E6 * d6 + E7 * d7)
+            m0, m1 = abs(y0), abs(y1)
+            err_sq += (e / (atol + rtol * (m0 if m0 >= m1 else m1))) ** 2
         err = math.sqrt(err_sq / n)
         if not math.isfinite(err):
             err = math.inf
         if err <= 1.0:
             t = t_end if last else t + step
-            y, k1 = y_new, k7  # first same as last
+            y, k1, output = y_new, k7, step_output  # first same as last
             factor = MAX_FACTOR if err == 0.0 else min(MAX_FACTOR, SAFETY * err ** ERROR_EXPONENT)
             if not (last and step < h):
                 # A clipped final step says little about the next one: keep the controller's h.
@@ -91,4 +119,11 @@ def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, at
             h = step * factor
             if h < 1e-12 * max(1.0, abs(t)):
                 raise IntegrationError(f"step size underflow at t = {t:.6g} s")
-    return y, h, evaluations
+    return Step(y, h, evaluations, k1, output)
+
+
+def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,
+            max_step: float) -> tuple[list[float], float, int]:
+    """Integrate dy/dt = f(t, y) from t to t_end; returns (y(t_end), next step size, evaluations)."""
+    result = integrate(f, t, y, t_end, h, rtol, atol, max_step)
+    return result.y, result.h, result.evaluations
