@@ -110,6 +110,7 @@ class Component:
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self._set_real = self._do_step = self._get_real = None
+        self._pushed = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
 
     def instantiate(self) -> None:
         def logger(env, instance, status, category, message):
@@ -159,8 +160,16 @@ class Component:
 
     # The lean path: raw calls on preallocated arrays.
     def push(self) -> None:
+        values = bytes(self.in_buf)
+        if values == self._pushed:
+            return   # an FMU keeps its inputs until they are set again (FMI 2.0)
         if self._set_real(self._component, self.in_vr, len(self.in_vr), self.in_buf) > _FMI_WARNING:
             raise self.error("fmi2SetReal returned an error")
+        self._pushed = values
+
+    def forget_inputs(self) -> None:
+        """The FMU's inputs may differ from the last ones set (its state was restored): set them next time."""
+        self._pushed = None
 
     def step(self, t: float, h: float) -> None:
         if self._do_step(self._component, t, h, 1) > _FMI_WARNING:
@@ -325,6 +334,7 @@ def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> 
         for name, comp in comps.items():
             comp.call("fmi2SetFMUstate", comp.slave.setFMUstate, saved[name])
             comp.pull()  # the master's copy of the outputs goes back with the FMU
+            comp.forget_inputs()
 
     def release(saved):
         for name, comp in comps.items():
@@ -476,8 +486,10 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         vehicle_inputs.push(0.0, gather_vehicle_inputs())
         pacer = RealtimePacer(h / realtime_factor, realtime_factor) if realtime else None
 
+        v_values = memoryview(v_out).cast("B").cast("d")   # iterates without ctypes' per-item cost
+
         def check_finite(t_end):
-            if math.isfinite(sum(v_out)):  # a NaN or an infinity anywhere makes the sum non-finite
+            if math.isfinite(sum(v_values)):  # a NaN or an infinity anywhere makes the sum non-finite
                 return
             for value, name in zip(v_out, veh.output_names):
                 if not math.isfinite(value):
