@@ -142,7 +142,8 @@ def test_iso7401_step_steer_response():
 # --------------------------------------------------------------------------- ISO 3888-2 cones
 
 def path_result(x, y, psi, speed=20.0) -> Result:
-    t = np.asarray(x) / speed
+    x, y, psi = (np.asarray(v, dtype=float) for v in (x, y, psi))
+    t = x / speed
     columns = ("time", "x", "y", "psi", "speed")
     data = np.column_stack([t, x, y, psi, np.full_like(t, speed)])
     return Result(columns=columns, data=data, mode="synthetic", wall_time_s=0.0)
@@ -162,6 +163,11 @@ def test_lane_change_cones_catch_an_obviously_failing_path():
     # Half a metre off to the right in the entry lane (0.22 m to spare there) knocks its cones.
     shifted = criteria.lane_change(path_result(x, y - 0.5, np.arctan(np.gradient(y, x))), scn)
     assert {g["gate"] for g in shifted["cone_gates_hit"]["gates"] if g["hit"]} >= {"entry lane"}
+    # Only the right-hand edge between the rear corner (inside the entry lane, clear of its cones) and the
+    # front corner (past the lane's end) meets the entry lane's last cone.
+    swerve = criteria.lane_change(path_result([33.0], [-0.7], [math.radians(-30.0)]), scn)
+    gates = {g["gate"]: g for g in swerve["cone_gates_hit"]["gates"]}
+    assert gates["entry lane"]["hit"] and gates["entry lane"]["max_intrusion"] == pytest.approx(0.05, abs=0.01)
     # A car that stops before the exit has not completed the course.
     short = criteria.lane_change(path_result(x[x < 60], y[x < 60], 0 * x[x < 60]), scn)
     assert not short["course_completed"]["pass"]

@@ -209,11 +209,23 @@ def lane_change(result: Result, scn: Scenario) -> dict[str, dict]:
     the run must also get through the whole course."""
     from .driver import lane_change_gates
     x, y = footprint_corners(result, scn)
+    # The footprint's edges (corner pairs: front, right, rear, left) where they cross a gate's first or last
+    # cones: a corner can sit outside the gated section while an edge still meets its end cone.
+    edges = ((0, 1), (1, 3), (3, 2), (2, 0))
     gates = []
     for name, (x0, x1, y_right, y_left) in zip(GATE_NAMES, lane_change_gates(scn.driver)):
         inside = (x >= x0) & (x <= x1)
         intrusion = np.where(inside, np.maximum(np.maximum(y_right - y, y - y_left), 0.0), 0.0)
         worst = float(np.max(intrusion)) if intrusion.size else 0.0
+        for a, b in edges:
+            xa, xb, ya, yb = x[:, a], x[:, b], y[:, a], y[:, b]
+            for cone_x in (x0, x1):
+                crosses = (xa - cone_x) * (xb - cone_x) < 0.0
+                if np.any(crosses):
+                    w = (cone_x - xa[crosses]) / (xb[crosses] - xa[crosses])
+                    y_edge = ya[crosses] + w * (yb[crosses] - ya[crosses])
+                    worst = max(worst, float(np.max(np.maximum(np.maximum(y_right - y_edge, y_edge - y_left),
+                                                               0.0))))
         gates.append({"gate": name, "x": [x0, x1], "y": [y_right, y_left], "hit": worst > 0.0,
                       "max_intrusion": worst})
     hits = sum(g["hit"] for g in gates)
