@@ -232,8 +232,9 @@ def table(result: dict[str, Any]) -> list[str]:
               f"COS + 1.75 s (<= {result['limits']['yaw_ratio_1_75s']}) / lateral displacement at BOS + 1.07 s "
               f"(>= {result['limits']['lateral_displacement']} m, required from "
               f"{result['limits']['lateral_displacement_from_a']:g}A on; in parentheses below that).", "",
-              f"Verdict: {verdicts}; FMVSS 126 (the car with its ESC): "
-              f"{'PASS' if result['passed']['overall'] else 'FAIL'}."]
+              f"Verdict: {verdicts}; " + (
+                  f"FMVSS 126 (the car with its ESC): {'PASS' if result['passed']['overall'] else 'FAIL'}."
+                  if "on" in result["passed"] else "no FMVSS 126 verdict without the ESC-on series.")]
     return lines
 
 
