@@ -118,3 +118,13 @@ def test_extrapolation_orders_run_and_stay_close(fmu_dir):
         errs[order] = max_diff(co, mono, "yaw_rate")
     # on this smooth path, predicting the held input beats holding the last one
     assert errs[1] < errs[0] and errs[2] < errs[0], errs
+
+
+def test_dense_output_stays_within_the_solver_tolerance_of_the_monolithic_run(fmu_dir):
+    # The vehicle's steps run past communication points while its inputs hold (between ECU samples).
+    scn = sine(**{"driver.sample_time": 0.01})
+    mono = api.run(scn, mode="mono")
+    dense = api.run(scn.with_overrides({"solver.dense_output": True}), mode="cosim", fmu_dir=fmu_dir)
+    peak = np.max(np.abs(mono["yaw_rate"]))
+    assert max_diff(dense, mono, "yaw_rate") < 1e-5 * peak
+    assert max_diff(dense, mono, "y") < 1e-4

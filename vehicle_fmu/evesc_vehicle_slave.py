@@ -27,13 +27,18 @@ class Config(NamedTuple):
 
 
 class Integration(NamedTuple):
-    """The plant's state (STATE_NAMES order), the integrator's next step size (0: not chosen yet), and
-    d(state)/dt at that state with the inputs it was evaluated for: the next step's first stage while the
-    inputs stay the same."""
+    """The plant's state (STATE_NAMES order) at time t, the integrator's next step size (0: not chosen yet),
+    d(state)/dt there with the inputs it was evaluated for (the next step's first stage while the inputs
+    stay the same), and with solver.dense_output the interpolant of the step that ended at t.
+
+    Without dense output t is always the communication point just reached; with it, t may be later (the
+    last step ran past the point, which is then inside `dense`)."""
     y: list
     h: float
     dydt: list | None = None
     inputs: list | None = None
+    t: float = 0.0
+    dense: integrator.Interpolant | None = None
 
 
 class EvVehicle(EvescSlave):
@@ -72,9 +77,14 @@ class EvVehicle(EvescSlave):
                       SolverParams(**{n: values[n] for n in SOLVER_FIELDS}),
                       speed)
 
+    @classmethod
+    def decode_state(cls, data):
+        model = Integration(*data)
+        return model if model.dense is None else model._replace(dense=integrator.Interpolant(*model.dense))
+
     def start(self, config, time, inputs):
         y = vehicle.initial_state(config.initial_speed, config.vehicle)
-        return Integration(y, 0.0), vehicle.signals(y, inputs, config.vehicle, config.road)
+        return Integration(y, 0.0, t=time), vehicle.signals(y, inputs, config.vehicle, config.road)
 
     def step(self, config, model, time, step_size, inputs):
         p, road, solver = config.vehicle, config.road, config.solver
@@ -85,20 +95,38 @@ class EvVehicle(EvescSlave):
         def rhs_and_outputs(t, y):
             return vehicle.derivatives_and_signals(y, inputs, p, road)
 
-        # The derivative the last step ended with is this step's first stage if the inputs have not changed.
-        dydt = model.dydt if model.inputs == inputs else None
-        try:
-            result = integrator.integrate(rhs, time, model.y, time + step_size, model.h, solver.rtol, solver.atol,
-                                          solver.max_step, dydt, rhs_and_outputs)
-        except integrator.IntegrationError as exc:
-            raise SlaveError(f"{exc}; fastest-changing state at t = {time!r} s: "
-                             f"{_limiting_state(model.y, rhs(time, model.y), solver)}") from None
-        y = result.y
-        bad = first_non_finite(y, vehicle.STATE_NAMES)
-        if bad:
-            raise SlaveError(f"state {bad} at t = {time + step_size!r} s is not finite")
-        outputs = result.output if result.output is not None else vehicle.signals(y, inputs, p, road)
-        return Integration(y, result.h, result.dydt, inputs), outputs
+        t_end = time + step_size
+        same_inputs = model.inputs == inputs
+        if solver.dense_output and same_inputs and (model.dense is not None or model.dydt is not None):
+            # Unchanged inputs: the trajectory goes on from where the integrator is, with its own step sizes;
+            # the communication point falls inside the step that covers it.
+            if t_end > model.t:
+                model, _ = _integrate(rhs, None, model.t, model.y, t_end, model.h, model.dydt, solver, inputs,
+                                      past_end=True)
+            y = model.y if t_end == model.t else integrator.interpolate(model.dense, t_end)
+            return model, vehicle.signals(y, inputs, p, road)
+        # From the state at `time` (inside the last step if that ran past it), exactly to t_end.
+        if model.t == time or model.dense is None:
+            y, dydt = model.y, (model.dydt if same_inputs else None)   # first same as last
+        else:
+            y, dydt = integrator.interpolate(model.dense, time), None
+        model, outputs = _integrate(rhs, rhs_and_outputs, time, y, t_end, model.h, dydt, solver, inputs)
+        return model, outputs if outputs is not None else vehicle.signals(model.y, inputs, p, road)
+
+
+def _integrate(rhs, rhs_and_outputs, time, y, t_end, h, dydt, solver, inputs, past_end=False):
+    """One call of the integrator as an Integration record, with the outputs evaluated at its end (or None)."""
+    try:
+        result = integrator.integrate(rhs, time, y, t_end, h, solver.rtol, solver.atol, solver.max_step,
+                                      dydt, rhs_and_outputs, past_end)
+    except integrator.IntegrationError as exc:
+        raise SlaveError(f"{exc}; fastest-changing state at t = {time!r} s: "
+                         f"{_limiting_state(y, rhs(time, y), solver)}") from None
+    t = t_end if result.t is None else result.t
+    bad = first_non_finite(result.y, vehicle.STATE_NAMES)
+    if bad:
+        raise SlaveError(f"state {bad} at t = {t!r} s is not finite")
+    return Integration(result.y, result.h, result.dydt, inputs, t, result.dense), result.output
 
 
 def _limiting_state(y, dydt, solver):

@@ -23,6 +23,15 @@ B1, B3, B4, B5, B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
 # Error weights: 5th minus embedded 4th order solution.
 E1, E3, E4, E5, E6, E7 = 71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40
 
+# Dense output: Shampine's quartic interpolant of a DOPRI5 step (the one scipy's RK45 uses), as weights of the
+# stages k1, k3..k7 for the powers x^2, x^3, x^4 of x = (t - t0) / h; the weight of x is k1 alone.
+P1 = (-8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432)
+P3 = (131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799)
+P4 = (-1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072)
+P5 = (127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632)
+P6 = (-282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844)
+P7 = (40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423)
+
 SAFETY = 0.9        # Multiply the optimal step by this to stay on the accepted side.
 MIN_FACTOR = 0.2    # Minimum allowed decrease in a step size.
 MAX_FACTOR = 10.0   # Maximum allowed increase in a step size.
@@ -33,18 +42,38 @@ class IntegrationError(RuntimeError):
     """The step size fell below what floating point can resolve (a diverging or stiff system)."""
 
 
+class Interpolant(NamedTuple):
+    """One step's dense output: y(t0 + x h) = y0 + h (x q1 + x^2 q2 + x^3 q3 + x^4 q4) for 0 <= x <= 1,
+    fourth-order accurate (the step itself is fifth-order)."""
+
+    t0: float
+    h: float
+    y0: list[float]
+    q: tuple[list[float], list[float], list[float], list[float]]
+
+
+def interpolate(dense: Interpolant, t: float) -> list[float]:
+    """The state at time t inside the step `dense` was made from."""
+    x = (t - dense.t0) / dense.h
+    hx = dense.h * x
+    q1, q2, q3, q4 = dense.q
+    return [y0 + hx * (a + x * (b + x * (c + x * d))) for y0, a, b, c, d in zip(dense.y0, q1, q2, q3, q4)]
+
+
 class Step(NamedTuple):
     """What ``integrate`` returns: everything the caller needs for the next call."""
 
-    y: list[float]        # the state at t_end
+    y: list[float]        # the state at t_end (past_end: at t)
     h: float              # the step size the controller proposes next
     evaluations: int      # calls of the right-hand side
     dydt: list[float]     # f(t_end, y): the next call's first stage, as long as f stays the same
     output: Any           # what f_end returned beside the derivative at (t_end, y); None without f_end
+    t: float | None = None             # the time y is at: t_end, or later with past_end
+    dense: Interpolant | None = None   # past_end: the last step's interpolant, which covers t_end
 
 
 def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float, max_step: float,
-              dydt: list[float] | None = None, f_end=None) -> Step:
+              dydt: list[float] | None = None, f_end=None, past_end: bool = False) -> Step:
     """Integrate dy/dt = f(t, y) from t to t_end.
 
     dydt: f(t, y) if the caller has it (the previous call's ``Step.dydt`` with the same f): DOPRI5's first
@@ -53,12 +82,15 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
     f_end(t, y) -> (dy/dt, output): evaluates the last stage of the final step, which is the derivative at
     (t_end, y(t_end)), and returns something more about that state (the plant's output signals), so the
     caller needs no extra evaluation at t_end.
+    past_end: the steps keep the size the controller chooses instead of being shortened to end on t_end;
+    the last one ends at or after t_end, and ``Step.dense`` interpolates inside it (f_end is not used).
 
     The stages are written out (no loops over coefficient lists); each state component is summed in the
     same order as the tableau, term by term.
     """
     n = len(y)
     evaluations = 0
+    dense = None
     if dydt is None:
         k1 = f(t, y)
         evaluations += 1
@@ -70,7 +102,7 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
     while t < t_end:
         h = min(h, max_step)
         last = t + h >= t_end - 1e-12 * max(1.0, abs(t_end))
-        step = t_end - t if last else h
+        step = t_end - t if last and not past_end else h
         try:
             a = step * A21
             k2 = f(t + C2 * step, [y0 + a * d1 for y0, d1 in zip(y, k1)])
@@ -87,7 +119,7 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
             a, c, d, e, g = step * B1, step * B3, step * B4, step * B5, step * B6
             y_new = [y0 + a * d1 + c * d3 + d * d4 + e * d5 + g * d6
                      for y0, d1, d3, d4, d5, d6 in zip(y, k1, k3, k4, k5, k6)]
-            if last and f_end is not None:
+            if last and f_end is not None and not past_end:
                 k7, step_output = f_end(t + step, y_new)
             else:
                 k7, step_output = f(t + step, y_new), None
@@ -108,7 +140,16 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
         if not math.isfinite(err):
             err = math.inf
         if err <= 1.0:
-            t = t_end if last else t + step
+            if past_end and last:
+                dense = Interpolant(t, step, y, (
+                    k1,
+                    [P1[0] * d1 + P3[0] * d3 + P4[0] * d4 + P5[0] * d5 + P6[0] * d6 + P7[0] * d7
+                     for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
+                    [P1[1] * d1 + P3[1] * d3 + P4[1] * d4 + P5[1] * d5 + P6[1] * d6 + P7[1] * d7
+                     for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
+                    [P1[2] * d1 + P3[2] * d3 + P4[2] * d4 + P5[2] * d5 + P6[2] * d6 + P7[2] * d7
+                     for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)]))
+            t = t_end if last and not past_end else t + step
             y, k1, output = y_new, k7, step_output  # first same as last
             factor = MAX_FACTOR if err == 0.0 else min(MAX_FACTOR, SAFETY * err ** ERROR_EXPONENT)
             if not (last and step < h):
@@ -119,7 +160,7 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
             h = step * factor
             if h < 1e-12 * max(1.0, abs(t)):
                 raise IntegrationError(f"step size underflow at t = {t:.6g} s")
-    return Step(y, h, evaluations, k1, output)
+    return Step(y, h, evaluations, k1, output, t, dense)
 
 
 def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,

@@ -367,3 +367,7 @@ class SolverParams(Record):
                         lo=1e-12, hi=1e-2)
     atol: float = param(1e-7, "1", "Absolute tolerance (state in SI units)", lo=1e-12, hi=1e-2)
     max_step: float = param(0.01, "s", "Largest internal step", lo=1e-6, hi=1.0)
+    dense_output: bool = param(False, "", "Vehicle FMU only: while its inputs stay the same, let the solver's steps "
+                               "run past communication points and interpolate the state there (faster, "
+                               "accurate to the tolerance instead of the communication grid); the monolithic "
+                               "reference always steps to every communication point")
