@@ -15,9 +15,10 @@ class UsageError(Exception):
     """Bad input on the command line: exit code 2, one message."""
 
 
-def _scenario(args) -> Scenario:
+def _overrides(args, with_esc: bool = True) -> list[str]:
+    """The scenario overrides the options say: --set, then the shorthands (--esc, --step, ...)."""
     overrides = list(args.set or [])
-    if getattr(args, "esc", None):
+    if with_esc and getattr(args, "esc", None):
         overrides.append(f"esc.enabled={'true' if args.esc == 'on' else 'false'}")
     step = getattr(args, "step", None)
     if step == "auto":
@@ -35,6 +36,11 @@ def _scenario(args) -> Scenario:
         value = getattr(args, option, None)
         if value is not None:
             overrides.append(f"{key}={json.dumps(value) if isinstance(value, str) else value}")
+    return overrides
+
+
+def _scenario(args) -> Scenario:
+    overrides = _overrides(args)
     if args.scenario is None:
         return Scenario(name="sine_with_dwell").with_overrides(overrides)
     return load(args.scenario, overrides)
@@ -144,23 +150,7 @@ def cmd_compare(args) -> int:
 def cmd_fmvss126(args) -> int:
     from . import fmvss126
     from .scenario import Scenario
-    overrides = list(args.set or [])
-    step = getattr(args, "step", None)
-    if step == "auto":
-        overrides.append("cosim.adaptive=true")
-        args.step = None
-    elif step is not None:
-        try:
-            args.step = float(step)
-        except ValueError:
-            raise UsageError(f"--step {step!r}: expected a step size in seconds or 'auto'") from None
-    if getattr(args, "tolerance", None) is not None:
-        overrides.append(f"cosim.tolerance={args.tolerance}")
-    for option, key in (("step", "cosim.step"), ("coupling", "cosim.coupling"),
-                        ("extrapolation", "cosim.extrapolation")):
-        value = getattr(args, option, None)
-        if value is not None:
-            overrides.append(f"{key}={json.dumps(value) if isinstance(value, str) else value}")
+    overrides = _overrides(args, with_esc=False)  # the procedure runs the ESC states itself
     base = load(args.scenario) if args.scenario else None
     base = fmvss126.base_scenario(overrides, base)
     amplitudes = None
