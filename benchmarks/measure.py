@@ -19,9 +19,11 @@ HERE = Path(__file__).resolve().parent
 SCENARIO = "scenarios/sine_with_dwell.toml"
 
 
-def _scenario(duration: float, step: float | None = None, coupling: str | None = None):
+def _scenario(duration: float, step: float | None = None, coupling: str | None = None, dense: bool = False):
     from evesc import api
     overrides = [f"duration={duration}"]
+    if dense:
+        overrides.append("solver.dense_output=true")
     if step is not None:
         overrides.append(f"cosim.step={step}")
     if coupling is not None:
@@ -41,29 +43,34 @@ def _best(run, repeat: int) -> dict:
     return {**best, "wall_s_all": [r["wall_s"] for r in results]}
 
 
-def cosim(duration: float, step: float, coupling: str, repeat: int = 1, fmu_dir: str | None = None) -> dict:
-    """The master's stepping loop (initialisation excluded: Result.wall_time_s) over the real FMUs."""
+def cosim(duration: float, step: float, coupling: str, repeat: int = 1, fmu_dir: str | None = None,
+          dense: bool = False) -> dict:
+    """The master's stepping loop (initialisation excluded: Result.wall_time_s) over the real FMUs;
+    dense: with the vehicle's solver.dense_output."""
     from evesc import api
-    scn = _scenario(duration, step, coupling)
-    api.run(_scenario(10 * step, step, coupling), mode="cosim", fmu_dir=fmu_dir)  # extract and import once
+    scn = _scenario(duration, step, coupling, dense)
+    api.run(_scenario(10 * step, step, coupling, dense), mode="cosim", fmu_dir=fmu_dir)  # extract, import once
 
     def once():
         cpu = time.process_time()
         result = api.run(scn, mode="cosim", fmu_dir=fmu_dir)
         steps = result.extra["steps"]
         return {"wall_s": result.wall_time_s, "cpu_s": time.process_time() - cpu, "steps": steps,
+                "fmu_steps": result.extra.get("fmu_steps", 3 * steps),
                 "real_time_factor": duration / result.wall_time_s, "us_per_step": result.wall_time_s / steps * 1e6}
     return _best(once, repeat)
 
 
 def overhead(duration: float, step: float, coupling: str = "gauss-seidel", repeat: int = 1) -> dict:
-    """The same loop over the physics-less twins (null_fmus.py): master + FMI + slave bookkeeping per FMU."""
+    """The same loop over the physics-less twins (null_fmus.py): master + FMI + slave bookkeeping, per FMU and
+    communication step, and per doStep made (the multirate master steps the ECU once per sample period)."""
     sys.path.insert(0, str(HERE))
     from null_fmus import build_null_fmus
     with tempfile.TemporaryDirectory(prefix="evesc-bench-null-") as tmp:
         build_null_fmus(tmp)
         result = cosim(duration, step, coupling, repeat, fmu_dir=tmp)
     result["us_per_fmu_per_step"] = result["us_per_step"] / 3
+    result["us_per_fmu_step"] = result["wall_s"] / result["fmu_steps"] * 1e6
     return result
 
 
@@ -80,10 +87,10 @@ def mono(duration: float, repeat: int = 1) -> dict:
     return _best(once, repeat)
 
 
-def libcosim(duration: float, step: float, repeat: int = 1) -> dict:
+def libcosim(duration: float, step: float, repeat: int = 1, dense: bool = False) -> dict:
     """libcosim (Open Simulation Platform) on the exported SSP, every output observed (as evesc records)."""
     from evesc import ssp
-    scn = _scenario(duration, step, "jacobi")
+    scn = _scenario(duration, step, "jacobi", dense)
     with tempfile.TemporaryDirectory(prefix="evesc-bench-ssp-") as tmp:
         archive = ssp.export_ssp(scn, Path(tmp) / "system.ssp")
 
@@ -96,19 +103,36 @@ def libcosim(duration: float, step: float, repeat: int = 1) -> dict:
 
 
 def sweep(workers: int, points: int, duration: float) -> dict:
-    """evesc.sweep.sweep on a local Dask cluster: runs per minute, cluster start-up included."""
+    """evesc.sweep.sweep on a local Dask cluster of `workers` processes: runs per minute.
+
+    The cluster is started first and its workers import evesc (what a long sweep pays once); the sweep then
+    runs on it through its scheduler address, so `runs_per_minute` is the throughput of the runs themselves
+    (FMU extraction per worker, scheduling, summaries and runs.csv included) and `startup_s` is apart.
+    """
+    from dask.distributed import Client, LocalCluster
+
     from evesc import sweep as sweeper
     scn = _scenario(duration)
     amplitudes = [round(2.0 + 3.0 * i / max(1, points // 2 - 1), 3) for i in range(max(1, points // 2))]
     grid = {"esc.enabled": [True, False], "driver.amplitude": amplitudes}
     n = len(sweeper.grid_points(grid))
-    with tempfile.TemporaryDirectory(prefix="evesc-bench-sweep-") as tmp:
-        start = time.perf_counter()
-        rows = sweeper.sweep(scn, grid, Path(tmp), workers=workers, progress=False)
-        wall = time.perf_counter() - start
+    start = time.perf_counter()
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        client.run(_warm_up)
+        startup = time.perf_counter() - start
+        with tempfile.TemporaryDirectory(prefix="evesc-bench-sweep-") as tmp:
+            start = time.perf_counter()
+            rows = sweeper.sweep(scn, grid, Path(tmp), scheduler=cluster.scheduler_address, progress=False)
+            wall = time.perf_counter() - start
     failed = [r for r in rows if r.get("error")]
-    return {"wall_s": wall, "points": n, "failed": len(failed), "runs_per_minute": 60.0 * n / wall,
+    return {"wall_s": wall, "startup_s": startup, "points": n, "failed": len(failed),
+            "runs_per_minute": 60.0 * n / wall,
             "run_wall_s_mean": sum(float(r["wall_time_s"]) for r in rows) / len(rows)}
+
+
+def _warm_up():
+    import evesc.api, evesc.master, evesc.monolithic, evesc.sweep  # noqa: F401
 
 
 def build(repeat: int = 1) -> dict:

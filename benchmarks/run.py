@@ -38,12 +38,16 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
         for step in (0.001, 0.01):
             jobs.append((f"cosim/{coupling}/{step * 1000:g}ms", "cosim",
                          {"duration": span, "step": step, "coupling": coupling, "repeat": repeat}))
+    for coupling in ("gauss-seidel", "jacobi"):
+        jobs.append((f"cosim/{coupling}/1ms/dense", "cosim",
+                     {"duration": span, "step": 0.001, "coupling": coupling, "repeat": repeat, "dense": True}))
     jobs.append(("overhead/gauss-seidel/1ms", "overhead",
                  {"duration": span, "step": 0.001, "coupling": "gauss-seidel", "repeat": repeat}))
     for duration in sorted({6.0, span}):
         jobs.append((f"mono/{duration:g}s", "mono", {"duration": duration, "repeat": repeat}))
     for step in (0.001, 0.01):
         jobs.append((f"libcosim/{step * 1000:g}ms", "libcosim", {"duration": span, "step": step, "repeat": repeat}))
+    jobs.append(("libcosim/1ms/dense", "libcosim", {"duration": span, "step": 0.001, "repeat": repeat, "dense": True}))
     points = 4 if quick else 8
     for workers in (1, 2):
         jobs.append((f"sweep/{workers}", "sweep", {"workers": workers, "points": points, "duration": 6.0}))
@@ -104,8 +108,14 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
                          get(f"cosim/{coupling}/{step}", "real_time_factor"), "x", target))
     rows.append(("co-simulation time per step, gauss-seidel, H = 1ms",
                  get("cosim/gauss-seidel/1ms", "us_per_step"), "us", ""))
+    for coupling in ("gauss-seidel", "jacobi"):
+        target = f">= {TARGET_REAL_TIME_FACTOR:g}" if coupling == "gauss-seidel" else ""
+        rows.append((f"  the same with solver.dense_output, {coupling}, H = 1ms",
+                     get(f"cosim/{coupling}/1ms/dense", "real_time_factor"), "x", target))
     rows.append(("master + FMI cost per FMU per step (physics-less FMUs)",
                  get("overhead/gauss-seidel/1ms", "us_per_fmu_per_step"), "us", f"<= {TARGET_OVERHEAD_US:g}"))
+    rows.append(("  per doStep made (set, step, get, routing; the ECU steps every 10 ms)",
+                 get("overhead/gauss-seidel/1ms", "us_per_fmu_step"), "us", f"<= {TARGET_OVERHEAD_US:g}"))
     for key in sorted(k for k in results if k.startswith("mono/")):
         target = f"<= {TARGET_MONO_S:g}" if key == "mono/6s" else ""
         rows.append((f"monolithic reference wall time, {key.split('/')[1]} simulated", get(key, "wall_s"), "s",
@@ -115,13 +125,18 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
         for coupling in ("jacobi", "gauss-seidel"):
             ours = get(f"cosim/{coupling}/{step}", "wall_s")
             ratio = lib / ours if lib and ours else None
+            # libcosim's algorithm is Jacobi: the like-for-like ratio carries the target.
             rows.append((f"libcosim / evesc {coupling} wall time, H = {step}", ratio, "x",
-                         f">= {TARGET_LIBCOSIM_RATIO:g}"))
+                         f">= {TARGET_LIBCOSIM_RATIO:g}" if coupling == "jacobi" else ""))
         rows.append((f"libcosim wall time, H = {step}", lib, "s", ""))
+    lib, ours = get("libcosim/1ms/dense", "wall_s"), get("cosim/jacobi/1ms/dense", "wall_s")
+    rows.append(("libcosim / evesc jacobi wall time, H = 1ms, both with solver.dense_output",
+                 lib / ours if lib and ours else None, "x", f">= {TARGET_LIBCOSIM_RATIO:g}"))
     for workers in (1, 2):
         rows.append((f"sweep throughput, {workers} worker{'s' if workers > 1 else ''} "
-                     f"({get(f'sweep/{workers}', 'points')} runs, cluster start included)",
+                     f"({get(f'sweep/{workers}', 'points')} runs of 6 s, H = 1 ms)",
                      get(f"sweep/{workers}", "runs_per_minute"), "runs/min", ""))
+    rows.append(("  Dask cluster start-up, 2 workers (not in the throughput)", get("sweep/2", "startup_s"), "s", ""))
     rows.append(("FMU build time (three FMUs)", get("build", "wall_s"), "s", ""))
     rows.append(("instantiate to first step, cold (extract, hash check, 3 FMUs)", get("first_step", "cold_s"), "s", ""))
     rows.append(("instantiate to first step, warm (FMUs already extracted)", get("first_step", "warm_s"), "s", ""))

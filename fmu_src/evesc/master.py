@@ -390,6 +390,19 @@ def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> 
             "step_size_max": max(steps_taken) if steps_taken else None}
 
 
+def decimation(period: float, step: float) -> int:
+    """Communication steps per period of a sampled block, when that is a whole number; else 1.
+
+    A block that samples only at the instants k * period and holds its outputs in between (the ECU, the
+    steering robot) then needs a doStep only at those instants, over its whole period: multirate stepping,
+    with the same results as stepping it at every point (where it would only hold).
+    """
+    if period <= 0.0:
+        return 1
+    every = round(period / step)
+    return every if every >= 1 and abs(every * step - period) <= 1e-9 * period else 1
+
+
 def _route(connections, components, target: str, values_by_source: dict[str, object]) -> None:
     buf = components[target].in_buf
     for c in connections:
@@ -495,18 +508,28 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 if not math.isfinite(value):
                     raise CosimError(f"the run diverged at t = {t_end:.4f} s: EvVehicle.{name} = {value}")
 
+        # Multirate: the sampled blocks step once per period (fixed step only; the adaptive one aligns its steps
+        # to their sample instants instead).
+        drv_every = 1 if adaptive else decimation(scn.driver.sample_time, h)
+        ctl_every = 1 if adaptive else decimation(scn.esc.sample_time, h)
+
+        def due(every, t):
+            return every == 1 or round(t / h) % every == 0
+
         def gauss_seidel(t, step, record, first, final=False):
             """Driver, then controller, sample the plant's outputs at t; the plant then steps with them."""
-            for j, i in drv_conns:
-                d_in[i] = v_out[j]
-            drv.push()
-            drv.step(t, step)
-            drv.pull()
-            for buf, j, i in ctl_conns:
-                c_in[i] = buf[j]
-            ctl.push()
-            ctl.step(t, step)
-            ctl.pull()
+            if due(drv_every, t):
+                for j, i in drv_conns:
+                    d_in[i] = v_out[j]
+                drv.push()
+                drv.step(t, step * drv_every)
+                drv.pull()
+            if due(ctl_every, t):
+                for buf, j, i in ctl_conns:
+                    c_in[i] = buf[j]
+                ctl.push()
+                ctl.step(t, step * ctl_every)
+                ctl.pull()
             record(t)
             if final:
                 return
@@ -528,24 +551,31 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 hold_vehicle_inputs()   # the driver's and the controller's outputs at t, not yet stepped
             else:
                 held = vehicle_inputs.at(t + 0.5 * step)
-            for j, i in drv_conns:
-                d_in[i] = v_out[j]
-            for buf, j, i in ctl_conns:
-                c_in[i] = buf[j]
             record(t)
             if final:
                 return
+            drv_due, ctl_due = due(drv_every, t), due(ctl_every, t)
+            if drv_due:
+                for j, i in drv_conns:
+                    d_in[i] = v_out[j]
+                drv.push()
+            if ctl_due:
+                for buf, j, i in ctl_conns:
+                    c_in[i] = buf[j]
+                ctl.push()
             if not hold:
                 for (buf, j, i), value in zip(veh_conns, held):
                     v_in[i] = value
-            drv.push()
-            ctl.push()
             veh.push()
-            drv.step(t, step)
-            ctl.step(t, step)
+            if drv_due:
+                drv.step(t, step * drv_every)
+            if ctl_due:
+                ctl.step(t, step * ctl_every)
             veh.step(t, step)
-            drv.pull()
-            ctl.pull()
+            if drv_due:
+                drv.pull()
+            if ctl_due:
+                ctl.pull()
             veh.pull()
             # Sampled at t from the outputs at t (at t = 0 the samples were taken at initialisation).
             if not first and not hold:
@@ -561,7 +591,11 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 communicate(k * h, h, recorder.record, k == 0, k == n_steps)
                 if pacer is not None and k < n_steps:
                     pacer.wait(k + 1)
-            extra = {"steps": n_steps}
+            # doSteps made: the plant at every step, each sampled block at its instants (Gauss-Seidel: the final
+            # point too, where it samples for the last row).
+            points = n_steps if jacobi else n_steps + 1
+            extra = {"steps": n_steps, "fmu_steps": n_steps + sum(-(-points // every) for every in (drv_every, ctl_every)),
+                     "decimation": {"Driver": drv_every, "EscController": ctl_every}}
         wall = wallclock.perf_counter() - start
         extra.update(coupling=scn.cosim.coupling, connections=len(connections))
         if pacer is not None:
