@@ -128,3 +128,17 @@ def test_dense_output_stays_within_the_solver_tolerance_of_the_monolithic_run(fm
     peak = np.max(np.abs(mono["yaw_rate"]))
     assert max_diff(dense, mono, "yaw_rate") < 1e-5 * peak
     assert max_diff(dense, mono, "y") < 1e-4
+
+
+def test_sampled_blocks_step_once_per_whole_period():
+    assert master.decimation(0.01, 0.001) == 10       # the ECU at H = 1 ms
+    assert master.decimation(0.001, 0.001) == 1
+    assert master.decimation(0.01, 0.003) == 1        # not a whole number of steps: every step
+    assert master.decimation(0.001, 0.005) == 1       # faster than H: every step
+    assert master.decimation(0.0, 0.001) == 1         # continuous
+
+
+def test_multirate_stepping_counts_its_doSteps(fmu_dir):
+    co = api.run(sine(duration=0.1), mode="cosim", fmu_dir=fmu_dir)
+    assert co.extra["decimation"] == {"Driver": 1, "EscController": 10}
+    assert co.extra["fmu_steps"] == 100 + 101 + 11
