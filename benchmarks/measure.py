@@ -19,7 +19,7 @@ HERE = Path(__file__).resolve().parent
 SCENARIO = "scenarios/sine_with_dwell.toml"
 
 
-def _scenario(duration: float, step: float | None = None, coupling: str | None = None, dense: bool = False):
+def scenario(duration: float, step: float | None = None, coupling: str | None = None, dense: bool = False):
     from evesc import api
     overrides = [f"duration={duration}"]
     if dense:
@@ -48,8 +48,8 @@ def cosim(duration: float, step: float, coupling: str, repeat: int = 1, fmu_dir:
     """The master's stepping loop (initialisation excluded: Result.wall_time_s) over the real FMUs;
     dense: with the vehicle's solver.dense_output."""
     from evesc import api
-    scn = _scenario(duration, step, coupling, dense)
-    api.run(_scenario(10 * step, step, coupling, dense), mode="cosim", fmu_dir=fmu_dir)  # extract, import once
+    scn = scenario(duration, step, coupling, dense)
+    api.run(scenario(10 * step, step, coupling, dense), mode="cosim", fmu_dir=fmu_dir)  # extract, import once
 
     def once():
         cpu = time.process_time()
@@ -77,7 +77,7 @@ def overhead(duration: float, step: float, coupling: str = "gauss-seidel", repea
 def mono(duration: float, repeat: int = 1) -> dict:
     """The monolithic reference (Result.wall_time_s: its integration loop)."""
     from evesc import api
-    scn = _scenario(duration)
+    scn = scenario(duration)
 
     def once():
         cpu = time.process_time()
@@ -90,7 +90,7 @@ def mono(duration: float, repeat: int = 1) -> dict:
 def libcosim(duration: float, step: float, repeat: int = 1, dense: bool = False) -> dict:
     """libcosim (Open Simulation Platform) on the exported SSP, every output observed (as evesc records)."""
     from evesc import ssp
-    scn = _scenario(duration, step, "jacobi", dense)
+    scn = scenario(duration, step, "jacobi", dense)
     with tempfile.TemporaryDirectory(prefix="evesc-bench-ssp-") as tmp:
         archive = ssp.export_ssp(scn, Path(tmp) / "system.ssp")
 
@@ -112,7 +112,7 @@ def sweep(workers: int, points: int, duration: float) -> dict:
     from dask.distributed import Client, LocalCluster
 
     from evesc import sweep as sweeper
-    scn = _scenario(duration)
+    scn = scenario(duration)
     amplitudes = [round(2.0 + 3.0 * i / max(1, points // 2 - 1), 3) for i in range(max(1, points // 2))]
     grid = {"esc.enabled": [True, False], "driver.amplitude": amplitudes}
     n = len(sweeper.grid_points(grid))
@@ -152,7 +152,7 @@ def first_step(step: float = 0.001) -> dict:
     parameters, initialisation and one doStep of each FMU. Cold: first run in this process; warm: the next
     (FMUs already extracted)."""
     from evesc import api
-    scn = _scenario(step, step)
+    scn = scenario(step, step)
     figures = {}
     for label in ("cold", "warm"):
         start = time.perf_counter()
