@@ -91,6 +91,7 @@ def test_full_lock_at_speed():
     assert all(fz >= 0.0 for fz in run.signal("fz_fl"))
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # scipy meets the inf first
 def test_a_diverging_run_stops_naming_the_time_and_the_signal(monkeypatch):
     from evesc import api, monolithic, vehicle
     from evesc.scenario import Scenario
