@@ -139,12 +139,16 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
             from .fmu_build import ensure_fmus
             ensure_fmus(fmu_dir)
         cluster = None
+        started = wallclock.perf_counter()
         if scheduler:
             client = Client(scheduler)
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                    processes=True, dashboard_address=None)
             client = Client(cluster)
+        if progress:
+            print(f"sweep: cluster ready in {wallclock.perf_counter() - started:.1f} s "
+                  f"({len(client.scheduler_info()['workers'])} workers)", file=sys.stderr)
         try:
             futures = [client.submit(runner, scn, p, mode, None if fmu_dir is None else str(fmu_dir),
                                      pure=False, retries=2) for p in todo]
@@ -163,7 +167,9 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
                     bar = "#" * int(30 * i / len(todo))
                     print(f"\r[{bar:<30}] {i}/{len(todo)} {elapsed:6.1f} s", end="", file=sys.stderr, flush=True)
             if progress:
-                print(file=sys.stderr)
+                print(f"\nsweep: {len(todo)} points in {wallclock.perf_counter() - start:.1f} s "
+                      f"({60.0 * len(todo) / (wallclock.perf_counter() - start):.0f} runs per minute)",
+                      file=sys.stderr)
         finally:
             client.close()
             if cluster is not None:
