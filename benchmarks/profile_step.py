@@ -1,11 +1,11 @@
 """Where a co-simulation step's time goes: cProfile over one run of the sine with dwell.
 
-    .venv/bin/python benchmarks/profile.py [--duration 6] [--step 0.001] [--coupling jacobi] [--dense]
+    .venv/bin/python benchmarks/profile_step.py [--duration 6] [--step 0.001] [--coupling jacobi] [--dense]
 
 cProfile adds a fixed cost to every Python call, so it exaggerates small functions; for shares without that
 bias, sample the same run with py-spy (`pip install py-spy`):
 
-    py-spy record -r 1000 -f raw -o profile.txt -- .venv/bin/python benchmarks/profile.py --no-cprofile
+    py-spy record -r 1000 -f raw -o profile.txt -- .venv/bin/python benchmarks/profile_step.py --no-cprofile
 
 The FMUs run inside this interpreter, so both see the slaves' and the physics' Python frames.
 """
