@@ -54,6 +54,6 @@ def test_overrides_are_checked_like_the_file(key, value):
     try:
         scn = Scenario().with_overrides({f"driver.{key}": value})
     except ScenarioError as exc:
-        assert f"driver.{key}" in str(exc) or "driver." in str(exc)
+        assert f"driver.{key}" in str(exc)
     else:
         assert getattr(scn.driver, key) == value or isinstance(value, int)

@@ -35,7 +35,8 @@ def test_sweep_rows_equal_single_runs_and_resume(fmus, tmp_path):
         # bitwise: the same runs in another process give the same numbers
         assert float(row["peak_yaw_rate"]) == summary["metrics"]["peak_yaw_rate"]
         assert float(row["yaw_ratio_1s"]) == summary["criteria"]["yaw_ratio_1s"]["value"]
-    assert (robustness_map(rows, {**grid, "driver.amplitude": [3.5]}, tmp_path) or True)
+    figure = robustness_map(rows, {**grid, "driver.amplitude": [3.5]}, tmp_path)
+    assert figure is not None and figure.stat().st_size > 0
     # the same sweep again: nothing left to run, nothing lost
     again = sweep(scn, grid, tmp_path, workers=1, fmu_dir=fmus, progress=False)
     assert len(again) == 4 and len(read_rows(tmp_path / "runs.csv")) == 4

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -149,7 +148,6 @@ def cmd_compare(args) -> int:
 
 def cmd_fmvss126(args) -> int:
     from . import fmvss126
-    from .scenario import Scenario
     overrides = _overrides(args, with_esc=False)  # the procedure runs the ESC states itself
     base = load(args.scenario) if args.scenario else None
     base = fmvss126.base_scenario(overrides, base)

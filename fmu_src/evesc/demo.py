@@ -5,19 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from . import api, plots
+from .compare import errors
 from .results import Result, atomic_write, write_json
 from .scenario import Scenario
-
-
-def difference(a: Result, b: Result, name: str) -> float:
-    """Largest |a - b| of one column over the times both runs share."""
-    times = np.intersect1d(np.round(a.time, 9), np.round(b.time, 9))
-    ia = np.searchsorted(np.round(a.time, 9), times)
-    ib = np.searchsorted(np.round(b.time, 9), times)
-    return float(np.max(np.abs(a[name][ia] - b[name][ib])))
 
 
 def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | None = None) -> dict:
@@ -41,8 +32,7 @@ def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | 
                   f"({result.wall_time_s:.2f} s wall)")
     plots.run_plots(runs, out, title=base.name)
     agreement = {
-        esc: {"yaw_rate_max_error": difference(runs[f"cosim, ESC {esc}"], runs[f"mono, ESC {esc}"], "yaw_rate"),
-              "lateral_position_max_error": difference(runs[f"cosim, ESC {esc}"], runs[f"mono, ESC {esc}"], "y"),
+        esc: {**errors(runs[f"cosim, ESC {esc}"], runs[f"mono, ESC {esc}"]),
               "peak_yaw_rate_mono": summaries[f"mono, ESC {esc}"]["metrics"]["peak_yaw_rate"]}
         for esc in ("on", "off")}
     report = {"runs": {k: {key: v[key] for key in ("mode", "esc", "passed", "criteria", "metrics", "wall_time_s")}

@@ -37,8 +37,7 @@ from .scenario import Scenario
 from .signals import COLUMNS
 
 FMU_NAMES = ("EvVehicle", "Driver", "EscController")   # Gauss-Seidel order after the vehicle's outputs
-FMU_FOLDERS = {"EvVehicle": "vehicle_fmu", "EscController": "controller_fmu", "Driver": "driver_fmu"}
-_FMI_OK, _FMI_WARNING = 0, 1
+_FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
 _SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step
 
 
@@ -417,7 +416,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
     """
     paths = default_fmu_paths(fmu_dir)
-    for name, path in paths.items():
+    for path in paths.values():
         if not path.exists():
             raise CosimError(f"{path}: FMU not found; build the FMUs with `evesc build`")
     if check_hash:
@@ -538,7 +537,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             else:
                 if not first:
                     vehicle_inputs.push(t, gather_vehicle_inputs())
-                for (buf, j, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * step)):
+                for (_, _, i), value in zip(veh_conns, vehicle_inputs.at(t + 0.5 * step)):
                     v_in[i] = value
             veh.push()
             veh.step(t, step)
@@ -564,7 +563,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                     c_in[i] = buf[j]
                 ctl.push()
             if not hold:
-                for (buf, j, i), value in zip(veh_conns, held):
+                for (_, _, i), value in zip(veh_conns, held):
                     v_in[i] = value
             veh.push()
             if drv_due:

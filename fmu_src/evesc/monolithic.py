@@ -64,10 +64,9 @@ def _plant_inputs(driver_out, ecu_out) -> list[float]:
     return [driver_out[1], *ecu_out[:8]]
 
 
-def _fastest_state(solver) -> str:
+def _fastest_state(solver, names) -> str:
     """The state that is non-finite, or else the one changing fastest relative to its size."""
     y = solver.y.tolist()
-    names = [*vehicle.STATE_NAMES, "beta_est", "cruise_integral"]
     for name, value in zip(names, y):
         if not math.isfinite(value):
             return f"{name} = {value}"
@@ -100,6 +99,8 @@ def simulate(scn: Scenario) -> Result:
     if continuous_driver:
         i_cruise = len(state)
         state.append(0.0)
+    state_names = [*vehicle.STATE_NAMES, *(["beta_est"] if continuous_ecu else []),
+                   *(["cruise_integral"] if continuous_driver else [])]
     inputs = [0.0] * len(vehicle.INPUT_NAMES)  # what the plant saw before t0: the FMU start values
     driver_state, driver_out = driver_model.DriverState(), (0.0, 0.0, 0.0, 0.0)
     ecu_state = esc_model.EcuState()
@@ -130,8 +131,7 @@ def simulate(scn: Scenario) -> Result:
         d = vehicle.derivatives(y_list[:_N_PLANT], _plant_inputs(drv_out, ctl_out), p, road)
         d.extend(extra)
         if not non_finite and not math.isfinite(sum(d)):  # the first thing that blew up, for the message
-            names = [*vehicle.STATE_NAMES, "beta_est", "cruise_integral"]
-            non_finite[:] = [f"d({n})/dt = {v}" for n, v in zip(names, d) if not math.isfinite(v)][:1]
+            non_finite[:] = [f"d({n})/dt = {v}" for n, v in zip(state_names, d) if not math.isfinite(v)][:1]
         return d
 
     non_finite: list[str] = []
@@ -165,10 +165,10 @@ def simulate(scn: Scenario) -> Result:
                 solver.step()
             except (ValueError, OverflowError, ZeroDivisionError) as exc:
                 # A non-finite trial state reached a math function: the run has diverged.
-                culprit = non_finite[0] if non_finite else _fastest_state(solver)
+                culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names)
                 raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} ({exc})") from None
             if solver.status == "failed":
-                culprit = non_finite[0] if non_finite else _fastest_state(solver)
+                culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names)
                 raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} "
                                       f"({solver.message})")
             if solver.t < t_next:
