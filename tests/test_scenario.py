@@ -96,3 +96,16 @@ def test_builtin_default_is_the_sine_with_dwell_file():
     assert shipped.parameters()["vehicle"] == builtin.parameters()["vehicle"]
     for section in ("road", "driver", "esc", "cosim", "solver"):
         assert shipped.parameters()[section] == builtin.parameters()[section], section
+
+
+def test_overrides_apply_to_the_given_keys_and_derived_values_follow(tmp_path):
+    path = write(tmp_path, '[road]\nsurface = "asphalt_wet"\nmu = 0.5\nmu_sliding = 0.45\n[esc]\nmu_estimate = 0.7\n')
+    scn = load(path)
+    lower = scn.with_overrides(["road.mu=0.3"])
+    # the file's sliding value gives way to the new peak, its explicit ECU estimate stays
+    assert lower.road.mu_sliding == pytest.approx(0.3 * 0.75 / 0.8) and lower.esc.mu_estimate == 0.7
+    snow = scn.with_overrides(['road.surface="snow"'])
+    assert (snow.road.mu, snow.road.mu_sliding) == (0.2, 0.15)
+    # overrides stack: the second keeps the first
+    both = lower.with_overrides(["esc.enabled=false"])
+    assert both.road.mu == 0.3 and not both.esc.enabled and both.name == scn.name

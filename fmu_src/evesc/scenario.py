@@ -8,6 +8,7 @@ line. Keys may carry a unit suffix where the record's unit is rad or m/s:
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import math
@@ -53,6 +54,9 @@ class Scenario:
     cosim: CosimParams = field(default_factory=CosimParams)
     solver: SolverParams = field(default_factory=SolverParams)
     source: str = ""
+    # The keys as the file and the overrides gave them; everything else is a default or derived from them
+    # (mu_sliding from mu, the ECU's mu_estimate from the road). Overrides apply here, so derived values follow.
+    document: dict = field(default_factory=dict, compare=False, repr=False)
 
     def parameters(self) -> dict[str, Any]:
         """The resolved scenario as a TOML-shaped dictionary (what summary.json records)."""
@@ -61,10 +65,20 @@ class Scenario:
                 "esc": self.esc.as_dict(), "cosim": self.cosim.as_dict(), "solver": self.solver.as_dict()}
 
     def with_overrides(self, overrides: list[str] | dict[str, Any]) -> "Scenario":
-        """A copy with `SECTION.KEY=VALUE` overrides applied (re-validated)."""
-        doc = self.parameters()
+        """A copy with `SECTION.KEY=VALUE` overrides applied to the given keys, then resolved and checked."""
+        doc = copy.deepcopy(self.document) if self.document else self._given()
         _apply_overrides(doc, overrides, self.source or "<scenario>")
         return from_document(doc, self.source or "<scenario>", text="")
+
+    def _given(self) -> dict[str, Any]:
+        """For a scenario built in code, not from a document: its values that differ from the defaults."""
+        mine, defaults = self.parameters(), Scenario().parameters()
+        doc: dict[str, Any] = {key: mine[key] for key in TOP_LEVEL_KEYS}
+        for section in SECTIONS:
+            changed = {k: v for k, v in mine[section].items() if defaults[section][k] != v}
+            if changed:
+                doc[section] = changed
+        return doc
 
 
 def _line_of(text: str, section: str | None, key: str) -> int | None:
@@ -83,7 +97,8 @@ def _line_of(text: str, section: str | None, key: str) -> int | None:
 
 def _where(source: str, text: str, section: str | None, key: str) -> str:
     line = _line_of(text, section, key) if text else None
-    dotted = f"{section}.{key}" if section else key
+    shown = key if key.isprintable() and key.strip() == key and key else repr(key)  # one line, visible
+    dotted = f"{section}.{shown}" if section else shown
     return f"{source}:{line}: {dotted}" if line else f"{source}: {dotted}"
 
 
@@ -137,20 +152,13 @@ def _apply_overrides(doc: dict, overrides, source: str) -> None:
                 hint = f"; did you mean '{near[0]}'?" if near else ""
                 raise ScenarioError(f"--set {dotted}: unknown section '{section}'{hint}")
             doc.setdefault(section, {})[key] = value
-            if (section, key) == ("road", "surface"):
-                # A new surface replaces the friction values of the old one, unless they are also given.
-                for name in ("mu", "mu_sliding"):
-                    if f"road.{name}" not in explicit:
-                        doc["road"].pop(name, None)
-                if "esc.mu_estimate" not in explicit:
-                    doc.get("esc", {}).pop("mu_estimate", None)
-            if (section, key) == ("road", "mu"):
-                # A new peak friction re-derives the values that default from it, unless also given.
-                if "road.mu_sliding" not in explicit and "mu_sliding" in doc["road"]:
-                    doc["road"].pop("mu_sliding")
-                    doc["road"]["_mu_sliding_from_ratio"] = True
-                if "esc.mu_estimate" not in explicit:
-                    doc.get("esc", {}).pop("mu_estimate", None)
+            # A new surface replaces the file's friction values, and a new peak friction the file's sliding
+            # value, unless those are overridden too (a sweep over road.mu must not trip over mu_sliding).
+            replaced = {"surface": ("mu", "mu_sliding"), "mu": ("mu_sliding",)}.get(key, ()) \
+                if section == "road" else ()
+            for name in replaced:
+                if f"road.{name}" not in explicit:
+                    doc["road"].pop(name, None)
         else:
             doc[dotted] = value
 
@@ -177,7 +185,6 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
     values: dict[str, dict[str, Any]] = {}
     for section in SECTIONS:
         raw = dict(doc.get(section, {}))
-        ratio_flag = raw.pop("_mu_sliding_from_ratio", False)
         fields = section_fields(section)
         clean: dict[str, Any] = {}
         surface = None
@@ -201,7 +208,7 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
                 peak, sliding = SURFACES[surface]
                 clean.setdefault("mu", peak)
                 clean.setdefault("mu_sliding", sliding if clean["mu"] == peak else clean["mu"] * sliding / peak)
-            elif "mu" in clean and ("mu_sliding" not in clean or ratio_flag):
+            elif "mu" in clean and "mu_sliding" not in clean:
                 clean["mu_sliding"] = clean["mu"] * DEFAULT_SLIDING_RATIO
         values[section] = clean
 
@@ -224,7 +231,8 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
             raise ScenarioError(f"{source}: [{section}]: {exc}") from None
     records["driver"] = _resolve_table_file(records["driver"], source, text)
     return Scenario(name=top.get("name", Path(source).stem if source.endswith(".toml") else "scenario"),
-                    description=top.get("description", ""), duration=float(duration), source=source, **records)
+                    description=top.get("description", ""), duration=float(duration), source=source,
+                    document=copy.deepcopy(doc), **records)
 
 
 def _resolve_table_file(drv: DriverParams, source: str, text: str) -> DriverParams:
