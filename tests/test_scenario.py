@@ -102,8 +102,9 @@ def test_overrides_apply_to_the_given_keys_and_derived_values_follow(tmp_path):
     path = write(tmp_path, '[road]\nsurface = "asphalt_wet"\nmu = 0.5\nmu_sliding = 0.45\n[esc]\nmu_estimate = 0.7\n')
     scn = load(path)
     lower = scn.with_overrides(["road.mu=0.3"])
-    # the file's sliding value gives way to the new peak, its explicit ECU estimate stays
-    assert lower.road.mu_sliding == pytest.approx(0.3 * 0.75 / 0.8) and lower.esc.mu_estimate == 0.7
+    # the file's sliding value gives way to the new peak (with the surface's sliding/peak ratio),
+    # its explicit ECU estimate stays
+    assert lower.road.mu_sliding == pytest.approx(0.3 * 0.525 / 0.6) and lower.esc.mu_estimate == 0.7
     snow = scn.with_overrides(['road.surface="snow"'])
     assert (snow.road.mu, snow.road.mu_sliding) == (0.2, 0.15)
     # overrides stack: the second keeps the first
