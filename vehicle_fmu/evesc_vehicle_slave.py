@@ -88,13 +88,8 @@ class EvVehicle(EvescSlave):
 
     def step(self, config, model, time, step_size, inputs):
         p, road, solver = config.vehicle, config.road, config.solver
-
-        def rhs(t, y):
-            return vehicle.derivatives(y, inputs, p, road)
-
-        def rhs_and_outputs(t, y):
-            return vehicle.derivatives_and_signals(y, inputs, p, road)
-
+        plant = vehicle.Plant(inputs, p, road)
+        rhs, rhs_and_outputs = plant.derivatives, plant.derivatives_and_signals
         t_end = time + step_size
         same_inputs = model.inputs == inputs
         if solver.dense_output and same_inputs and (model.dense is not None or model.dydt is not None):

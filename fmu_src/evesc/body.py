@@ -13,7 +13,8 @@ from .parameters import BodyParams
 WHEEL_SIDE = (1.0, -1.0, 1.0, -1.0)   # +1 left (y = +t/2), -1 right
 
 
-def wheel_positions(body: BodyParams) -> tuple[tuple[float, float], ...]:
+def wheel_positions(body: BodyParams) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float],
+                                               tuple[float, float]]:
     """(x, y) of the wheel centres in the body frame (m), order fl, fr, rl, rr."""
     half = 0.5 * body.track_width
     return ((body.lf, half), (body.lf, -half), (-body.lr, half), (-body.lr, -half))

@@ -35,7 +35,8 @@ class DriverState(NamedTuple):
 
 def load_steering_table(path: str) -> SteeringTable:
     """Read a CSV of time (s, increasing) and steering-wheel angle (rad); a header row is allowed."""
-    times, angles = [], []
+    times: list[float] = []
+    angles: list[float] = []
     with open(path, newline="") as handle:
         for line_number, row in enumerate(csv.reader(handle), start=1):
             if not row or row[0].strip().startswith("#"):

@@ -20,7 +20,7 @@ against oversteer, the inner rear wheel against understeer.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from . import motor
 from .body import WHEEL_SIDE, axle_loads, wheel_loads
@@ -39,9 +39,9 @@ OUTPUT_NAMES = (
 )
 
 # Below this estimated speed the sideslip integrator and the references rest.
-_REFERENCE_MIN_SPEED = 1.0  # m/s
+_REFERENCE_MIN_SPEED: Final = 1.0  # m/s
 # Remaining yaw moments smaller than this are not worth a brake application.
-_BRAKE_MIN_MOMENT = 1.0  # N m
+_BRAKE_MIN_MOMENT: Final = 1.0  # N m
 
 
 def understeer_gradient(vehicle: VehicleParams) -> float:

@@ -10,35 +10,62 @@ caller's whole integrator state is those values.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from collections.abc import Callable
+from typing import Any, Final, NamedTuple
 
-# Butcher tableau of DOPRI5.
-C2, C3, C4, C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
-A21 = 1 / 5
-A31, A32 = 3 / 40, 9 / 40
-A41, A42, A43 = 44 / 45, -56 / 15, 32 / 9
-A51, A52, A53, A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
-A61, A62, A63, A64, A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
-B1, B3, B4, B5, B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
+# f(t, y) -> dy/dt, and f_end(t, y) -> (dy/dt, something more about that state).
+Derivative = Callable[[float, list[float]], list[float]]
+DerivativeAndOutput = Callable[[float, list[float]], tuple[list[float], Any]]
+
+# Butcher tableau of DOPRI5. Final: constants the compiled build (evesc.native) folds into its code.
+C2: Final = 1 / 5
+C3: Final = 3 / 10
+C4: Final = 4 / 5
+C5: Final = 8 / 9
+A21: Final = 1 / 5
+A31: Final = 3 / 40
+A32: Final = 9 / 40
+A41: Final = 44 / 45
+A42: Final = -56 / 15
+A43: Final = 32 / 9
+A51: Final = 19372 / 6561
+A52: Final = -25360 / 2187
+A53: Final = 64448 / 6561
+A54: Final = -212 / 729
+A61: Final = 9017 / 3168
+A62: Final = -355 / 33
+A63: Final = 46732 / 5247
+A64: Final = 49 / 176
+A65: Final = -5103 / 18656
+B1: Final = 35 / 384
+B3: Final = 500 / 1113
+B4: Final = 125 / 192
+B5: Final = -2187 / 6784
+B6: Final = 11 / 84
 # Error weights: 5th minus embedded 4th order solution.
-E1, E3, E4, E5, E6, E7 = 71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40
+E1: Final = 71 / 57600
+E3: Final = -71 / 16695
+E4: Final = 71 / 1920
+E5: Final = -17253 / 339200
+E6: Final = 22 / 525
+E7: Final = -1 / 40
 
 # Dense output: Shampine's quartic interpolant of a DOPRI5 step (the one scipy's RK45 uses), as weights of the
 # stages k1, k3..k7 for the powers x^2, x^3, x^4 of x = (t - t0) / h; the weight of x is k1 alone.
-P1 = (-8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432)
-P3 = (131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799)
-P4 = (-1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072)
-P5 = (127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632)
-P6 = (-282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844)
-P7 = (40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423)
+P1: Final = (-8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432)
+P3: Final = (131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799)
+P4: Final = (-1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072)
+P5: Final = (127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632)
+P6: Final = (-282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844)
+P7: Final = (40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423)
 
-SAFETY = 0.9        # Multiply the optimal step by this to stay on the accepted side.
-MIN_FACTOR = 0.2    # Minimum allowed decrease in a step size.
-MAX_FACTOR = 10.0   # Maximum allowed increase in a step size.
-ERROR_EXPONENT = -1 / 5
+SAFETY: Final = 0.9        # Multiply the optimal step by this to stay on the accepted side.
+MIN_FACTOR: Final = 0.2    # Minimum allowed decrease in a step size.
+MAX_FACTOR: Final = 10.0   # Maximum allowed increase in a step size.
+ERROR_EXPONENT: Final = -1 / 5
 
 
-class IntegrationError(RuntimeError):
+class IntegrationError(Exception):
     """The step size fell below what floating point can resolve (a diverging or stiff system)."""
 
 
@@ -72,8 +99,9 @@ class Step(NamedTuple):
     dense: Interpolant | None = None   # past_end: the last step's interpolant, which covers t_end
 
 
-def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float, max_step: float,
-              dydt: list[float] | None = None, f_end=None, past_end: bool = False) -> Step:
+def integrate(f: Derivative, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,
+              max_step: float, dydt: list[float] | None = None, f_end: DerivativeAndOutput | None = None,
+              past_end: bool = False) -> Step:
     """Integrate dy/dt = f(t, y) from t to t_end.
 
     dydt: f(t, y) if the caller has it (the previous call's ``Step.dydt`` with the same f): DOPRI5's first
@@ -105,20 +133,17 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
         step = t_end - t if last and not past_end else h
         try:
             a = step * A21
-            k2 = f(t + C2 * step, [y0 + a * d1 for y0, d1 in zip(y, k1)])
+            k2 = f(t + C2 * step, [y[i] + a * k1[i] for i in range(n)])
             a, b = step * A31, step * A32
-            k3 = f(t + C3 * step, [y0 + a * d1 + b * d2 for y0, d1, d2 in zip(y, k1, k2)])
+            k3 = f(t + C3 * step, [y[i] + a * k1[i] + b * k2[i] for i in range(n)])
             a, b, c = step * A41, step * A42, step * A43
-            k4 = f(t + C4 * step, [y0 + a * d1 + b * d2 + c * d3 for y0, d1, d2, d3 in zip(y, k1, k2, k3)])
+            k4 = f(t + C4 * step, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] for i in range(n)])
             a, b, c, d = step * A51, step * A52, step * A53, step * A54
-            k5 = f(t + C5 * step, [y0 + a * d1 + b * d2 + c * d3 + d * d4
-                                   for y0, d1, d2, d3, d4 in zip(y, k1, k2, k3, k4)])
+            k5 = f(t + C5 * step, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] + d * k4[i] for i in range(n)])
             a, b, c, d, e = step * A61, step * A62, step * A63, step * A64, step * A65
-            k6 = f(t + step, [y0 + a * d1 + b * d2 + c * d3 + d * d4 + e * d5
-                              for y0, d1, d2, d3, d4, d5 in zip(y, k1, k2, k3, k4, k5)])
+            k6 = f(t + step, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] + d * k4[i] + e * k5[i] for i in range(n)])
             a, c, d, e, g = step * B1, step * B3, step * B4, step * B5, step * B6
-            y_new = [y0 + a * d1 + c * d3 + d * d4 + e * d5 + g * d6
-                     for y0, d1, d3, d4, d5, d6 in zip(y, k1, k3, k4, k5, k6)]
+            y_new = [y[i] + a * k1[i] + c * k3[i] + d * k4[i] + e * k5[i] + g * k6[i] for i in range(n)]
             if last and f_end is not None and not past_end:
                 k7, step_output = f_end(t + step, y_new)
             else:
@@ -132,9 +157,9 @@ def integrate(f, t: float, y: list[float], t_end: float, h: float, rtol: float, 
             continue
         evaluations += 6
         err_sq = 0.0
-        for y0, y1, d1, d3, d4, d5, d6, d7 in zip(y, y_new, k1, k3, k4, k5, k6, k7):
-            e = step * (E1 * d1 + E3 * d3 + E4 * d4 + E5 * d5 + E6 * d6 + E7 * d7)
-            m0, m1 = abs(y0), abs(y1)
+        for i in range(n):
+            e = step * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i])
+            m0, m1 = abs(y[i]), abs(y_new[i])
             err_sq += (e / (atol + rtol * (m0 if m0 >= m1 else m1))) ** 2
         err = math.sqrt(err_sq / n)
         if not math.isfinite(err):

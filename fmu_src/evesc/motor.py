@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Final
+
 from .parameters import MotorParams
 
 # Below this wheel speed the power limit cannot bind (avoids P / 0).
-_POWER_LIMIT_MIN_SPEED = 1.0  # rad/s
+_POWER_LIMIT_MIN_SPEED: Final = 1.0  # rad/s
 
 
 def torque_limit(omega: float, motor: MotorParams) -> float:

@@ -14,8 +14,10 @@ Only the standard library is imported, so the FMUs can carry this module.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
+from collections.abc import Mapping
 from typing import Any
 
 
@@ -36,7 +38,7 @@ def param(default, unit: str, doc: str, lo=None, hi=None, lo_open=False, hi_open
         "hi_open": hi_open, "choices": choices, "gap": gap, "tunable": tunable})
 
 
-def describe_range(meta: dict) -> str:
+def describe_range(meta: Mapping[str, Any]) -> str:
     if meta["choices"] is not None:
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     lo, hi = meta["lo"], meta["hi"]
@@ -72,27 +74,51 @@ def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
 
 
 class Record:
-    """Mixin: range checks at construction, flat name/value access."""
-
-    def __post_init__(self):
-        name = type(self).__name__
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
-                object.__setattr__(self, f.name, float(value))
-                value = float(value)
-            _check_field(name, f, value)
-        self._check_relations()
+    """Mixin: range checks at construction (see _check_at_construction), flat name/value access."""
 
     def _check_relations(self) -> None:
         """Checks that involve more than one field (overridden where needed)."""
 
+    def __reduce__(self):
+        # Rebuilt through the constructor (checked again): also the way for compiled records, whose frozen
+        # __setattr__ refuses the default slot-by-slot unpickling.
+        return type(self), tuple(getattr(self, f.name) for f in dataclasses.fields(self))  # type: ignore[arg-type]
+
     def as_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
 
     @classmethod
     def field_table(cls) -> list[dataclasses.Field]:
-        return list(dataclasses.fields(cls))
+        return list(dataclasses.fields(cls))  # type: ignore[arg-type]
+
+
+def _check_at_construction(cls: Any) -> None:
+    """Wrap the dataclass __init__ of a Record so every given value is checked (and an int for a float field
+    converted) before it is stored, then the relations between fields.
+
+    Checking before, not in __post_init__: where these records are compiled (evesc.native), their typed
+    slots would refuse a wrong type, or silently turn True into 1.0, before a post-init check saw it.
+    """
+    generated = cls.__init__
+    table = dataclasses.fields(cls)
+    names = [f.name for f in table]
+
+    @functools.wraps(generated)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        given = dict(zip(names, args))
+        if len(args) > len(names) or any(k in given or k not in names for k in kwargs):
+            generated(self, *args, **kwargs)   # its own TypeError: too many, repeated or unknown arguments
+        given.update(kwargs)
+        for f in table:
+            if f.name in given:
+                value = given[f.name]
+                if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                    value = given[f.name] = float(value)
+                _check_field(cls.__name__, f, value)
+        generated(self, **given)
+        self._check_relations()
+
+    cls.__init__ = __init__
 
 
 # --------------------------------------------------------------------------- plant
@@ -192,8 +218,6 @@ class VehicleParams:
     motor: MotorParams = field(default_factory=MotorParams)
     brake: BrakeParams = field(default_factory=BrakeParams)
 
-    PARTS = ("body", "tyre", "wheel", "motor", "brake")
-
     @classmethod
     def part_types(cls) -> dict[str, type]:
         return {"body": BodyParams, "tyre": TyreParams, "wheel": WheelParams,
@@ -211,16 +235,19 @@ class VehicleParams:
     @classmethod
     def from_flat(cls, values: dict[str, Any]) -> "VehicleParams":
         table = cls.flat_fields()
-        per_part: dict[str, dict[str, Any]] = {p: {} for p in cls.PARTS}
+        per_part: dict[str, dict[str, Any]] = {p: {} for p in cls.part_types()}
         for name, value in values.items():
             if name not in table:
                 raise KeyError(name)
             per_part[table[name][0]][name] = value
         return cls(**{p: typ(**per_part[p]) for p, typ in cls.part_types().items()})
 
+    def __reduce__(self):
+        return type(self), tuple(getattr(self, part) for part in self.part_types())
+
     def as_flat(self) -> dict[str, Any]:
         out = {}
-        for part in self.PARTS:
+        for part in self.part_types():
             out.update(getattr(self, part).as_dict())
         return out
 
@@ -371,3 +398,8 @@ class SolverParams(Record):
                                "run past communication points and interpolate the state there (faster, "
                                "accurate to the tolerance instead of the communication grid); the monolithic "
                                "reference always steps to every communication point")
+
+
+for _record in (BodyParams, TyreParams, WheelParams, MotorParams, BrakeParams, RoadParams, EscParams, DriverParams,
+                CosimParams, SolverParams):
+    _check_at_construction(_record)

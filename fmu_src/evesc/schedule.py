@@ -8,9 +8,10 @@ communication step that divides the period, that is exactly the grid.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 # Tolerance on t / period so that k * H == j * Ts in floating point still counts as the grid point.
-_GRID_TOLERANCE = 1e-9
+_GRID_TOLERANCE: Final = 1e-9
 
 
 def sample_due(time: float, last_sample_time: float, period: float) -> bool:

@@ -14,7 +14,7 @@ import math
 
 def slip_ratio(v_long: float, contact_speed: float, v_min: float) -> float:
     """sigma = (r w - v) / max(|v|, |r w|, v_min); positive in traction."""
-    return (contact_speed - v_long) / max(abs(v_long), abs(contact_speed), v_min)
+    return (contact_speed - v_long) / max(max(abs(v_long), abs(contact_speed)), v_min)
 
 
 def slip_angle_tan(v_long: float, v_lat: float, v_min: float) -> float:

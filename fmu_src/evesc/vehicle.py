@@ -9,13 +9,15 @@ order of ``STATE_NAMES`` and the inputs in the order of ``INPUT_NAMES``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Final
 
-from . import brake, motor
+from . import brake
 from .body import axle_loads, body_accelerations, wheel_loads, wheel_positions
-from .motor import delivered_torque, torque_rate as motor_torque_rate
+from .motor import delivered_torque, electrical_power, torque_rate as motor_torque_rate
 from .parameters import RoadParams, VehicleParams
 from .road import aero_drag, friction_at, rolling_resistance
-from .tyre import tyre_forces
+from .tyre import slip_ratio, tyre_forces
 
 WHEELS = ("fl", "fr", "rl", "rr")
 
@@ -46,8 +48,12 @@ SIGNAL_NAMES = (
     "motor_power", "drag_force",
 )
 
+# What _corner returns: Fx, Fy on the body (N), d(omega)/dt (rad/s^2), delivered motor torque (N m),
+# Fx, Fy in the wheel frame (N), v_long, v_lat (m/s).
+Corner = tuple[float, float, float, float, float, float, float, float]
+
 # Rolling resistance fades to zero below this speed, so a car at rest feels none.
-ROLLING_FADE_SPEED = 0.1  # m/s
+ROLLING_FADE_SPEED: Final = 0.1  # m/s
 
 
 def initial_state(speed: float, p: VehicleParams) -> list[float]:
@@ -58,65 +64,64 @@ def initial_state(speed: float, p: VehicleParams) -> list[float]:
     return state
 
 
-def _evaluate(state, inputs, p: VehicleParams, road: RoadParams, want_signals: bool):
-    # Written for speed (it runs six times per communication step): the per-wheel quantities are plain
-    # tuples and lists built in one go, the parameter records are read once, the component laws are called
-    # directly. The arithmetic and its order are those of the component modules.
+def _corner(vx: float, vy: float, r: float, xw: float, yw: float, steered: bool, cos_d: float, sin_d: float,
+            x: float, y: float, cos_psi: float, sin_psi: float, omega: float, fz: float, motor_torque: float,
+            brake_torque: float, p: VehicleParams, road: RoadParams) -> Corner:
+    """One corner of the car, its wheel at (xw, yw) in the body frame: (Fx, Fy on the body, d(omega)/dt,
+    the delivered motor torque, Fx, Fy in the wheel frame, v_long, v_lat of the wheel centre)."""
+    # Velocity of the wheel centre in the body frame, then in the wheel frame.
+    u = vx - r * yw
+    v = vy + r * xw
+    if steered:
+        v_long = u * cos_d + v * sin_d
+        v_lat = -u * sin_d + v * cos_d
+    else:
+        v_long, v_lat = u, v
+    # Friction where the contact patch is on the road.
+    mu_peak, mu_slide = friction_at(road, x + xw * cos_psi - yw * sin_psi, y + xw * sin_psi + yw * cos_psi)
+    tyre, radius = p.tyre, p.wheel.wheel_radius
+    fx_w, fy_w = tyre_forces(v_long, v_lat, radius * omega, fz, mu_peak, mu_slide,
+                             tyre.c_sigma, tyre.c_alpha, tyre.sliding_speed, tyre.slip_min_speed)
+    if steered:
+        fx_b, fy_b = fx_w * cos_d - fy_w * sin_d, fx_w * sin_d + fy_w * cos_d
+    else:
+        fx_b, fy_b = fx_w, fy_w
+    drive = delivered_torque(motor_torque, omega, p.motor)
+    spin_acc = (drive + brake.wheel_torque(brake_torque, omega, radius, p.brake) - radius * fx_w) / p.wheel.wheel_inertia
+    return fx_b, fy_b, spin_acc, drive, fx_w, fy_w, v_long, v_lat
+
+
+def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams, road: RoadParams,
+              want_signals: bool) -> tuple[list[float], tuple[float, ...]]:
+    # Written for speed (it runs six times per communication step): the four corners are four calls, the
+    # per-corner results fixed-size tuples (C structs in the compiled build), nothing is built in a loop.
     (vx, vy, r, x, y, psi,
      w_fl, w_fr, w_rl, w_rr,
      tm_fl, tm_fr, tm_rl, tm_rr,
      tb_fl, tb_fr, tb_rl, tb_rr,
      ax_load, ay_load) = state
     delta = inputs[0]
-    body, tyre, wheel, motor_p, brake_p = p.body, p.tyre, p.wheel, p.motor, p.brake
-    radius, inertia = wheel.wheel_radius, wheel.wheel_inertia
-    c_sigma, c_alpha, sliding_speed, v_min = tyre.c_sigma, tyre.c_alpha, tyre.sliding_speed, tyre.slip_min_speed
+    body, motor_p, brake_p = p.body, p.motor, p.brake
 
     drag = aero_drag(vx, road.wind_speed, body.drag_coefficient, body.frontal_area, body.air_density)
     front, rear = axle_loads(body, ax_load, drag, road.grade)
-    fz = wheel_loads(body, front, rear, ay_load)
+    fz_fl, fz_fr, fz_rl, fz_rr = wheel_loads(body, front, rear, ay_load)
     rolling = rolling_resistance(vx, front + rear, body.rolling_resistance, ROLLING_FADE_SPEED)
 
     cos_d, sin_d = math.cos(delta), math.sin(delta)
     cos_psi, sin_psi = math.cos(psi), math.sin(psi)
-    omegas = (w_fl, w_fr, w_rl, w_rr)
-    motor_torques = (delivered_torque(tm_fl, w_fl, motor_p), delivered_torque(tm_fr, w_fr, motor_p),
-                     delivered_torque(tm_rl, w_rl, motor_p), delivered_torque(tm_rr, w_rr, motor_p))
-    brake_torques = (tb_fl, tb_fr, tb_rl, tb_rr)
-    fx_body, fy_body, wheel_acc = [], [], []
-    if want_signals:
-        fx_wheel, fy_wheel, slips, alphas = [], [], [], []
-    for i, (xw, yw) in enumerate(wheel_positions(body)):
-        # Velocity of the wheel centre in the body frame, then in the wheel frame.
-        u = vx - r * yw
-        v = vy + r * xw
-        steered = i < 2
-        if steered:
-            v_long = u * cos_d + v * sin_d
-            v_lat = -u * sin_d + v * cos_d
-        else:
-            v_long, v_lat = u, v
-        # Friction where the contact patch is on the road.
-        mu_peak, mu_slide = friction_at(road, x + xw * cos_psi - yw * sin_psi, y + xw * sin_psi + yw * cos_psi)
-        omega = omegas[i]
-        contact = radius * omega
-        fx_w, fy_w = tyre_forces(v_long, v_lat, contact, fz[i], mu_peak, mu_slide,
-                                 c_sigma, c_alpha, sliding_speed, v_min)
-        if steered:
-            fx_body.append(fx_w * cos_d - fy_w * sin_d)
-            fy_body.append(fx_w * sin_d + fy_w * cos_d)
-        else:
-            fx_body.append(fx_w)
-            fy_body.append(fy_w)
-        brake_on_wheel = brake.wheel_torque(brake_torques[i], omega, radius, brake_p)
-        wheel_acc.append((motor_torques[i] + brake_on_wheel - radius * fx_w) / inertia)
-        if want_signals:
-            fx_wheel.append(fx_w)
-            fy_wheel.append(fy_w)
-            slips.append((contact - v_long) / max(abs(v_long), abs(contact), v_min))
-            alphas.append(math.atan2(v_lat, max(abs(v_long), v_min)))
+    (x_fl, y_fl), (x_fr, y_fr), (x_rl, y_rl), (x_rr, y_rr) = wheel_positions(body)
+    fl = _corner(vx, vy, r, x_fl, y_fl, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fl, fz_fl, tm_fl, tb_fl,
+                 p, road)
+    fr = _corner(vx, vy, r, x_fr, y_fr, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fr, fz_fr, tm_fr, tb_fr,
+                 p, road)
+    rl = _corner(vx, vy, r, x_rl, y_rl, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rl, fz_rl, tm_rl, tb_rl,
+                 p, road)
+    rr = _corner(vx, vy, r, x_rr, y_rr, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rr, fz_rr, tm_rr, tb_rr,
+                 p, road)
 
-    dvx, dvy, dr = body_accelerations(body, vx, vy, r, fx_body, fy_body, drag + rolling, road.grade)
+    dvx, dvy, dr = body_accelerations(body, vx, vy, r, (fl[0], fr[0], rl[0], rr[0]), (fl[1], fr[1], rl[1], rr[1]),
+                                      drag + rolling, road.grade)
     # Kinematic accelerations of the CG in body axes: what transfers load.
     ax_kin = dvx - vy * r
     ay_kin = dvy + vx * r
@@ -126,7 +131,7 @@ def _evaluate(state, inputs, p: VehicleParams, road: RoadParams, want_signals: b
         vx * cos_psi - vy * sin_psi,
         vx * sin_psi + vy * cos_psi,
         r,
-        wheel_acc[0], wheel_acc[1], wheel_acc[2], wheel_acc[3],
+        fl[2], fr[2], rl[2], rr[2],
         motor_torque_rate(tm_fl, inputs[1], w_fl, motor_p), motor_torque_rate(tm_fr, inputs[2], w_fr, motor_p),
         motor_torque_rate(tm_rl, inputs[3], w_rl, motor_p), motor_torque_rate(tm_rr, inputs[4], w_rr, motor_p),
         brake.torque_rate(tb_fl, inputs[5], brake_p), brake.torque_rate(tb_fr, inputs[6], brake_p),
@@ -135,22 +140,55 @@ def _evaluate(state, inputs, p: VehicleParams, road: RoadParams, want_signals: b
         (ay_kin - ay_load) / tau,
     ]
     if not want_signals:
-        return derivs, None
+        return derivs, ()
 
     # An accelerometer at the CG reads the specific force: kinematic acceleration minus gravity.
     g_sin = body.gravity * math.sin(road.grade)
-    power = sum(motor.electrical_power(motor_torques[i], omegas[i], motor_p) for i in range(4))
+    radius, v_min = p.wheel.wheel_radius, p.tyre.slip_min_speed
+    power = (0.0 + electrical_power(fl[3], w_fl, motor_p) + electrical_power(fr[3], w_fr, motor_p)
+             + electrical_power(rl[3], w_rl, motor_p) + electrical_power(rr[3], w_rr, motor_p))
     signals = (
         vx, vy, r, ax_kin + g_sin, ay_kin, x, y, psi, math.atan2(vy, vx) if (vx or vy) else 0.0,
         math.hypot(vx, vy),
         w_fl, w_fr, w_rl, w_rr,
-        fz[0], fz[1], fz[2], fz[3],
-        *fx_wheel, *fy_wheel, *slips, *alphas,
-        *motor_torques,
+        fz_fl, fz_fr, fz_rl, fz_rr,
+        fl[4], fr[4], rl[4], rr[4],
+        fl[5], fr[5], rl[5], rr[5],
+        slip_ratio(fl[6], radius * w_fl, v_min), slip_ratio(fr[6], radius * w_fr, v_min),
+        slip_ratio(rl[6], radius * w_rl, v_min), slip_ratio(rr[6], radius * w_rr, v_min),
+        _slip_angle(fl[6], fl[7], v_min), _slip_angle(fr[6], fr[7], v_min),
+        _slip_angle(rl[6], rl[7], v_min), _slip_angle(rr[6], rr[7], v_min),
+        fl[3], fr[3], rl[3], rr[3],
         tb_fl, tb_fr, tb_rl, tb_rr,
         power, drag,
     )
     return derivs, signals
+
+
+def _slip_angle(v_long: float, v_lat: float, v_min: float) -> float:
+    """The reported slip angle (rad): that of the contact velocity to the wheel plane."""
+    return math.atan2(v_lat, max(abs(v_long), v_min))
+
+
+class Plant:
+    """The right-hand side with its inputs held and its parameters bound: what the integrator calls.
+
+    A compiled class (evesc.native) whose bound methods the compiled integrator calls without a Python frame
+    in between, unlike a closure in the slave.
+    """
+
+    def __init__(self, inputs: Sequence[float], p: VehicleParams, road: RoadParams) -> None:
+        self.inputs = inputs
+        self.p = p
+        self.road = road
+
+    def derivatives(self, t: float, state: Sequence[float]) -> list[float]:
+        """d(state)/dt at time t (the plant is autonomous: t is the integrator's)."""
+        return _evaluate(state, self.inputs, self.p, self.road, False)[0]
+
+    def derivatives_and_signals(self, t: float, state: Sequence[float]) -> tuple[list[float], tuple[float, ...]]:
+        """Both d(state)/dt and every output signal from one evaluation."""
+        return _evaluate(state, self.inputs, self.p, self.road, True)
 
 
 def derivatives(state, inputs, p: VehicleParams, road: RoadParams) -> list[float]:
