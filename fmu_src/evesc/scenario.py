@@ -125,6 +125,10 @@ def _coerce(value: Any, f: dataclasses.Field) -> Any:
     return value
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def parse_value(text: str) -> Any:
     """A command-line value as TOML (numbers, booleans, quoted strings), else the bare string."""
     try:
@@ -207,8 +211,9 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
             if surface is not None:
                 peak, sliding = SURFACES[surface]
                 clean.setdefault("mu", peak)
-                clean.setdefault("mu_sliding", sliding if clean["mu"] == peak else clean["mu"] * sliding / peak)
-            elif "mu" in clean and "mu_sliding" not in clean:
+                if _is_number(clean["mu"]):   # else the record names the wrong value below
+                    clean.setdefault("mu_sliding", sliding if clean["mu"] == peak else clean["mu"] * sliding / peak)
+            elif "mu" in clean and "mu_sliding" not in clean and _is_number(clean["mu"]):
                 clean["mu_sliding"] = clean["mu"] * DEFAULT_SLIDING_RATIO
         values[section] = clean
 
