@@ -31,8 +31,15 @@ def ensure_venv() -> None:
         venv.EnvBuilder(with_pip=True).create(VENV)
     pip = [str(BIN / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
     subprocess.run([*pip, "--upgrade", "pip"], check=True)
-    subprocess.run([*pip, "-e", f"{ROOT}[test,cosim-tools]"], check=True)
+    subprocess.run([*pip, "-e", f"{ROOT}[test,cosim-tools,native]"], check=True)
     STAMP.write_text(wanted)
+
+
+def ensure_native() -> None:
+    """Compile the physics with mypyc unless a build of the current sources exists (evesc.native): every
+    process started after this runs the compiled modules. Where it cannot be done, the Python ones run."""
+    if subprocess.call([str(BIN / "evesc"), "native", "build"], cwd=ROOT) != 0:
+        print("note: running the Python physics (see the message above)", flush=True)
 
 
 def main(argv: list[str]) -> int:
@@ -40,6 +47,7 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 2
     ensure_venv()
+    ensure_native()
     task, rest = argv[0], argv[1:]
     if task == "demo":
         return subprocess.call([str(BIN / "evesc"), "demo", "--out", "out/demo", *rest], cwd=ROOT)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from . import criteria, plots, report
+from . import criteria, native, plots, report
 from .results import Result, write_csv, write_json
 from .scenario import Scenario, load
 
@@ -49,6 +49,8 @@ def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
         "esc": scn.esc.enabled,
         "duration": scn.duration,
         "wall_time_s": result.wall_time_s,
+        # The FMUs run inside this process and so import its evesc: one answer for both modes.
+        "physics_code": "native" if native.active_build is not None else "python",
         "real_time_factor": scn.duration / result.wall_time_s if result.wall_time_s > 0 else None,
         "parameters": scn.parameters(),
         "metrics": criteria.metrics(result, scn),

@@ -109,9 +109,20 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 def cmd_build(args) -> int:
     from .fmu_build import build_fmus
-    paths = build_fmus(args.dest)
+    paths = build_fmus(args.dest, native=args.native)
     for name, path in paths.items():
         print(f"built {name}: {path}")
+    return 0
+
+
+def cmd_native(args) -> int:
+    from . import native_build
+    if args.action == "build":
+        try:
+            native_build.build(log=print, force=args.force)
+        except native_build.NativeBuildError as exc:
+            raise SystemExit(f"evesc native build: {exc}") from None
+    print(native_build.status())
     return 0
 
 
@@ -248,7 +259,16 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("build", help="build EvVehicle.fmu, EscController.fmu and Driver.fmu")
     p.add_argument("--dest", help="put all three FMUs in this directory")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--native", action="store_true", default=None,
+                       help="bundle the compiled physics, or fail (default: bundle it if it can be compiled)")
+    group.add_argument("--pure", dest="native", action="store_false", help="bundle the Python physics only")
     p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("native", help="compile the physics with mypyc (evesc.native), or say which runs")
+    p.add_argument("action", choices=("build", "status"))
+    p.add_argument("--force", action="store_true", help="compile again even if a build exists")
+    p.set_defaults(func=cmd_native)
 
     p = sub.add_parser("validate", help="FMI checks of the built FMUs")
     p.add_argument("dir", nargs="?", help="directory with the FMUs (default: the repository's FMU folders)")

@@ -77,8 +77,13 @@ def ensure_fmus(dest: str | Path | None = None) -> dict[str, Path]:
     return paths
 
 
-def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
-    """Build EvVehicle.fmu, EscController.fmu and Driver.fmu; returns model name -> FMU path."""
+def build_fmus(dest: str | Path | None = None, native: bool | None = None) -> dict[str, Path]:
+    """Build EvVehicle.fmu, EscController.fmu and Driver.fmu; returns model name -> FMU path.
+
+    native: bundle the compiled physics (evesc.native) for hosts of this interpreter's ABI, compiling it
+    first if needed. None: if it can be compiled here (else a note on stderr and Python only); True: or
+    fail; False: Python only. The bundled Python modules are always there, for every other host.
+    """
     from pythonfmu import FmuBuilder
 
     scripts = {model: slave_script(model) for model in MODELS}
@@ -89,6 +94,7 @@ def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
     try:
         with tempfile.TemporaryDirectory(prefix="evesc-build-") as tmp:
             tmp = Path(tmp)
+            package = _package_copy(tmp / "package" / PACKAGE_DIR.name, native)
             info = provenance.write_build_info(tmp / provenance.BUILD_INFO_FILE, digest)
             for model, script in scripts.items():
                 slave_class = _load_slave_class(script, model)
@@ -98,7 +104,7 @@ def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
                 targets[model].parent.mkdir(parents=True, exist_ok=True)
                 try:
                     path = FmuBuilder.build_FMU(script, dest=targets[model].parent,
-                                                project_files=[PACKAGE_DIR, info],
+                                                project_files=[package, info],
                                                 documentation_folder=docs, **BUILD_OPTIONS)
                 except Exception as exc:
                     raise BuildError(f"{model}: pythonfmu failed to build {script}: {exc}") from exc
@@ -110,6 +116,26 @@ def build_fmus(dest: str | Path | None = None) -> dict[str, Path]:
     finally:
         sys.path[:] = saved_path   # pythonfmu leaves the script folders on sys.path
     return built
+
+
+def _package_copy(target: Path, native: bool | None) -> Path:
+    """The package as the FMUs bundle it: its sources, and the compiled physics under _native/."""
+    import shutil
+
+    from . import native_build
+    shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.pyd",
+                                                                        native_build.native.BUNDLE_FOLDER))
+    if native is False:
+        return target
+    try:
+        native_build.build(log=lambda line: print(line, file=sys.stderr, flush=True))
+    except native_build.NativeBuildError as exc:
+        if native:
+            raise BuildError(str(exc)) from None
+        print(f"note: the FMUs carry the Python physics only ({exc})", file=sys.stderr)
+        return target
+    native_build.bundle(target)
+    return target
 
 
 def validate_fmus(fmu_dir: str | Path | None = None) -> dict[str, list[str]]:

@@ -25,8 +25,8 @@ UNKNOWN_HASH = "unknown"                # what a slave reports without build inf
 
 # Modules that only the host side runs (command line, master, analysis): editing them does not make an FMU stale.
 HOST_ONLY_MODULES = frozenset({"api.py", "cli.py", "compare.py", "criteria.py", "demo.py", "fmu_build.py",
-                               "fmvss126.py", "master.py", "monolithic.py", "plots.py", "report.py", "results.py",
-                               "scenario.py", "ssp.py"})
+                               "fmvss126.py", "master.py", "monolithic.py", "native_build.py", "plots.py", "report.py",
+                               "results.py", "scenario.py", "ssp.py"})
 
 
 class StaleFmuError(RuntimeError):
