@@ -165,4 +165,7 @@ MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, mono, libcosim, sweep, 
 
 if __name__ == "__main__":
     name, options = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}
-    print(json.dumps(MEASUREMENTS[name](**options)))
+    figures = MEASUREMENTS[name](**options)
+    from evesc import native   # imported by now: which physics code ran
+    figures["physics_code"] = "native" if native.active_build is not None else "python"
+    print(json.dumps(figures))

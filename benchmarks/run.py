@@ -38,6 +38,10 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
         for step in (0.001, 0.01):
             jobs.append((f"cosim/{coupling}/{step * 1000:g}ms", "cosim",
                          {"duration": span, "step": step, "coupling": coupling, "repeat": repeat}))
+    # The same physics run as Python modules (EVESC_NATIVE=0), beside the compiled build (evesc.native).
+    for coupling in ("gauss-seidel", "jacobi"):
+        jobs.append((f"cosim/{coupling}/1ms/python", "cosim",
+                     {"duration": span, "step": 0.001, "coupling": coupling, "repeat": repeat, "python": True}))
     for coupling in ("gauss-seidel", "jacobi"):
         jobs.append((f"cosim/{coupling}/1ms/dense", "cosim",
                      {"duration": span, "step": 0.001, "coupling": coupling, "repeat": repeat, "dense": True}))
@@ -45,6 +49,7 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
                  {"duration": span, "step": 0.001, "coupling": "gauss-seidel", "repeat": repeat}))
     for duration in sorted({6.0, span}):
         jobs.append((f"mono/{duration:g}s", "mono", {"duration": duration, "repeat": repeat}))
+    jobs.append(("mono/6s/python", "mono", {"duration": 6.0, "repeat": repeat, "python": True}))
     for step in (0.001, 0.01):
         jobs.append((f"libcosim/{step * 1000:g}ms", "libcosim", {"duration": span, "step": step, "repeat": repeat}))
     jobs.append(("libcosim/1ms/dense", "libcosim", {"duration": span, "step": 0.001, "repeat": repeat, "dense": True}))
@@ -57,8 +62,10 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
 
 
 def measure(name: str, options: dict) -> dict:
+    options = dict(options)
+    env = {**os.environ, **({"EVESC_NATIVE": "0"} if options.pop("python", False) else {})}
     proc = subprocess.run([sys.executable, str(HERE / "measure.py"), name, json.dumps(options)],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, env=env)
     if proc.returncode != 0:
         return {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1]}
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -109,6 +116,9 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
     rows.append(("co-simulation time per step, gauss-seidel, H = 1ms",
                  get("cosim/gauss-seidel/1ms", "us_per_step"), "us", ""))
     for coupling in ("gauss-seidel", "jacobi"):
+        rows.append((f"  the same with the Python physics (EVESC_NATIVE=0), {coupling}, H = 1ms",
+                     get(f"cosim/{coupling}/1ms/python", "real_time_factor"), "x", ""))
+    for coupling in ("gauss-seidel", "jacobi"):
         target = f">= {TARGET_REAL_TIME_FACTOR:g}" if coupling == "gauss-seidel" else ""
         rows.append((f"  the same with solver.dense_output, {coupling}, H = 1ms",
                      get(f"cosim/{coupling}/1ms/dense", "real_time_factor"), "x", target))
@@ -118,7 +128,8 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
                  get("overhead/gauss-seidel/1ms", "us_per_fmu_step"), "us", f"<= {TARGET_OVERHEAD_US:g}"))
     for key in sorted(k for k in results if k.startswith("mono/")):
         target = f"<= {TARGET_MONO_S:g}" if key == "mono/6s" else ""
-        rows.append((f"monolithic reference wall time, {key.split('/')[1]} simulated", get(key, "wall_s"), "s",
+        label = f"monolithic reference wall time, {key.split('/')[1]} simulated"
+        rows.append((label + (", Python physics" if key.endswith("/python") else ""), get(key, "wall_s"), "s",
                      target))
     for step in ("1ms", "10ms"):
         lib = get(f"libcosim/{step}", "wall_s")
@@ -215,6 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"evesc benchmarks on {m['nproc']} cores, {m['cpu']}, Python {m['python']}; commit {report['commit']}; "
           f"load average {load_before[0]:.2f} before, {report['load_average_after'][0]:.2f} after"
           if load_before else "")
+    codes = sorted({f"{k}: {r['physics_code']}" for k, r in results.items() if r.get("physics_code") == "python"
+                    and not k.endswith("/python")})
+    print("physics code: the compiled build (evesc.native) unless marked Python"
+          + (f"; NOT compiled in {', '.join(codes)} (run `evesc native build`)" if codes else ""))
     print_table(results, baseline)
     print(f"\nwritten to {out}")
     return 0
