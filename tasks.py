@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Project tasks on a fresh machine with only Python 3.11+: each creates .venv and installs evesc into it.
+"""Project tasks on a fresh machine with only Python 3.11+: each creates .venv, installs evesc into it and
+compiles its physics with mypyc where a C compiler is at hand (evesc.native; a no-op while nothing changed).
 
     python3 tasks.py demo     # the main job: build the FMUs, sine with dwell ESC on/off, cosim and mono
     python3 tasks.py test     # the test suite (pytest)
