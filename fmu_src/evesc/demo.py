@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import api, plots
+from . import api, native, plots
 from .compare import errors
 from .results import Result, atomic_write, write_json
 from .scenario import Scenario
@@ -48,7 +48,8 @@ def _report_markdown(scn: Scenario, summaries: dict, agreement: dict) -> str:
     lines = [f"# {scn.name}: ESC on against off, co-simulation against monolithic", "",
              scn.description, "",
              f"Communication step H = {scn.cosim.step * 1000:g} ms ({scn.cosim.coupling}, extrapolation "
-             f"{scn.cosim.extrapolation}); ECU period {scn.esc.sample_time * 1000:g} ms; road mu = {scn.road.mu}.",
+             f"{scn.cosim.extrapolation}); ECU period {scn.esc.sample_time * 1000:g} ms; road mu = {scn.road.mu}. "
+             f"Physics code: {native.describe()} (`evesc native status`).",
              "", "## FMVSS 126 criteria", "",
              "| run | yaw ratio at COS+1.00 s (<= 0.35) | yaw ratio at COS+1.75 s (<= 0.20) | "
              "lateral displacement at BOS+1.07 s (>= 1.83 m) | verdict | wall time |",

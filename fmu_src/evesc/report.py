@@ -84,7 +84,9 @@ def run_report(summary: dict[str, Any], scn: Scenario, folder: Path) -> str:
     if summary.get("description"):
         lines += [summary["description"], ""]
     verdict = "passed" if summary["passed"] else "**failed**"
-    lines += [f"{summary['duration']:g} s simulated in {summary['wall_time_s']:.2f} s; {verdict}.", "",
+    code = summary.get("physics_code", "python")
+    lines += [f"{summary['duration']:g} s simulated in {summary['wall_time_s']:.2f} s ({code} physics code); "
+              f"{verdict}.", "",
               "## Criteria", ""]
     lines += criteria_table({f"{summary['mode']}, ESC {esc}": summary["criteria"]})
     m = summary["metrics"]
