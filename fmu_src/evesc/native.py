@@ -21,10 +21,10 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
-import sysconfig
-from pathlib import Path
+from importlib.machinery import EXTENSION_SUFFIXES
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+# os.path rather than pathlib, sysconfig: this runs at every `import evesc`, FMU hosts included.
+PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 
 # Compiled together (one mypyc group): the plant and its solver, the ECU and the driver, and the parameter
 # records they read (native records make every parameter read a field access instead of a lookup).
@@ -37,45 +37,46 @@ BUNDLE_FOLDER = "_native"               # inside a package copy (an FMU's resour
 MANIFEST = "manifest.json"
 
 # What activate() found: the build folder in use, or None (the Python modules run).
-active_build: Path | None = None
+active_build: str | None = None
 
 
 def abi_tag() -> str:
-    """The extension suffix of this interpreter (implementation, version, platform)."""
-    return str(sysconfig.get_config_var("EXT_SUFFIX") or "")
+    """The extension suffix of this interpreter (implementation, version, platform): sysconfig's EXT_SUFFIX."""
+    return EXTENSION_SUFFIXES[0] if EXTENSION_SUFFIXES else ""
 
 
-def build_key(package_dir: Path = PACKAGE_DIR) -> str:
+def build_key(package_dir: str = PACKAGE_DIR) -> str:
     """Hash of the compiled modules' sources and the interpreter ABI: the name of a matching build."""
     digest = hashlib.sha256(abi_tag().encode())
     for name in COMPILED_MODULES:
-        source = (package_dir / f"{name}.py").read_bytes()
+        with open(os.path.join(package_dir, f"{name}.py"), "rb") as handle:
+            source = handle.read()
         digest.update(len(source).to_bytes(8, "little"))
         digest.update(source)
     return digest.hexdigest()[:24]
 
 
-def cache_root() -> Path:
+def cache_root() -> str:
     """Where `evesc native build` keeps builds for this user."""
     if os.environ.get(CACHE_VARIABLE):
-        return Path(os.environ[CACHE_VARIABLE])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "evesc"
+        return os.environ[CACHE_VARIABLE]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "evesc")
 
 
-def candidates(key: str, package_dir: Path = PACKAGE_DIR) -> list[Path]:
+def candidates(key: str, package_dir: str = PACKAGE_DIR) -> list[str]:
     """Build folders that would match, in the order they are tried."""
-    return [package_dir / BUNDLE_FOLDER / key, cache_root() / "native" / key]
+    return [os.path.join(package_dir, BUNDLE_FOLDER, key), os.path.join(cache_root(), "native", key)]
 
 
-def is_complete(folder: Path) -> bool:
+def is_complete(folder: str | os.PathLike) -> bool:
     """A build folder with its manifest and one extension per compiled module."""
     suffix = abi_tag()
-    return ((folder / MANIFEST).is_file()
-            and all((folder / "evesc" / f"{name}{suffix}").is_file() for name in COMPILED_MODULES))
+    return (os.path.isfile(os.path.join(folder, MANIFEST))
+            and all(os.path.isfile(os.path.join(folder, "evesc", f"{name}{suffix}")) for name in COMPILED_MODULES))
 
 
-def activate(package_path: list[str]) -> Path | None:
+def activate(package_path: list[str]) -> str | None:
     """Put a matching build in front of `package_path` (the package's ``__path__``); the folder or None.
 
     Called once, from evesc/__init__.py, before any compiled module can have been imported: a process never
@@ -91,10 +92,10 @@ def activate(package_path: list[str]) -> Path | None:
         return None
     if found is None:
         return None
-    package_path.insert(0, str(found / "evesc"))
+    package_path.insert(0, os.path.join(found, "evesc"))
     # mypyc's shared runtime of the group is a top-level extension module beside the package folder.
-    if str(found) not in sys.path:
-        sys.path.append(str(found))
+    if found not in sys.path:
+        sys.path.append(found)
     active_build = found
     return found
 

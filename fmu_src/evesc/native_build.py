@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import time
 from pathlib import Path
@@ -34,13 +35,16 @@ def missing_tools() -> str | None:
     compiler = os.environ.get("CC") or "cc"
     if shutil.which(compiler.split()[0]) is None and shutil.which("gcc") is None:
         return f"no C compiler ({compiler}) on PATH"
+    headers = Path(sysconfig.get_paths()["include"]) / "Python.h"
+    if not headers.is_file():
+        return f"no Python headers ({headers}; e.g. the python3-dev package)"
     return None
 
 
 def build(log=None, force: bool = False) -> Path:
     """The cached build for the current sources, compiled first if there is none; raises NativeBuildError."""
     key = native.build_key()
-    target = native.cache_root() / "native" / key
+    target = Path(native.cache_root()) / "native" / key
     if native.is_complete(target) and not force:
         return target
     reason = missing_tools()
@@ -56,7 +60,7 @@ def build(log=None, force: bool = False) -> Path:
         src.mkdir(parents=True)
         # The package's __init__ and native are there for mypy's analysis only; they are not compiled.
         for name in ("__init__", "native", *native.COMPILED_MODULES):
-            shutil.copy2(native.PACKAGE_DIR / f"{name}.py", src / f"{name}.py")
+            shutil.copy2(Path(native.PACKAGE_DIR) / f"{name}.py", src / f"{name}.py")
         command = [sys.executable, "-m", "mypyc", *(f"evesc/{name}.py" for name in native.COMPILED_MODULES)]
         env = {**os.environ, "MYPY_CACHE_DIR": str(tmp / "mypy_cache"), native.DISABLE_VARIABLE: "0"}
         proc = subprocess.run(command, cwd=src.parent, env=env, capture_output=True, text=True)
@@ -106,7 +110,7 @@ def bundle(package_copy: Path) -> Path | None:
     """Copy the current build into a package copy (an FMU's resources/evesc) as _native/<key>; None when
     there is no build for these sources."""
     key = native.build_key()
-    source = native.cache_root() / "native" / key
+    source = Path(native.cache_root()) / "native" / key
     if not native.is_complete(source):
         return None
     target = package_copy / native.BUNDLE_FOLDER / key
