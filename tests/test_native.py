@@ -93,7 +93,8 @@ def test_a_bundled_build_is_used_and_an_edited_source_falls_back_to_python(build
     copy = _package_copy(tmp_path)
     bundled = native_build.bundle(copy)
     assert bundled is not None and bundled.parent.name == native.BUNDLE_FOLDER
-    env = {"XDG_CACHE_HOME": str(tmp_path / "empty-cache"), native.CACHE_VARIABLE: ""}
+    env = {"XDG_CACHE_HOME": str(tmp_path / "empty-cache"), native.CACHE_VARIABLE: "",
+           native.DISABLE_VARIABLE: "1"}   # also when the suite itself runs with EVESC_NATIVE=0
     used = _probe(env, copy.parent)
     assert used["vehicle"].startswith(str(bundled)), used["vehicle"]
     # Any edit of a compiled module changes the key: the build no longer matches and the Python code runs.
@@ -131,7 +132,8 @@ def test_a_foreign_host_runs_the_fmu_on_its_bundled_build(build, tmp_path):
         print(module.__file__)
         print(repr(float(result["vx"][-1])))
     """)
-    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "empty-cache"), native.CACHE_VARIABLE: ""}
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "empty-cache"), native.CACHE_VARIABLE: "",
+           native.DISABLE_VARIABLE: "1"}
     proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True,
                           cwd=tmp_path)
     vehicle_file, vx = proc.stdout.strip().splitlines()[-2:]
