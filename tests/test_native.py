@@ -139,3 +139,20 @@ def test_a_foreign_host_runs_the_fmu_on_its_bundled_build(build, tmp_path):
     vehicle_file, vx = proc.stdout.strip().splitlines()[-2:]
     assert f"{native.BUNDLE_FOLDER}/{native.build_key()}/evesc/vehicle{native.abi_tag()}" in vehicle_file
     assert 21.0 < float(vx) < 22.3   # coasting from 22.22 m/s for 0.2 s
+
+
+def test_a_failing_compiler_is_named_and_the_fmus_fall_back_to_python(tmp_path, monkeypatch):
+    monkeypatch.setenv(native.CACHE_VARIABLE, str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "false")   # a "compiler" that always fails
+    with pytest.raises(native_build.NativeBuildError, match=r"mypyc failed .*error: command .*false.* failed"):
+        native_build.build()
+    assert not (tmp_path / "cache" / "native" / native.build_key()).exists()   # nothing half-made is left
+
+    from evesc import fmu_build
+    with pytest.raises(fmu_build.BuildError, match="mypyc failed"):
+        fmu_build.build_fmus(tmp_path / "strict", native=True)
+    paths = fmu_build.build_fmus(tmp_path / "fmus")   # default: a note, then the Python physics only
+    with zipfile.ZipFile(paths["EvVehicle"]) as fmu:
+        names = fmu.namelist()
+    assert "resources/evesc/vehicle.py" in names
+    assert not [n for n in names if native.BUNDLE_FOLDER in n]

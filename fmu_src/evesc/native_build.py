@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -65,8 +66,10 @@ def build(log=None, force: bool = False) -> Path:
         env = {**os.environ, "MYPY_CACHE_DIR": str(tmp / "mypy_cache"), native.DISABLE_VARIABLE: "0"}
         proc = subprocess.run(command, cwd=src.parent, env=env, capture_output=True, text=True)
         if proc.returncode != 0:
+            # mypy's "file:line: error: ..." and setuptools' "error: ...", not the compiler command lines
+            # (whose -Werror would match a plain search).
             lines = [line for line in (proc.stdout + proc.stderr).splitlines()
-                     if "error" in line.lower() and not line.startswith(("gcc", "cc "))]
+                     if re.search(r"(^|: )error:", line)]
             detail = "; ".join(lines[-5:]) or (proc.stderr.strip().splitlines() or ["no output"])[-1]
             raise NativeBuildError(f"mypyc failed ({' '.join(command[1:4])} ...): {detail}")
         out = tmp / "out"
