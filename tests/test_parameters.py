@@ -92,6 +92,9 @@ def test_unknown_maneuver_is_rejected_with_the_allowed_names():
     (EscParams, "enabled", 1),
     (DriverParams, "maneuver", 3),
     (DriverParams, "direction", 0.5),
+    (DriverParams, "direction", True),      # True == 1.0, but a flag is not a direction
+    (CosimParams, "extrapolation", 1.0),    # an order is an integer
+    (CosimParams, "extrapolation", True),
     (TyreParams, "c_alpha", 0.0),
     (BodyParams, "roll_stiffness_front_share", 1.2),
     (RoadParams, "grade", 0.6),

@@ -48,23 +48,29 @@ def describe_range(meta: Mapping[str, Any]) -> str:
 
 
 def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
-    meta = f.metadata
+    """The value's kind must be the default's (bool is not a number here, a number not a flag), then its
+    choices or range hold."""
+    meta, default = f.metadata, f.default
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ParameterError(record, f.name, f"expected a string, got {type(value).__name__} {value!r}")
+    elif isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParameterError(record, f.name, f"expected true or false, got {value!r}")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(record, f.name, f"expected an integer, got {type(value).__name__} {value!r}")
+    else:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(record, f.name, f"expected a number, got {type(value).__name__} {value!r}")
+        if not math.isfinite(value):
+            raise ParameterError(record, f.name, f"expected a finite number, got {value!r}")
     if meta["choices"] is not None:
         if value not in meta["choices"]:
             raise ParameterError(record, f.name, f"{value!r} is not allowed; expected {describe_range(meta)}")
         return
-    if isinstance(f.default, str):
-        if not isinstance(value, str):
-            raise ParameterError(record, f.name, f"expected a string, got {type(value).__name__} {value!r}")
+    if isinstance(default, (str, bool)):
         return
-    if isinstance(f.default, bool):
-        if not isinstance(value, bool):
-            raise ParameterError(record, f.name, f"expected true or false, got {value!r}")
-        return
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(record, f.name, f"expected a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(record, f.name, f"expected a finite number, got {value!r}")
     lo, hi = meta["lo"], meta["hi"]
     bad = ((lo is not None and (value < lo or (meta["lo_open"] and value == lo)))
            or (hi is not None and (value > hi or (meta["hi_open"] and value == hi))))
