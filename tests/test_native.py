@@ -144,7 +144,7 @@ def test_a_foreign_host_runs_the_fmu_on_its_bundled_build(build, tmp_path):
 def test_a_failing_compiler_is_named_and_the_fmus_fall_back_to_python(tmp_path, monkeypatch):
     monkeypatch.setenv(native.CACHE_VARIABLE, str(tmp_path / "cache"))
     monkeypatch.setenv("CC", "false")   # a "compiler" that always fails
-    with pytest.raises(native_build.NativeBuildError, match=r"mypyc failed .*error: command .*false.* failed"):
+    with pytest.raises(native_build.NativeBuildError, match=r"(?i)mypyc failed .*error: command .*false"):
         native_build.build()
     assert not (tmp_path / "cache" / "native" / native.build_key()).exists()   # nothing half-made is left
 

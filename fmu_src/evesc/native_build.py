@@ -70,6 +70,7 @@ def build(log=None, force: bool = False) -> Path:
             # (whose -Werror would match a plain search).
             lines = [line for line in (proc.stdout + proc.stderr).splitlines()
                      if re.search(r"(^|: )error:", line)]
+            lines = [line if len(line) <= 300 else line[:240] + " ... " + line[-50:] for line in lines]
             detail = "; ".join(lines[-5:]) or (proc.stderr.strip().splitlines() or ["no output"])[-1]
             raise NativeBuildError(f"mypyc failed ({' '.join(command[1:4])} ...): {detail}")
         out = tmp / "out"
