@@ -62,6 +62,8 @@ def build(log=None, force: bool = False) -> Path:
         # The package's __init__ and native are there for mypy's analysis only; they are not compiled.
         for name in ("__init__", "native", *native.COMPILED_MODULES):
             shutil.copy2(Path(native.PACKAGE_DIR) / f"{name}.py", src / f"{name}.py")
+        if native.build_key(str(src)) != key:   # the build must be of the sources its name says
+            raise NativeBuildError("the physics sources changed while the build started; run it again")
         command = [sys.executable, "-m", "mypyc", *(f"evesc/{name}.py" for name in native.COMPILED_MODULES)]
         env = {**os.environ, "MYPY_CACHE_DIR": str(tmp / "mypy_cache"), native.DISABLE_VARIABLE: "0"}
         proc = subprocess.run(command, cwd=src.parent, env=env, capture_output=True, text=True)
@@ -87,6 +89,8 @@ def build(log=None, force: bool = False) -> Path:
             "python": sys.version.split()[0], "mypy": _mypy_version(),
             "built": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "seconds": round(time.perf_counter() - started, 1),
         }, indent=2) + "\n")
+        if force and target.exists():
+            shutil.rmtree(target)
         try:
             out.rename(target)   # atomic: a concurrent build of the same key may have won, which is as good
         except OSError:
