@@ -95,12 +95,16 @@ def _ramp(tau: float, rate: float, end: float) -> float:
     return 0.0 if tau <= 0.0 else min(rate * tau, end)
 
 
+def lane_widths(p: DriverParams) -> tuple[float, float, float]:
+    """Widths (m) of the entry, side and exit lanes of ISO 3888-2 for a car of width vehicle_width."""
+    w = p.vehicle_width
+    return 1.1 * w + 0.25, w + 1.0, max(3.0, 1.3 * w + 0.25)
+
+
 def lane_change_offsets(p: DriverParams) -> tuple[float, float]:
     """Centre-line offsets (m) of the side lane and the exit lane from the entry lane (ISO 3888-2)."""
-    w = p.vehicle_width
-    entry_half = 0.5 * (1.1 * w + 0.25)
-    side_width = w + 1.0
-    exit_width = max(3.0, 1.3 * w + 0.25)
+    entry_width, side_width, exit_width = lane_widths(p)
+    entry_half = 0.5 * entry_width
     side = entry_half + 1.0 + 0.5 * side_width
     # The exit lane's right-hand cones are in line with the entry lane's.
     exit_ = -entry_half + 0.5 * exit_width
@@ -140,11 +144,9 @@ def lane_change_centerline(x: float, p: DriverParams) -> float:
 def lane_change_gates(p: DriverParams) -> tuple[tuple[float, float, float, float], ...]:
     """The cone lines of ISO 3888-2: (x_start, x_end, y_right, y_left) in road coordinates (m) of the
     entry lane, the side lane and the exit lane; the lane-change sections between them have no cones."""
-    w = p.vehicle_width
-    entry_half = 0.5 * (1.1 * w + 0.25)
+    entry_width, side_width, exit_width = lane_widths(p)
+    entry_half, side_half, exit_half = 0.5 * entry_width, 0.5 * side_width, 0.5 * exit_width
     side, exit_ = lane_change_offsets(p)
-    side_half = 0.5 * (w + 1.0)
-    exit_half = 0.5 * max(3.0, 1.3 * w + 0.25)
     s1, s2, s3, s4, s5 = ISO3888_2_SECTIONS
     x0 = p.lane_change_start
     return ((x0, x0 + s1, -entry_half, entry_half),

@@ -22,6 +22,11 @@ def slip_angle_tan(v_long: float, v_lat: float, v_min: float) -> float:
     return v_lat / max(abs(v_long), v_min)
 
 
+def slip_angle(v_long: float, v_lat: float, v_min: float) -> float:
+    """alpha (rad), the angle of slip_angle_tan, as the plant reports it."""
+    return math.atan2(v_lat, max(abs(v_long), v_min))
+
+
 def friction(mu_peak: float, mu_sliding: float, slip_speed: float, sliding_speed: float) -> float:
     """Dugoff's mu = mu_peak (1 - A_s V_s), with A_s such that V_s = sliding_speed gives mu_sliding."""
     fraction = slip_speed / sliding_speed

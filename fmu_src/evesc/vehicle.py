@@ -17,7 +17,7 @@ from .body import axle_loads, body_accelerations, wheel_loads, wheel_positions
 from .motor import delivered_torque, electrical_power, torque_rate as motor_torque_rate
 from .parameters import RoadParams, VehicleParams
 from .road import aero_drag, friction_at, rolling_resistance
-from .tyre import slip_ratio, tyre_forces
+from .tyre import slip_angle, slip_ratio, tyre_forces
 
 WHEELS = ("fl", "fr", "rl", "rr")
 
@@ -156,18 +156,13 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
         fl[5], fr[5], rl[5], rr[5],
         slip_ratio(fl[6], radius * w_fl, v_min), slip_ratio(fr[6], radius * w_fr, v_min),
         slip_ratio(rl[6], radius * w_rl, v_min), slip_ratio(rr[6], radius * w_rr, v_min),
-        _slip_angle(fl[6], fl[7], v_min), _slip_angle(fr[6], fr[7], v_min),
-        _slip_angle(rl[6], rl[7], v_min), _slip_angle(rr[6], rr[7], v_min),
+        slip_angle(fl[6], fl[7], v_min), slip_angle(fr[6], fr[7], v_min),
+        slip_angle(rl[6], rl[7], v_min), slip_angle(rr[6], rr[7], v_min),
         fl[3], fr[3], rl[3], rr[3],
         tb_fl, tb_fr, tb_rl, tb_rr,
         power, drag,
     )
     return derivs, signals
-
-
-def _slip_angle(v_long: float, v_lat: float, v_min: float) -> float:
-    """The reported slip angle (rad): that of the contact velocity to the wheel plane."""
-    return math.atan2(v_lat, max(abs(v_long), v_min))
 
 
 class Plant:
