@@ -47,15 +47,10 @@ class Driver(EvescSlave):
 
     def configure(self, values):
         p = DriverParams(**values)
-        table = None
-        if p.maneuver == "table":
-            if not p.table_file:
-                raise SlaveError("invalid parameter table_file: maneuver 'table' needs a table_file")
-            try:
-                table = driver.load_steering_table(p.table_file)
-            except (OSError, ValueError) as exc:
-                raise SlaveError(f"invalid parameter table_file: cannot read the steering table "
-                                 f"{p.table_file!r}: {exc}") from None
+        try:
+            table = driver.steering_table(p)
+        except ValueError as exc:
+            raise SlaveError(f"invalid parameter table_file: {exc}") from None
         return Config(p, table)
 
     def start(self, config, time, inputs):

@@ -115,20 +115,11 @@ def _integrate(rhs, rhs_and_outputs, time, y, t_end, h, dydt, solver, inputs, pa
         result = integrator.integrate(rhs, time, y, t_end, h, solver.rtol, solver.atol, solver.max_step,
                                       dydt, rhs_and_outputs, past_end)
     except integrator.IntegrationError as exc:
-        raise SlaveError(f"{exc}; fastest-changing state at t = {time!r} s: "
-                         f"{_limiting_state(y, rhs(time, y), solver)}") from None
+        culprit = integrator.limiting_state(vehicle.STATE_NAMES, y, rhs(time, y), solver.rtol, solver.atol)
+        raise SlaveError(f"{exc}; fastest-changing state at t = {time!r} s: {culprit}") from None
     t = t_end if result.t is None else result.t
     bad = first_non_finite(result.y, vehicle.STATE_NAMES)
     if bad:
         raise SlaveError(f"state {bad} at t = {t!r} s is not finite")
     return Integration(result.y, result.h, result.dydt, inputs, t, result.dense), result.output
 
-
-def _limiting_state(y, dydt, solver):
-    """The state whose rate, relative to its error tolerance, is largest: what drove the step size down."""
-    bad = first_non_finite(dydt, (f"d({n})/dt" for n in vehicle.STATE_NAMES))
-    if bad:
-        return bad
-    ratios = [abs(d) / (solver.atol + solver.rtol * abs(v)) for v, d in zip(y, dydt)]
-    i = max(range(len(ratios)), key=ratios.__getitem__)
-    return f"{vehicle.STATE_NAMES[i]} = {y[i]!r}, d/dt = {dydt[i]!r}"

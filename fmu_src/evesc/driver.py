@@ -59,6 +59,19 @@ def load_steering_table(path: str) -> SteeringTable:
     return SteeringTable(tuple(times), tuple(angles))
 
 
+def steering_table(p: DriverParams) -> SteeringTable | None:
+    """The table the manoeuvre 'table' replays (None for every other manoeuvre); ValueError naming the
+    problem when the file is not given or cannot be read."""
+    if p.maneuver != "table":
+        return None
+    if not p.table_file:
+        raise ValueError("maneuver 'table' needs a table_file")
+    try:
+        return load_steering_table(p.table_file)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read the steering table {p.table_file!r}: {exc}") from None
+
+
 def interpolate(table: SteeringTable, t: float) -> float:
     """Linear interpolation, held constant outside the table."""
     times, angles = table

@@ -10,7 +10,7 @@ caller's whole integrator state is those values.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Final, NamedTuple
 
 # f(t, y) -> dy/dt, and f_end(t, y) -> (dy/dt, something more about that state).
@@ -186,6 +186,23 @@ def integrate(f: Derivative, t: float, y: list[float], t_end: float, h: float, r
             if h < 1e-12 * max(1.0, abs(t)):
                 raise IntegrationError(f"step size underflow at t = {t:.6g} s")
     return Step(y, h, evaluations, k1, output, t, dense)
+
+
+def limiting_state(names: Sequence[str], y: Sequence[float], dydt: Sequence[float] | None, rtol: float,
+                   atol: float) -> str:
+    """For a failure message, what drove the step size down: the first non-finite state, else the first
+    non-finite rate, else the state changing fastest relative to its error tolerance atol + rtol |y|."""
+    for name, value in zip(names, y):
+        if not math.isfinite(value):
+            return f"{name} = {value!r}"
+    if dydt is None:
+        return "(no rates known)"
+    for name, rate in zip(names, dydt):
+        if not math.isfinite(rate):
+            return f"d({name})/dt = {rate!r}"
+    ratios = [abs(d) / (atol + rtol * abs(v)) for v, d in zip(y, dydt)]
+    i = max(range(len(ratios)), key=ratios.__getitem__)
+    return f"{names[i]} = {y[i]!r}, d/dt = {dydt[i]!r}"
 
 
 def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,

@@ -25,17 +25,26 @@ from scipy.integrate import RK45
 
 from . import driver as driver_model
 from . import esc as esc_model
-from . import vehicle
+from . import integrator, vehicle
 from .results import Result
 from .scenario import Scenario
 from .schedule import sample_due
 from .signals import COLUMNS
 
 _N_PLANT = len(vehicle.STATE_NAMES)
-# Indices of the plant signals the driver and the ECU read.
+# The blocks are wired by name, as the master connects the FMUs: every input takes the output (or, for the
+# continuous driver, the plant state) of the same name.
 _SIG = {name: i for i, name in enumerate(vehicle.SIGNAL_NAMES)}
+_DRIVER_OUT = {name: i for i, name in enumerate(driver_model.OUTPUT_NAMES)}
+_ECU_OUT = {name: i for i, name in enumerate(esc_model.OUTPUT_NAMES)}
 _DRIVER_SENSORS = tuple(_SIG[n] for n in driver_model.INPUT_NAMES)
-_ECU_PLANT_SENSORS = tuple(_SIG[n] for n in ("yaw_rate", "ay", "omega_fl", "omega_fr", "omega_rl", "omega_rr"))
+_DRIVER_STATES = tuple(vehicle.STATE_NAMES.index(n) for n in driver_model.INPUT_NAMES)
+# (from the driver?, index into the driver's outputs or else the plant's signals / the ECU's outputs)
+_ECU_SOURCES = tuple((n in _DRIVER_OUT, _DRIVER_OUT[n] if n in _DRIVER_OUT else _SIG[n])
+                     for n in esc_model.INPUT_NAMES)
+_PLANT_SOURCES = tuple((n in _DRIVER_OUT, _DRIVER_OUT[n] if n in _DRIVER_OUT else _ECU_OUT[n])
+                       for n in vehicle.INPUT_NAMES)
+_NO_COMMANDS = (0.0,) * len(esc_model.OUTPUT_NAMES)
 
 
 class DivergenceError(RuntimeError):
@@ -57,22 +66,16 @@ def event_times(scn: Scenario) -> np.ndarray:
 
 
 def _ecu_sensors(plant_signals, driver_out) -> tuple:
-    return (driver_out[1], *(plant_signals[i] for i in _ECU_PLANT_SENSORS), driver_out[2], driver_out[3])
+    return tuple(driver_out[i] if from_driver else plant_signals[i] for from_driver, i in _ECU_SOURCES)
 
 
 def _plant_inputs(driver_out, ecu_out) -> list[float]:
-    return [driver_out[1], *ecu_out[:8]]
+    return [driver_out[i] if from_driver else ecu_out[i] for from_driver, i in _PLANT_SOURCES]
 
 
-def _fastest_state(solver, names) -> str:
-    """The state that is non-finite, or else the one changing fastest relative to its size."""
-    y = solver.y.tolist()
-    for name, value in zip(names, y):
-        if not math.isfinite(value):
-            return f"{name} = {value}"
-    rates = [abs(v) for v in solver.f] if getattr(solver, "f", None) is not None else [0.0] * len(y)
-    i = max(range(len(y)), key=lambda j: rates[j] / (1.0 + abs(y[j])) if math.isfinite(rates[j]) else math.inf)
-    return f"{names[i]} = {y[i]:.6g}, d/dt = {rates[i]:.3g}"
+def _fastest_state(solver, names, rtol: float, atol: float) -> str:
+    rates = solver.f.tolist() if getattr(solver, "f", None) is not None else None
+    return integrator.limiting_state(names, solver.y.tolist(), rates, rtol, atol)
 
 
 def _check_finite(t: float, state) -> None:
@@ -85,7 +88,7 @@ def simulate(scn: Scenario) -> Result:
     """Run the scenario monolithically; rows on the grid k * cosim.step."""
     p, road, esc_p, drv = scn.vehicle, scn.road, scn.esc, scn.driver
     rtol, atol, max_step = scn.solver.rtol, scn.solver.atol, scn.solver.max_step
-    table = driver_model.load_steering_table(drv.table_file) if drv.maneuver == "table" else None
+    table = driver_model.steering_table(drv)
     continuous_ecu = esc_p.sample_time == 0.0
     continuous_driver = drv.sample_time == 0.0
     record_step = scn.cosim.step
@@ -108,12 +111,12 @@ def simulate(scn: Scenario) -> Result:
 
     def driver_now(t, y_list):
         """The continuous driver's outputs and integral rate (it reads vx, x, y, psi: plant states)."""
-        sensors = (y_list[0], y_list[3], y_list[4], y_list[5])
+        sensors = tuple(y_list[i] for i in _DRIVER_STATES)
         return driver_model.evaluate(t, sensors, y_list[i_cruise], drv, table)
 
     def ecu_now(y_list, drv_out):
         """The continuous ECU's outputs and sideslip-estimate rate."""
-        sig = vehicle.signals(y_list[:_N_PLANT], [drv_out[1]] + [0.0] * 8, p, road)  # ay ignores the commands
+        sig = vehicle.signals(y_list[:_N_PLANT], _plant_inputs(drv_out, _NO_COMMANDS), p, road)  # ay ignores them
         return esc_model.evaluate(y_list[i_beta], _ecu_sensors(sig, drv_out), p, esc_p)
 
     def rhs(t, y):
@@ -165,10 +168,10 @@ def simulate(scn: Scenario) -> Result:
                 solver.step()
             except (ValueError, OverflowError, ZeroDivisionError) as exc:
                 # A non-finite trial state reached a math function: the run has diverged.
-                culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names)
+                culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names, rtol, atol)
                 raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} ({exc})") from None
             if solver.status == "failed":
-                culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names)
+                culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names, rtol, atol)
                 raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} "
                                       f"({solver.message})")
             if solver.t < t_next:
