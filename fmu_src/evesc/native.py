@@ -64,9 +64,17 @@ def cache_root() -> str:
     return os.path.join(base, "evesc")
 
 
-def candidates(key: str, package_dir: str = PACKAGE_DIR) -> list[str]:
-    """Build folders that would match, in the order they are tried."""
-    return [os.path.join(package_dir, BUNDLE_FOLDER, key), os.path.join(cache_root(), "native", key)]
+def cache_folder(key: str) -> str:
+    """The user-cache folder of the build named `key` (evesc native build writes it)."""
+    return os.path.join(cache_root(), "native", key)
+
+
+def find_build(key: str, package_dir: str = PACKAGE_DIR) -> str | None:
+    """The first complete build named `key`: the package's own bundle (inside an FMU), else the cache."""
+    for folder in (os.path.join(package_dir, BUNDLE_FOLDER, key), cache_folder(key)):
+        if is_complete(folder):
+            return folder
+    return None
 
 
 def is_complete(folder: str | os.PathLike) -> bool:
@@ -86,8 +94,7 @@ def activate(package_path: list[str]) -> str | None:
     if os.environ.get(DISABLE_VARIABLE, "1") == "0" or not abi_tag():
         return None
     try:
-        key = build_key()
-        found = next((folder for folder in candidates(key) if is_complete(folder)), None)
+        found = find_build(build_key())
     except OSError:   # a source missing or unreadable: run what is there, as Python
         return None
     if found is None:

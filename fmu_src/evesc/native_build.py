@@ -45,7 +45,7 @@ def missing_tools() -> str | None:
 def build(log=None, force: bool = False) -> Path:
     """The cached build for the current sources, compiled first if there is none; raises NativeBuildError."""
     key = native.build_key()
-    target = Path(native.cache_root()) / "native" / key
+    target = Path(native.cache_folder(key))
     if native.is_complete(target) and not force:
         return target
     reason = missing_tools()
@@ -106,7 +106,7 @@ def status() -> str:
     if os.environ.get(native.DISABLE_VARIABLE, "1") == "0":
         return f"python ({native.DISABLE_VARIABLE}=0)"
     key = native.build_key()
-    found = next((folder for folder in native.candidates(key) if native.is_complete(folder)), None)
+    found = native.find_build(key)
     if found is not None:
         return f"native: {found}"
     reason = missing_tools()
@@ -118,7 +118,7 @@ def bundle(package_copy: Path) -> Path | None:
     """Copy the current build into a package copy (an FMU's resources/evesc) as _native/<key>; None when
     there is no build for these sources."""
     key = native.build_key()
-    source = Path(native.cache_root()) / "native" / key
+    source = Path(native.cache_folder(key))
     if not native.is_complete(source):
         return None
     target = package_copy / native.BUNDLE_FOLDER / key

@@ -17,16 +17,17 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
+from . import native
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 BUILD_INFO_FILE = "evesc_build.json"   # in the FMU's resources/, written by the build
 HASH_VARIABLE = "physics_hash"
 UNKNOWN_HASH = "unknown"                # what a slave reports without build information
 
 
-# Modules that only the host side runs (command line, master, analysis): editing them does not make an FMU stale.
-HOST_ONLY_MODULES = frozenset({"api.py", "cli.py", "compare.py", "criteria.py", "demo.py", "fmu_build.py",
-                               "fmvss126.py", "master.py", "monolithic.py", "native_build.py", "plots.py", "report.py",
-                               "results.py", "scenario.py", "ssp.py"})
+# The modules an FMU runs (its slave script imports exactly these; tests/test_provenance.py checks it):
+# editing any other module (command line, master, analysis) does not make an FMU stale.
+FMU_MODULES = ("__init__", "native", "fmi_slave", "provenance", "signals", *native.COMPILED_MODULES)
 
 
 class StaleFmuError(RuntimeError):
@@ -34,14 +35,10 @@ class StaleFmuError(RuntimeError):
 
 
 def physics_hash(package_dir: str | Path | None = None) -> str:
-    """sha256 (hex) over the sorted ``.py`` sources an FMU runs (the package less HOST_ONLY_MODULES):
-    relative paths and contents."""
+    """sha256 (hex) over the sources an FMU runs (FMU_MODULES, sorted): file names and contents."""
     root = Path(package_dir) if package_dir is not None else PACKAGE_DIR
     digest = hashlib.sha256()
-    sources = sorted((p for p in root.rglob("*.py")
-                      if "__pycache__" not in p.parts and p.relative_to(root).as_posix() not in HOST_ONLY_MODULES),
-                     key=lambda p: p.relative_to(root).as_posix())
-    for path in sources:
+    for path in sorted(root / f"{name}.py" for name in FMU_MODULES):
         # Length prefixes keep (path, content) pairs unambiguous.
         for chunk in (path.relative_to(root).as_posix().encode("utf-8"), path.read_bytes()):
             digest.update(len(chunk).to_bytes(8, "little"))
