@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import assume, given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from evesc.tyre import dugoff_forces, friction, slip_ratio, tyre_forces
 
@@ -53,6 +53,22 @@ def test_tyre_force_within_friction_circle_on_a_grid():
                     assert math.isfinite(fx) and math.isfinite(fy)
                     assert math.hypot(fx, fy) <= mu_now * fz * (1.0 + 1e-12) + 1e-9
                     assert mu_now <= MU
+                    # Friction falls linearly from the peak to the sliding value at SLIDING_SPEED (computed here,
+                    # not by the function under test), never below the sliding value.
+                    mu_expected = MU - (MU - MU_SLIDING) * min(slip_speed / SLIDING_SPEED, 1.0)
+                    assert mu_now == pytest.approx(mu_expected, rel=1e-12) and mu_now >= MU_SLIDING
+                    # Friction dissipates: no force along the patch's sliding velocity.
+                    assert fx * (v_long - contact) <= 1e-9 * max(fz, 1.0)
+                    assert fy * v_lat <= 1e-9 * max(fz, 1.0)
+                    if fz == 0.0:
+                        assert (fx, fy) == (0.0, 0.0)              # no load, no force
+                    elif slip_speed > 0.0:
+                        assert math.hypot(fx, fy) > 0.0            # a loaded patch that slides is resisted
+                    else:
+                        assert (fx, fy) == (0.0, 0.0)              # rolling freely: no force
+                    if fz > 0.0 and abs(v_long) >= V_MIN and contact_over_v == 0.0:
+                        # a locked wheel (sigma = -1) slides fully: the force sits on the friction circle
+                        assert math.hypot(fx, fy) == pytest.approx(mu_now * fz, rel=1e-9)
                     checked += 1
     assert checked == 8 * 9 * 7 * 4
 
@@ -89,10 +105,11 @@ def test_kinematic_tyre_forces_mirror_in_lateral_slip(v_long, v_lat, contact, fz
 
 @settings(max_examples=300, deadline=None)
 @given(v_long=speeds, v_lat=speeds, contact=speeds, fz=loads)
+@example(v_long=5.0, v_lat=0.0, contact=-5.0, fz=4000.0)    # spinning against its travel: the tie
+@example(v_long=-5.0, v_lat=0.3, contact=5.0, fz=4000.0)
 def test_reversing_mirrors_driving(v_long, v_lat, contact, fz):
-    """Mirror x -> -x: travel and wheel speed reverse, Fx reverses, Fy (across the wheel) is unchanged."""
-    # On v_long + r w = 0 the direction of travel is undefined (the tie-break picks "forward").
-    assume(v_long + contact != 0.0)
+    """Mirror x -> -x: travel and wheel speed reverse, Fx reverses, Fy (across the wheel) is unchanged;
+    also at v_long + r w = 0, where the tie-break follows the ground."""
     fx, fy = forces(v_long, v_lat, contact, fz)
     fx_rev, fy_rev = forces(-v_long, v_lat, -contact, fz)
     assert fx_rev == pytest.approx(-fx, rel=1e-12, abs=1e-9)

@@ -65,9 +65,11 @@ def tyre_forces(v_long: float, v_lat: float, contact_speed: float, fz: float,
 
     v_long, v_lat: velocity of the wheel centre along and across the wheel plane (m/s);
     contact_speed: r_eff * omega (m/s). Reversing is the mirror image of driving forward:
-    the direction of travel is that of the mean of v_long and r w.
+    the direction of travel is that of the mean of v_long and r w (at a tie, a wheel spinning against its
+    travel, that of the ground, so that the mirror image holds there too).
     """
-    forward = v_long + contact_speed >= 0.0
+    mean = v_long + contact_speed
+    forward = mean > 0.0 or (mean == 0.0 and v_long >= 0.0)
     if not forward:
         v_long, contact_speed = -v_long, -contact_speed
     # Wheel and ground moving in opposite directions slide fully: Dugoff's law is defined for
