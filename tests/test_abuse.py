@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from evesc.body import axle_loads, wheel_loads
 from evesc.parameters import RoadParams, VehicleParams
 from plant import inputs, simulate_plant
 
@@ -89,6 +90,21 @@ def test_full_lock_at_speed():
     assert finite(run)
     assert max(abs(a) for a in run.signal("ay")) <= DRY.mu * G * 1.05
     assert all(fz >= 0.0 for fz in run.signal("fz_fl"))
+    # The axle loads share the weight normal to the road exactly (eqs 4-5), on a grade too.
+    for grade in (0.0, 0.1, -0.2):
+        for ax_load, drag in ((0.0, 0.0), (-6.0, 300.0), (3.0, 50.0)):
+            front, rear = axle_loads(P.body, ax_load, drag, grade)
+            assert front + rear == pytest.approx(P.body.mass * G * math.cos(grade), rel=1e-12)
+    # While no wheel is lifted the four wheel loads carry that weight; the lateral transfer moves load
+    # off the inner (left) wheels onto the outer ones, beyond what the static loads are.
+    wheel = [run.signal(n) for n in ("fz_fl", "fz_fr", "fz_rl", "fz_rr")]
+    grounded = [loads for loads in zip(*wheel) if min(loads) > 0.0]
+    assert len(grounded) > 0.9 * len(run.times)
+    for loads in grounded:
+        assert sum(loads) == pytest.approx(P.body.mass * G * math.cos(DRY.grade), rel=1e-9)
+    static_fl, static_fr, static_rl, static_rr = wheel_loads(P.body, *axle_loads(P.body, 0.0, 0.0, DRY.grade), 0.0)
+    assert min(wheel[0]) < 0.8 * static_fl and max(wheel[1]) > 1.2 * static_fr
+    assert min(wheel[2]) < 0.8 * static_rl and max(wheel[3]) > 1.1 * static_rr
 
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # scipy meets the inf first
@@ -108,3 +124,7 @@ def test_a_diverging_run_stops_naming_the_time_and_the_signal(monkeypatch):
     message = str(info.value)
     assert "t = 0.4" in message or "t = 0.5" in message, message   # 10 m at 22 m/s
     assert "yaw_rate" in message or "solver" in message
+    # The message names the first derivative that blew up, not merely some state or the solver.
+    assert message.startswith("the run diverged at t = 0.4") or message.startswith("the run diverged at t = 0.5"), \
+        message
+    assert "d(yaw_rate)/dt = inf" in message, message

@@ -7,7 +7,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from evesc import api, master
+from evesc import api, master, provenance
 from evesc.fmu_build import build_fmus
 from evesc.scenario import Scenario
 
@@ -96,6 +96,12 @@ def test_a_stale_fmu_is_refused(fmu_dir, tmp_path):
             zout.writestr(item, data)
     tampered.replace(src)
     with pytest.raises(Exception, match="other physics sources|stale|hash"):
+        api.run(sine(duration=0.1), mode="cosim", fmu_dir=stale)
+    # The refusal is the provenance check's own error, naming the FMU, both hashes and the fix.
+    installed = provenance.physics_hash()
+    with pytest.raises(provenance.StaleFmuError,
+                       match=rf"^EscController\.fmu was built from other physics sources "
+                             rf"\(hash {'0' * 12}, installed {installed[:12]}\): run `evesc build`$"):
         api.run(sine(duration=0.1), mode="cosim", fmu_dir=stale)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -43,6 +44,12 @@ def test_sine_with_dwell_follows_the_sine_outside_the_dwell():
 def test_sine_with_dwell_ends_at_completion_of_steer():
     cos = 1.0 / F + DWELL
     assert cos == pytest.approx(1.929, abs=5e-4)
+    # The library's COS for these parameters is the documented 1.929 s after the start of steer.
+    p = DriverParams(start_time=0.0, frequency=F, dwell=DWELL, amplitude=A)
+    assert driver.completion_of_steer(p) == pytest.approx(1.929, abs=5e-4)
+    assert driver.completion_of_steer(p) == pytest.approx(cos, rel=1e-12)
+    assert driver.completion_of_steer(dataclasses.replace(p, start_time=2.5)) == pytest.approx(2.5 + 1.929, abs=5e-4)
+    assert driver.completion_of_steer(dataclasses.replace(p, dwell=0.0)) == pytest.approx(1.0 / F, rel=1e-12)
     assert swd(cos - 1e-6) == pytest.approx(0.0, abs=1e-4)
     for tau in (cos, cos + 1e-6, cos + 1.0, 100.0):
         assert swd(tau) == 0.0

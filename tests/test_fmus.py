@@ -111,6 +111,18 @@ def test_model_descriptions_carry_units_descriptions_and_documentation(fmus):
         assert all(f"<code>{v.name}</code>" in page for v in md.modelVariables)
     md = read_model_description(str(fmus["EvVehicle"]))
     assert {v.name: v.unit for v in md.modelVariables}["mass"] == "kg"
+    # Units written down here, not read from evesc.signals (the table the slaves declare from).
+    expected = {
+        "EvVehicle": {"yaw_rate": "rad/s", "vx": "m/s", "ay": "m/s2", "fz_fl": "N", "delta": "rad",
+                      "motor_torque_cmd_fl": "N.m", "brake_torque_cmd_rr": "N.m", "omega_fl": "rad/s",
+                      "psi": "rad", "motor_power": "W"},
+        "EscController": {"yaw_rate": "rad/s", "motor_torque_cmd_fl": "N.m", "yaw_moment_cmd": "N.m",
+                          "delta": "rad"},
+        "Driver": {"delta": "rad", "steering_wheel_angle": "rad", "vx": "m/s", "drive_torque_demand": "N.m"},
+    }
+    for model, units in expected.items():
+        declared = {v.name: v.unit for v in read_model_description(str(fmus[model])).modelVariables}
+        assert {name: declared.get(name) for name in units} == units, model
 
 
 def test_vehicle_alone_yaws_left_for_left_steer(fmus):

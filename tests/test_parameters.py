@@ -27,6 +27,11 @@ def test_defaults_are_the_papers_tables_2_and_3():
     # The paper's "wheel base Lw 0.90" read as the half track.
     assert b.track_width == pytest.approx(2 * 0.90)
     assert b.wheelbase == pytest.approx(b.lf + b.lr)
+    # The documented geometry (lr is not in the paper: chosen for a 2.66 m wheelbase), and the path
+    # follower assumes the same car.
+    assert b.lr == 1.44
+    assert b.wheelbase == pytest.approx(2.66, abs=1e-12)
+    assert DriverParams().wheelbase == pytest.approx(b.wheelbase, abs=1e-12)
 
 
 @pytest.mark.parametrize("record", RECORDS)

@@ -1,9 +1,11 @@
 """Property tests of the scenario loader: any document gives a valid scenario or one clear ScenarioError."""
 
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
+from evesc.parameters import DriverParams
 from evesc.scenario import SECTIONS, Scenario, ScenarioError, from_document, load, section_fields
 
+DRIVER_DEFAULTS = DriverParams().as_dict()
 KEYS = {section: sorted(section_fields(section)) for section in SECTIONS}
 VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
@@ -26,6 +28,9 @@ def documents(draw):
 
 @settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow], deadline=None)
 @given(documents())
+@example({"duration": 3, "road": {"surface": "ice", "mu": 0.2}, "vehicle": {"mass": 1500},
+          "driver": {"speed_kmh": 80, "maneuver": "constant"}, "esc": {"enabled": False}})   # derived values
+@example({"road": {"mu": 0.5}, "driver": {"amplitude_deg": 270}})
 def test_any_document_is_a_scenario_or_a_scenario_error(doc):
     try:
         scn = from_document(doc, "prop.toml")
@@ -34,6 +39,11 @@ def test_any_document_is_a_scenario_or_a_scenario_error(doc):
         assert message.startswith("prop.toml") and "\n" not in message
     else:
         assert isinstance(scn, Scenario)
+        # Resolved means complete: the scenario's own parameters (and the document it came from) load back
+        # to the same scenario, with every derived value (sliding friction, the ECU's estimate) kept.
+        assert from_document(scn.parameters(), "prop.toml") == scn
+        assert from_document(scn.document, "prop.toml") == scn
+        assert scn.document == doc
 
 
 @settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
@@ -57,3 +67,8 @@ def test_overrides_are_checked_like_the_file(key, value):
         assert f"driver.{key}" in str(exc)
     else:
         assert getattr(scn.driver, key) == value or isinstance(value, int)
+        stored = getattr(scn.driver, key)
+        if isinstance(value, int) and not isinstance(value, bool) and isinstance(DRIVER_DEFAULTS[key], float):
+            assert type(stored) is float and stored == float(value)   # a TOML integer where a float is expected
+        else:
+            assert type(stored) is type(value) and stored == value

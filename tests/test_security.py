@@ -1,11 +1,27 @@
 """Scenario files are data, the table manoeuvre reads only its file, FMUs come only from the given paths."""
 
 import builtins
+import os
+import sys
 from pathlib import Path
 
 from evesc import api, master
 from evesc.fmu_build import build_fmus
 from evesc.scenario import load
+
+# Audit hooks cannot be removed: one hook for the whole session, recording only while a test sets "active".
+_AUDIT = {"installed": False, "active": False, "opened": []}
+
+
+def _audit_open(event, args):
+    if _AUDIT["active"] and event == "open":
+        _AUDIT["opened"].append(args[0])
+
+
+def _install_open_audit():
+    if not _AUDIT["installed"]:
+        sys.addaudithook(_audit_open)
+        _AUDIT["installed"] = True
 
 
 def test_scenario_text_is_never_executed(tmp_path):
@@ -24,6 +40,7 @@ def test_the_table_maneuver_opens_only_its_file(tmp_path, monkeypatch):
     scenario = tmp_path / "s.toml"
     scenario.write_text('[driver]\nmaneuver = "table"\ntable_file = "steer.csv"\n')
     scn = load(scenario).with_overrides({"duration": 0.2})
+    api.run(scn, mode="mono")   # once unwatched, so that lazy imports of the package do not show below
     opened = []
     real_open = builtins.open
 
@@ -31,9 +48,20 @@ def test_the_table_maneuver_opens_only_its_file(tmp_path, monkeypatch):
         opened.append(Path(file).resolve())
         return real_open(file, *args, **kwargs)
     monkeypatch.setattr(builtins, "open", watching_open)
-    api.run(scn, mode="mono")
+    # builtins.open is not the only way in (io.open, os.open, Path.read_text, C extensions): the "open"
+    # audit event sees them all.
+    _install_open_audit()
+    _AUDIT["opened"] = []
+    _AUDIT["active"] = True
+    try:
+        api.run(scn, mode="mono")
+    finally:
+        _AUDIT["active"] = False
     monkeypatch.undo()
     assert opened == [table.resolve()]
+    audited = [Path(os.fsdecode(f)).resolve() if isinstance(f, (str, bytes, os.PathLike)) else f
+               for f in _AUDIT["opened"]]
+    assert audited == [table.resolve()]
 
 
 def test_fmus_are_loaded_only_from_the_given_directory(tmp_path, monkeypatch):
