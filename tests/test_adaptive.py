@@ -39,6 +39,9 @@ def test_adaptive_step_beats_the_fixed_step_of_the_same_accuracy(setup):
     assert adaptive.extra["steps"] < fixed_steps_needed
     assert adaptive.extra["step_size_max"] > 5 * adaptive.extra["step_size_min"]  # it really adapts
     assert np.all(np.diff(adaptive.time) > 0) and adaptive.time[-1] == pytest.approx(base.duration)
+    # doSteps made: every attempt steps the three FMUs over H, then twice over H / 2; the last point samples.
+    attempts = adaptive.extra["steps"] + adaptive.extra["rejected_steps"]
+    assert adaptive.extra["fmu_steps"] == 3 * 3 * attempts + 2
 
 
 def test_a_tighter_tolerance_gives_a_smaller_error(setup):

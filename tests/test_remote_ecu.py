@@ -38,6 +38,7 @@ def test_a_remote_ecu_gives_the_same_run(fmus, server):
     remote = api.run(scn, mode="cosim", fmu_dir=fmus, ecu=server)
     # doubles travel exactly: the two runs are bitwise equal
     assert np.array_equal(local.data, remote.data)
+    assert remote.extra["fmu_steps"] == local.extra["fmu_steps"]   # the remote ECU's doSteps are counted too
     assert np.max(np.abs(remote["yaw_moment_cmd"])) > 0  # the remote ECU really intervened
 
 

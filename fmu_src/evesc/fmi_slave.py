@@ -47,9 +47,9 @@ from .signals import SIGNALS
 
 PARAMETER, INPUT, OUTPUT, LOCAL = "parameter", "input", "output", "local"
 _TYPES = (float, bool, str)   # value references are laid out Real first, then Boolean, then String
-_CAUSALITIES = (PARAMETER, INPUT, OUTPUT, LOCAL)
+CAUSALITIES = (PARAMETER, INPUT, OUTPUT, LOCAL)
 _VARIABLE_CLASS = {float: Real, bool: Boolean, str: String}
-_TYPE_NAME = {float: "Real", bool: "Boolean", str: "String"}
+TYPE_NAME = {float: "Real", bool: "Boolean", str: "String"}
 
 # Life cycle of an instance (FMI 2.0 co-simulation state machine, the part pythonfmu reaches).
 INSTANTIATED, INITIALIZATION, STEPPING = "instantiated", "initialization", "stepping"
@@ -74,7 +74,7 @@ class Port:
     note: str | None = None      # a documented modelling choice (the parameter's "gap")
 
     def __post_init__(self):
-        if self.type not in _TYPES or self.causality not in _CAUSALITIES:
+        if self.type not in _TYPES or self.causality not in CAUSALITIES:
             raise ValueError(f"port {self.name}: unsupported type {self.type} or causality {self.causality}")
 
 
@@ -226,7 +226,7 @@ class EvescSlave(Fmi2Slave):
         for kind in _TYPES:
             self._offsets[kind] = vr
             buffer, ranges = [], {}
-            for causality in _CAUSALITIES:
+            for causality in CAUSALITIES:
                 group = [p for p in ports if p.type is kind and p.causality == causality]
                 ranges[causality] = (len(buffer), len(buffer) + len(group))
                 for port in group:
@@ -316,7 +316,7 @@ class EvescSlave(Fmi2Slave):
         values = []
         for vr in vrs:
             if not 0 <= vr - offset < len(buffer):
-                raise SlaveError(f"value reference {vr} is not a {_TYPE_NAME[kind]} variable")
+                raise SlaveError(f"value reference {vr} is not a {TYPE_NAME[kind]} variable")
             values.append(buffer[vr - offset])
         return values
 

@@ -164,9 +164,6 @@ def _load_slave_class(script: Path, model: str):
     return getattr(module, model)
 
 
-_CAUSALITY_ORDER = ("parameter", "input", "output", "local")
-
-
 def _start_text(value) -> str:
     if value is None:
         return "computed"   # outputs: set at exitInitializationMode
@@ -177,12 +174,13 @@ def _start_text(value) -> str:
 
 def documentation_html(slave_class, digest: str) -> str:
     """documentation/index.html: what the model is, its assumptions, every variable."""
+    from .fmi_slave import CAUSALITIES, TYPE_NAME   # here: the slave class has loaded it (and pythonfmu)
     model = slave_class.__name__
     e = html.escape
-    ports = sorted(slave_class.all_ports(), key=lambda p: _CAUSALITY_ORDER.index(p.causality))
+    ports = sorted(slave_class.all_ports(), key=lambda p: CAUSALITIES.index(p.causality))
     rows = []
     for p in ports:
-        kind = {float: "Real", bool: "Boolean", str: "String"}[p.type]
+        kind = TYPE_NAME[p.type]
         start = digest if p.name == provenance.HASH_VARIABLE else _start_text(p.start)
         rows.append(f"<tr><td><code>{e(p.name)}</code></td><td>{p.causality}</td><td>{p.variability or 'continuous'}"
                     f"</td><td>{kind}</td><td>{e(p.unit)}</td><td>{e(start)}</td><td>{e(p.description)}</td></tr>")

@@ -17,7 +17,6 @@ preallocated ctypes arrays (fmi.md: the floor cost of a pythonfmu FMU).
 from __future__ import annotations
 
 import atexit
-import math
 import shutil
 import struct
 import tempfile
@@ -32,11 +31,20 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.fmi1 import calloc, free
 
 from . import driver as driver_model, esc as esc_model, vehicle
+from .fmu_build import fmu_paths
 from .results import Result
 from .scenario import Scenario
+from .schedule import GRID_TOLERANCE, next_sample_time
 from .signals import COLUMNS
 
-FMU_NAMES = ("EvVehicle", "Driver", "EscController")   # Gauss-Seidel order after the vehicle's outputs
+# Every FMU's (inputs, outputs), for the master's exchange buffers, the SSP connectors and the remote ECU,
+# in Gauss-Seidel order after the vehicle's outputs (also the order of the recorded columns).
+FMU_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "EvVehicle": (vehicle.INPUT_NAMES, vehicle.SIGNAL_NAMES),
+    "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
+    "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES),
+}
+FMU_NAMES = tuple(FMU_IO)
 _FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
 _SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step
 
@@ -54,12 +62,6 @@ class Connection:
     name: str
     source_index: int   # position in the source's output buffer
     target_index: int   # position in the target's input buffer
-
-
-def default_fmu_paths(fmu_dir: str | Path | None = None) -> dict[str, Path]:
-    """Where the FMUs are: all in `fmu_dir`, or the repository's vehicle_fmu/, controller_fmu/, driver_fmu/."""
-    from .fmu_build import fmu_paths
-    return fmu_paths(fmu_dir)
 
 
 def parameter_values(scn: Scenario) -> dict[str, dict[str, object]]:
@@ -90,7 +92,10 @@ def unzipped(path: Path) -> tuple[str, object]:
 
 
 class Component:
-    """One FMU instance with its value references and preallocated exchange buffers."""
+    """One FMU instance with its value references and preallocated exchange buffers.
+
+    `steps` counts the doSteps made (the run reports the total as fmu_steps).
+    """
 
     def __init__(self, name: str, path: Path, inputs, outputs):
         self.name = name
@@ -109,6 +114,8 @@ class Component:
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self._set_real = self._do_step = self._get_real = None
+        self._component = None   # the fmi2Component, once instantiated
+        self.steps = 0
         self._pushed = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
 
     def instantiate(self) -> None:
@@ -171,6 +178,7 @@ class Component:
         self._pushed = None
 
     def step(self, t: float, h: float) -> None:
+        self.steps += 1
         if self._do_step(self._component, t, h, 1) > _FMI_WARNING:
             raise self.error(f"fmi2DoStep at t = {t:.6g} s returned an error")
 
@@ -179,6 +187,10 @@ class Component:
             raise self.error("fmi2GetReal returned an error")
 
     def free(self) -> None:
+        """Terminate and free the instance; nothing to do if it was never instantiated (or is freed already)."""
+        if self._component is None:
+            return
+        self._component = None
         try:
             self.slave.terminate()
         except Exception:
@@ -210,11 +222,19 @@ def derive_connections(components: dict[str, Component]) -> list[Connection]:
 class Extrapolator:
     """Polynomial extrapolation of order 0, 1 or 2 of sampled values to a later time."""
 
-    def __init__(self, order: int, width: int):
+    def __init__(self, order: int):
         self.order = order
         self.times: list[float] = []
         self.values: list[list[float]] = []
-        self.width = width
+
+    def save(self) -> tuple[list[float], list[list[float]]]:
+        """A copy of the sample history, for restore() when the FMU states are rolled back."""
+        return list(self.times), [list(v) for v in self.values]
+
+    def restore(self, saved: tuple[list[float], list[list[float]]]) -> None:
+        """The history as save() returned it (copied again: one saved history may be restored twice)."""
+        times, values = saved
+        self.times, self.values = list(times), [list(v) for v in values]
 
     def push(self, t: float, values) -> None:
         self.times.append(t)
@@ -250,7 +270,7 @@ class Recorder:
     """
 
     def __init__(self, components: dict[str, Component]):
-        self.buffers = [components[n].out_buf for n in ("EvVehicle", "Driver", "EscController")]
+        self.buffers = [components[n].out_buf for n in FMU_NAMES]
         self.width = 1 + sum(len(b) for b in self.buffers)
         self.rows: list[bytes] = []
 
@@ -346,14 +366,13 @@ def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> 
     while end - t > 1e-12 * max(1.0, end):
         step = min(h, cfg.max_step, end - t)
         for period in periods:
-            next_sample = (math.floor(t / period + 1e-9) + 1) * period
-            step = min(step, next_sample - t)
+            step = min(step, next_sample_time(t, period) - t)
         saved = states()
-        extrapolation = (list(vehicle_inputs.times), [list(v) for v in vehicle_inputs.values])
+        extrapolation = vehicle_inputs.save()
         communicate(t, step, discard, first)
         coarse = [v_out[i] for i in watched]
         restore(saved)
-        vehicle_inputs.times, vehicle_inputs.values = list(extrapolation[0]), [list(v) for v in extrapolation[1]]
+        vehicle_inputs.restore(extrapolation)
         rows: list[tuple] = []
 
         def keep(row_time):
@@ -376,15 +395,17 @@ def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> 
         else:
             restore(saved)
             release(saved)
-            vehicle_inputs.times, vehicle_inputs.values = list(extrapolation[0]), [list(v) for v in extrapolation[1]]
+            vehicle_inputs.restore(extrapolation)
             rejected += 1
             h = step * factor
             if h < cfg.min_step:
                 raise CosimError(f"the adaptive step fell below min_step = {cfg.min_step} s at t = {t:.6g} s "
                                  f"(error {error:.3g} times the tolerance)")
     communicate(t, h, recorder.record, first, True)
+    # doSteps made, as the components counted them: three trial steps of every FMU per attempt (the full
+    # step, then the two half steps), accepted or rejected, and the final point's sampling.
     return {"steps": accepted, "rejected_steps": rejected, "communication_points": 2 * accepted + 1,
-            "fmu_steps": 3 * (accepted + rejected),
+            "fmu_steps": sum(comp.steps for comp in comps.values()),
             "step_size_min": min(steps_taken) if steps_taken else None,
             "step_size_max": max(steps_taken) if steps_taken else None}
 
@@ -399,7 +420,7 @@ def decimation(period: float, step: float) -> int:
     if period <= 0.0:
         return 1
     every = round(period / step)
-    return every if every >= 1 and abs(every * step - period) <= 1e-9 * period else 1
+    return every if every >= 1 and abs(every * step - period) <= GRID_TOLERANCE * period else 1
 
 
 def _route(connections, components, target: str, values_by_source: dict[str, object]) -> None:
@@ -415,7 +436,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
     """
-    paths = default_fmu_paths(fmu_dir)
+    paths = fmu_paths(fmu_dir)
     for path in paths.values():
         if not path.exists():
             raise CosimError(f"{path}: FMU not found; build the FMUs with `evesc build`")
@@ -439,15 +460,12 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
 
     comps: dict[str, Component] = {}
     try:
-        io = {"EvVehicle": (vehicle.INPUT_NAMES, vehicle.SIGNAL_NAMES),
-              "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
-              "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)}
         for name in FMU_NAMES:
             if name == "EscController" and ecu:
                 from .remote_ecu import RemoteController
                 comps[name] = RemoteController(ecu)
             else:
-                comps[name] = Component(name, paths[name], *io[name])
+                comps[name] = Component(name, paths[name], *FMU_IO[name])
         connections = derive_connections(comps)
         if debug:
             for c in connections:
@@ -475,7 +493,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         ctl.pull()
 
         recorder = Recorder(comps)
-        vehicle_inputs = Extrapolator(scn.cosim.extrapolation, len(veh.input_names))
+        vehicle_inputs = Extrapolator(scn.cosim.extrapolation)
         veh_conns = [c for c in connections if c.target == "EvVehicle"]
         drv_conns = [(c.source_index, c.target_index) for c in connections if c.target == "Driver"]
         ctl_conns = [(outputs[c.source], c.source_index, c.target_index)
@@ -498,14 +516,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         vehicle_inputs.push(0.0, gather_vehicle_inputs())
         pacer = RealtimePacer(h / realtime_factor, realtime_factor) if realtime else None
 
-        v_values = memoryview(v_out).cast("B").cast("d")   # iterates without ctypes' per-item cost
-
-        def check_finite(t_end):
-            if math.isfinite(sum(v_values)):  # a NaN or an infinity anywhere makes the sum non-finite
-                return
-            for value, name in zip(v_out, veh.output_names):
-                if not math.isfinite(value):
-                    raise CosimError(f"the run diverged at t = {t_end:.4f} s: EvVehicle.{name} = {value}")
+        # A diverging plant needs no check here: the vehicle slave refuses a non-finite output (fmi2Discard,
+        # its log naming the signal and the time), which veh.step turns into a CosimError.
 
         # Multirate: the sampled blocks step once per period (fixed step only; the adaptive one aligns its steps
         # to their sample instants instead).
@@ -542,7 +554,6 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             veh.push()
             veh.step(t, step)
             veh.pull()
-            check_finite(t + step)
 
         def jacobi_step(t, step, record, first, final=False):
             """Every FMU steps from what the others said at the previous communication point."""
@@ -579,7 +590,6 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             # Sampled at t from the outputs at t (at t = 0 the samples were taken at initialisation).
             if not first and not hold:
                 vehicle_inputs.push(t, gather_vehicle_inputs())
-            check_finite(t + step)
 
         communicate = jacobi_step if jacobi else gauss_seidel
         start = wallclock.perf_counter()
@@ -590,10 +600,9 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 communicate(k * h, h, recorder.record, k == 0, k == n_steps)
                 if pacer is not None and k < n_steps:
                     pacer.wait(k + 1)
-            # doSteps made: the plant at every step, each sampled block at its instants (Gauss-Seidel: the final
-            # point too, where it samples for the last row).
-            points = n_steps if jacobi else n_steps + 1
-            extra = {"steps": n_steps, "fmu_steps": n_steps + sum(-(-points // every) for every in (drv_every, ctl_every)),
+            # doSteps made, as the components counted them: the plant at every step, each sampled block at its
+            # instants (Gauss-Seidel: the final point too, where it samples for the last row).
+            extra = {"steps": n_steps, "fmu_steps": sum(comp.steps for comp in comps.values()),
                      "decimation": {"Driver": drv_every, "EscController": ctl_every}}
         wall = wallclock.perf_counter() - start
         extra.update(coupling=scn.cosim.coupling, connections=len(connections))
@@ -602,5 +611,4 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         return recorder.result(wall, extra)
     finally:
         for comp in comps.values():
-            if comp._set_real is not None:
-                comp.free()
+            comp.free()

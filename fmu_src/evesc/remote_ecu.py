@@ -20,13 +20,14 @@ import struct
 from pathlib import Path
 from urllib.parse import urlparse
 
-from . import esc as esc_model
+from .master import FMU_IO, Component
 
 MAGIC = b"EVE1"
 OP_INIT, OP_STEP, OP_FREE = 1, 2, 3
 _REQUEST = struct.Struct("<4sBIdd")
 _REPLY = struct.Struct("<4sBIB")
-_N_IN, _N_OUT = len(esc_model.INPUT_NAMES), len(esc_model.OUTPUT_NAMES)
+_INPUT_NAMES, _OUTPUT_NAMES = FMU_IO["EscController"]
+_N_IN, _N_OUT = len(_INPUT_NAMES), len(_OUTPUT_NAMES)
 _INPUTS = struct.Struct(f"<{_N_IN}d")
 _OUTPUTS = struct.Struct(f"<{_N_OUT}d")
 MAX_DATAGRAM = 65000
@@ -51,20 +52,18 @@ class EcuServer:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, fmu_dir: str | Path | None = None):
         from .fmu_build import fmu_paths
-        from .master import Component
         self.fmu_path = fmu_paths(fmu_dir)["EscController"]
         if not self.fmu_path.exists():
             raise FileNotFoundError(f"{self.fmu_path}: FMU not found; build the FMUs with `evesc build`")
-        self._component_type = Component
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.address = self.sock.getsockname()
         self.component = None
-        self._last: tuple[tuple, int, bytes] | None = None  # (client, seq) -> reply, for resent requests
+        self._last: tuple[tuple, bytes] | None = None  # ((client, seq), reply) of the last request, for resends
 
     def _fresh(self, parameters: dict, inputs: list[float], start_time: float) -> tuple[float, ...]:
         self._free()
-        comp = self._component_type("EscController", self.fmu_path, esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)
+        comp = Component("EscController", self.fmu_path, _INPUT_NAMES, _OUTPUT_NAMES)
         comp.call("fmi2Instantiate", comp.instantiate)
         self.component = comp
         comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, start_time, None)
@@ -115,10 +114,10 @@ class EcuServer:
             seq = struct.unpack_from("<I", data, 5)[0] if len(data) >= 9 else -1
             if self._last is not None and self._last[0] == (client, seq) and len(data) >= 5 \
                     and data[4] != OP_INIT:
-                reply = self._last[2]   # a resent request: answer again, do not step again
+                reply = self._last[1]   # a resent request: answer again, do not step again
             else:
                 reply = self.handle(data)
-                self._last = ((client, seq), seq, reply)
+                self._last = ((client, seq), reply)
             self.sock.sendto(reply, client)
             if stop_after_free and len(data) > 4 and data[4] == OP_FREE:
                 return
@@ -153,14 +152,15 @@ class _RemoteSlave:
 
 
 class RemoteController:
-    """Stands in for the EscController Component in the master: same buffers, same push/step/pull."""
+    """Stands in for the EscController Component in the master: same buffers, same push/step/pull/free,
+    the same count of doSteps made (`steps`)."""
 
     name = "EscController"
 
     def __init__(self, url: str, timeout_s: float = 1.0, retries: int = 3):
         self.host, self.port = parse_address(url)
         self.url = url
-        self.input_names, self.output_names = esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES
+        self.input_names, self.output_names = _INPUT_NAMES, _OUTPUT_NAMES
         # ctypes arrays, as the FMU components have: the master's recorder copies their raw bytes.
         self.in_buf = (ctypes.c_double * _N_IN)()
         self.out_buf = (ctypes.c_double * _N_OUT)()
@@ -168,7 +168,7 @@ class RemoteController:
         self.parameters: dict = {}
         self.start_time = 0.0
         self.slave = _RemoteSlave(self)
-        self._set_real = True           # the master frees components that were instantiated
+        self.steps = 0
         self._seq = 0
         self.timeout_s, self.retries = timeout_s, retries
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -179,7 +179,7 @@ class RemoteController:
         pass
 
     def set_parameters(self, values: dict) -> None:
-        self.parameters = {k: (bool(v) if isinstance(v, bool) else v) for k, v in values.items()}
+        self.parameters = dict(values)
 
     def call(self, what, function, *args):
         try:
@@ -194,6 +194,7 @@ class RemoteController:
         pass                                  # the outputs came back with the reply
 
     def step(self, t: float, h: float) -> None:
+        self.steps += 1
         self.out_buf[:] = self._request(OP_STEP, t, h, _INPUTS.pack(*self.in_buf))
 
     def initialise(self) -> None:
@@ -202,7 +203,7 @@ class RemoteController:
         self.out_buf[:] = self._request(OP_INIT, self.start_time, 0.0, payload)
 
     def free(self) -> None:
-        self.close()
+        self.close()   # the socket is open from construction on, so the master frees this one in any case
 
     def close(self) -> None:
         if self.sock is not None:

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from . import driver, esc, vehicle
 
-_WHEEL = {"fl": "front left", "fr": "front right", "rl": "rear left", "rr": "rear right"}
+# Wheel suffix -> its name in descriptions, from vehicle.WHEELS: "fl" -> "front left".
+_AXLE, _SIDE = {"f": "front", "r": "rear"}, {"l": "left", "r": "right"}
+_WHEEL = {w: f"{_AXLE[w[0]]} {_SIDE[w[1]]}" for w in vehicle.WHEELS}
 
 
 def _per_wheel(stem: str, unit: str, text: str) -> dict[str, tuple[str, str]]:

@@ -17,8 +17,8 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from . import driver as driver_model, esc as esc_model, vehicle
-from .master import FMU_NAMES, default_fmu_paths, parameter_values
+from .fmu_build import fmu_paths
+from .master import FMU_IO, FMU_NAMES, parameter_values
 from .scenario import Scenario
 
 NS = {
@@ -29,11 +29,6 @@ NS = {
 }
 for prefix, uri in NS.items():
     ET.register_namespace(prefix, uri)
-
-IO = {"EvVehicle": (vehicle.INPUT_NAMES, vehicle.SIGNAL_NAMES),
-      "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
-      "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES)}
-
 
 def _q(prefix: str, tag: str) -> str:
     return f"{{{NS[prefix]}}}{tag}"
@@ -57,7 +52,7 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
     params = parameter_values(scn)
     producers = {}
     for name in FMU_NAMES:
-        inputs, outputs = IO[name]
+        inputs, outputs = FMU_IO[name]
         comp = ET.SubElement(elements, _q("ssd", "Component"),
                              {"name": name, "type": "application/x-fmu-sharedlibrary",
                               "source": f"resources/{name}.fmu"})
@@ -79,7 +74,7 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
             ET.SubElement(p, _q("ssv", tag), attrs)
     connections = ET.SubElement(system, _q("ssd", "Connections"))
     for name in FMU_NAMES:
-        for var in IO[name][0]:
+        for var in FMU_IO[name][0]:
             ET.SubElement(connections, _q("ssd", "Connection"),
                           {"startElement": producers[var], "startConnector": var,
                            "endElement": name, "endConnector": var})
@@ -96,7 +91,7 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
 def export_ssp(scn: Scenario, out: Path, fmu_dir=None) -> Path:
     """Write the .ssp archive (FMUs as built; build them first with `evesc build`)."""
     out = Path(out)
-    paths = default_fmu_paths(fmu_dir)
+    paths = fmu_paths(fmu_dir)
     for path in paths.values():
         if not path.exists():
             raise FileNotFoundError(f"{path}: FMU not found; build the FMUs with `evesc build`")
