@@ -10,20 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-# Resolved before evesc is imported (importing evesc.api switches matplotlib to Agg for its PNG plots).
-BACKEND = matplotlib.get_backend()
-
-import numpy as np  # noqa: E402
+from evesc import api
+from evesc.fmu_build import ensure_fmus  # the three FMUs, built if missing or stale
+from evesc.report import fmt
 
 HERE = Path(__file__).resolve().parent
-
-
-def ensure_fmus(fmu_dir=None) -> dict[str, Path]:
-    """The three FMUs in `fmu_dir` (default: the repository's folders), built if missing or stale."""
-    from evesc.fmu_build import ensure_fmus as ensure
-    return ensure(fmu_dir)
 
 
 def run_closed_loop(show_plot=True, scenario="sine_with_dwell.toml", esc=True, fmu_dir=None, settings=()):
@@ -31,8 +24,6 @@ def run_closed_loop(show_plot=True, scenario="sine_with_dwell.toml", esc=True, f
 
     ``settings``: extra ``SECTION.KEY=VALUE`` overrides, as ``evesc run --set``. The criteria are printed.
     """
-    from evesc import api
-
     path = Path(scenario)
     if not path.is_absolute() and not path.exists():
         path = HERE / scenario
@@ -42,13 +33,14 @@ def run_closed_loop(show_plot=True, scenario="sine_with_dwell.toml", esc=True, f
 
     summary = api.summarize(result, scn)
     for name, c in summary["criteria"].items():
-        print(f"{name:24s} {c['value']:10.4g}  (limit {c['limit']:g})  {'pass' if c['pass'] else 'FAIL'}")
+        # A criterion the run cannot evaluate has the value None (n/a).
+        print(f"{name:24s} {fmt(c['value'], 4):>10s}  (limit {fmt(c['limit'], 4)})  "
+              f"{'pass' if c['pass'] else 'FAIL'}")
     print(f"{scn.name}, ESC {'on' if esc else 'off'}: {'passed' if summary['passed'] else 'failed'}; "
           f"{result.wall_time_s:.2f} s for {scn.duration:g} s simulated")
 
     if show_plot:
         import matplotlib.pyplot as plt
-        plt.switch_backend(BACKEND)
         plot_closed_loop(result, title=f"{scn.name}, ESC {'on' if esc else 'off'}")
         plt.show()
     return result

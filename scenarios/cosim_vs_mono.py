@@ -12,32 +12,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-# Resolved before evesc is imported (importing evesc.api switches matplotlib to Agg for its PNG plots).
-BACKEND = matplotlib.get_backend()
-
-import numpy as np  # noqa: E402
+from evesc import api
+from evesc.compare import errors
+from evesc.fmu_build import ensure_fmus  # the three FMUs, built if missing or stale
 
 HERE = Path(__file__).resolve().parent
-
-
-def ensure_fmus(fmu_dir=None) -> dict[str, Path]:
-    """The three FMUs in `fmu_dir` (default: the repository's folders), built if missing or stale."""
-    from evesc.fmu_build import ensure_fmus as ensure
-    return ensure(fmu_dir)
 
 
 def compare_modes(show_plot=True, step=0.001, coupling="jacobi", scenario="sine_with_dwell.toml",
                   extrapolation=0, fmu_dir=None):
     """Run `scenario` in both modes at communication step `step`; returns the differences.
 
-    The returned dict: ``yaw_rate_max_error`` (rad/s) and ``lateral_position_max_error`` (m), the largest
-    differences at the communication points; ``peak_yaw_rate`` (rad/s, monolithic); ``cosim`` and ``mono``,
-    the two Results; ``wall_time_s`` of each.
+    The returned dict: what ``evesc compare`` records per run (``evesc.compare.errors``), among them
+    ``yaw_rate_max_error`` (rad/s) and ``lateral_position_max_error`` (m), the largest differences at the
+    communication points; ``peak_yaw_rate`` (rad/s, monolithic); ``cosim`` and ``mono``, the two Results;
+    ``wall_time_s`` of each.
     """
-    from evesc import api
-
     path = Path(scenario)
     if not path.is_absolute() and not path.exists():
         path = HERE / scenario
@@ -47,10 +39,8 @@ def compare_modes(show_plot=True, step=0.001, coupling="jacobi", scenario="sine_
     cosim = api.run(scn, mode="cosim", fmu_dir=fmu_dir)
     mono = api.run(scn, mode="mono")
 
-    t = cosim.time
     differences = {
-        "yaw_rate_max_error": float(np.max(np.abs(cosim["yaw_rate"] - np.interp(t, mono.time, mono["yaw_rate"])))),
-        "lateral_position_max_error": float(np.max(np.abs(cosim["y"] - np.interp(t, mono.time, mono["y"])))),
+        **errors(cosim, mono),
         "peak_yaw_rate": float(np.max(np.abs(mono["yaw_rate"]))),
         "wall_time_s": {"cosim": cosim.wall_time_s, "mono": mono.wall_time_s},
         "cosim": cosim,
@@ -63,7 +53,6 @@ def compare_modes(show_plot=True, step=0.001, coupling="jacobi", scenario="sine_
 
     if show_plot:
         import matplotlib.pyplot as plt
-        plt.switch_backend(BACKEND)
         plot_comparison(cosim, mono, title=f"{scn.name}: {coupling} at H = {step:g} s against monolithic")
         plt.show()
     return differences

@@ -12,21 +12,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from fmpy import simulate_fmu
 
-# Resolved before evesc is imported (importing evesc.api switches matplotlib to Agg for its PNG plots).
-BACKEND = matplotlib.get_backend()
-
-import numpy as np  # noqa: E402
-from fmpy import simulate_fmu  # noqa: E402
+from evesc.fmu_build import ensure_fmus  # the three FMUs, built if missing or stale
 
 OUTPUTS = ["delta", "yaw_rate", "ay", "vx", "vy", "x", "y", "psi", "beta"]
-
-
-def ensure_fmus(fmu_dir=None) -> dict[str, Path]:
-    """The three FMUs in `fmu_dir` (default: the repository's folders), built if missing or stale."""
-    from evesc.fmu_build import ensure_fmus as ensure
-    return ensure(fmu_dir)
 
 
 # The other inputs of the FMU; given as zero columns so fmpy does not warn about inputs missing from the table.
@@ -68,7 +59,6 @@ def simulate_vehicle(show_plot=True, fmu_path=None, stop_time=4.0, step_size=0.0
 
     if show_plot:
         import matplotlib.pyplot as plt
-        plt.switch_backend(BACKEND)
         plot_vehicle(result)
         plt.show()
     return result

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from evesc import api
-from evesc.compare import compare, observed_order
+from evesc.compare import NOISE_FLOOR, NOISE_FLOORS, compare, observed_order
 from evesc.fmu_build import build_fmus
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
@@ -16,6 +16,16 @@ def test_observed_order_of_a_power_law():
     steps = [0.001, 0.002, 0.004]
     assert observed_order(steps, [3.0 * h ** 2 for h in steps]) == pytest.approx(2.0)
     assert observed_order(steps, [1e-12, 1e-12, 1e-12]) is None   # solver noise only
+
+
+def test_each_metric_has_its_own_noise_floor():
+    assert set(NOISE_FLOORS) == {"yaw_rate_max_error", "lateral_position_max_error"}
+    assert NOISE_FLOORS["yaw_rate_max_error"] == NOISE_FLOOR
+    steps = [0.001, 0.002, 0.004]
+    errs = [5e-8 * (h / 0.001) ** 2 for h in steps]   # 5e-8, 2e-7, 8e-7
+    assert observed_order(steps, errs, noise_floor=1e-9) == pytest.approx(2.0)   # all three points
+    assert observed_order(steps, errs, noise_floor=1e-6) is None                 # all below the floor
+    assert observed_order(steps, errs) == observed_order(steps, errs, noise_floor=NOISE_FLOOR)
 
 
 def test_zero_order_hold_is_first_order_and_linear_extrapolation_second(tmp_path):

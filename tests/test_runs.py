@@ -24,6 +24,21 @@ def test_the_same_inputs_give_bitwise_equal_outputs(fmus, mode):
     assert np.array_equal(a.data, b.data)
 
 
+def test_demo_report_takes_the_limits_from_the_criteria_and_lists_the_plots_it_finds(tmp_path):
+    from evesc import criteria, demo
+    criterion = {"yaw_ratio_1s": {"value": 0.1, "pass": True}, "yaw_ratio_1_75s": {"value": None, "pass": False},
+                 "lateral_displacement": {"value": 2.5, "pass": True}}
+    summaries = {"mono, ESC on": {"criteria": criterion, "passed": False, "wall_time_s": 1.0}}
+    agreement = {"on": {"yaw_rate_max_error": 1e-3, "peak_yaw_rate_mono": 0.5, "lateral_position_max_error": 0.01}}
+    (tmp_path / "path.png").write_bytes(b"png")
+    text = demo._report_markdown(Scenario(name="sine_with_dwell"), summaries, agreement, tmp_path)
+    assert f"(<= {criteria.YAW_RATIO_1S_LIMIT:.2f})" in text and f"(<= {criteria.YAW_RATIO_1_75S_LIMIT:.2f})" in text
+    assert f"BOS+{criteria.LATERAL_DISPLACEMENT_TIME:.2f} s (>= {criteria.LATERAL_DISPLACEMENT_LIMIT:.2f} m)" in text
+    assert "| mono, ESC on | 0.100 | n/a | 2.50 m | FAIL |" in text
+    assert "](path.png)" in text and "yaw_rate.png" not in text   # only the plots that were written
+    assert "## Plots" in text and "0.200%" in text
+
+
 def test_a_run_killed_while_writing_leaves_no_summary(tmp_path, monkeypatch):
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 0.5})
     result = api.run(scn, mode="mono")

@@ -35,6 +35,37 @@ def test_defaults_fill_in_and_derive(tmp_path):
     assert scn.vehicle.body.mass == 1480.0 and scn.vehicle.tyre.c_alpha == 80000.0
 
 
+def test_toml_integers_for_floats_resolve_to_floats_and_derive(tmp_path):
+    scn = load(write(tmp_path, "duration = 2\n[vehicle]\nmass = 1500\n[road]\nmu = 1\n[driver]\nspeed = 20\n"))
+    assert scn.vehicle.body.mass == 1500.0 and isinstance(scn.vehicle.body.mass, float)
+    assert scn.road.mu == 1.0 and isinstance(scn.road.mu, float)
+    assert scn.road.mu_sliding == pytest.approx(0.75 / 0.8) and isinstance(scn.road.mu_sliding, float)
+    assert scn.esc.mu_estimate == 1.0 and isinstance(scn.esc.mu_estimate, float)
+    assert isinstance(scn.driver.speed, float) and isinstance(scn.duration, float)
+    assert scn.with_overrides(["road.mu=1"]) == scn   # an integer override gives the same scenario
+    with pytest.raises(ScenarioError, match="given twice"):
+        load(write(tmp_path, "[driver]\nspeed = 20\nspeed_kmh = 72\n", "twice.toml"))
+    with pytest.raises(ScenarioError, match="vehicle.mass"):
+        load(write(tmp_path, "[vehicle]\nmass = true\n", "bool.toml"))   # a boolean is no number
+
+
+def test_differences_from_defaults_feed_the_report_and_code_built_overrides():
+    from evesc.report import parameter_differences
+    scn = Scenario(name="sine_with_dwell").with_overrides({"road.mu": 0.5, "vehicle.mass": 1600})
+    diff = scn.differences_from_defaults()
+    defaults = Scenario()
+    assert diff["road"]["mu"] == (0.5, defaults.road.mu)
+    assert diff["vehicle"]["mass"] == (1600.0, defaults.vehicle.body.mass)
+    assert "cosim" not in diff and all(changed for changed in diff.values())
+    rows = parameter_differences(scn)
+    assert ("road.mu", 0.5, defaults.road.mu) in rows and ("vehicle.mass", 1600.0, 1480.0) in rows
+    assert len(rows) == sum(len(changed) for changed in diff.values())
+    assert parameter_differences(Scenario()) == [] and Scenario().differences_from_defaults() == {}
+    # A scenario built in code carries its differences into overrides.
+    built = Scenario(name="x", road=scn.road)
+    assert built.with_overrides({"esc.enabled": False}).road == scn.road
+
+
 def test_unit_suffix_and_surface(tmp_path):
     scn = load(write(tmp_path, '[driver]\namplitude_deg = 180\nspeed_kmh = 72\n[road]\nsurface = "snow"\n'))
     assert scn.driver.amplitude == pytest.approx(math.pi)

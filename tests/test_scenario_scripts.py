@@ -7,6 +7,9 @@ the assertions are physical facts about what it returns. The plotting code runs 
 from __future__ import annotations
 
 import importlib.util
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -125,6 +128,18 @@ def test_closed_loop_with_esc_passes_fmvss126(esc_on, closed):
     assert np.max(np.abs(esc_on["yaw_moment_cmd"])) > 100.0   # the controller really intervened
 
 
+def test_closed_loop_prints_a_criterion_it_cannot_evaluate_as_n_a(closed, fmu_dir, capsys):
+    # 1.5 s ends before COS + 1 s: the yaw ratios have no value (None), the lateral displacement has one.
+    short = closed.run_closed_loop(show_plot=False, fmu_dir=fmu_dir, settings=["duration=1.5"])
+    scn = api.load_scenario(closed.HERE / "sine_with_dwell.toml", ["duration=1.5"])
+    found = criteria.criteria(short, scn)
+    assert found["yaw_ratio_1s"]["value"] is None and found["lateral_displacement"]["value"] is not None
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines() if line.strip()}
+    assert "n/a" in lines["yaw_ratio_1s"] and "FAIL" in lines["yaw_ratio_1s"]
+    assert "n/a" in lines["yaw_ratio_1_75s"]
+    assert "n/a" not in lines["lateral_displacement"]
+
+
 def test_closed_loop_without_esc_fails_the_yaw_ratios(closed, fmu_dir, esc_on):
     off = closed.run_closed_loop(show_plot=False, esc=False, fmu_dir=fmu_dir)
     scn = api.load_scenario(closed.HERE / "sine_with_dwell.toml", ["esc.enabled=false"])
@@ -154,9 +169,21 @@ def test_gauss_seidel_at_the_ecu_period_matches_mono(modes, fmu_dir, jacobi):
     assert gs["yaw_rate_max_error"] < 1e-6 * gs["peak_yaw_rate"] < jacobi["yaw_rate_max_error"]
 
 
+def test_compare_modes_reports_what_evesc_compare_records(jacobi):
+    from evesc.compare import errors
+    expected = errors(jacobi["cosim"], jacobi["mono"])
+    assert {k: jacobi[k] for k in expected} == expected
+    t, mono = jacobi["cosim"].time, jacobi["mono"]
+    assert jacobi["yaw_rate_max_error"] == np.max(np.abs(jacobi["cosim"]["yaw_rate"]
+                                                         - np.interp(t, mono.time, mono["yaw_rate"])))
+    assert jacobi["lateral_position_max_error"] == np.max(np.abs(jacobi["cosim"]["y"]
+                                                                 - np.interp(t, mono.time, mono["y"])))
+
+
 # --------------------------------------------------------------------------- the scripts' plumbing
 
-def test_ensure_fmus_builds_missing_fmus(alone, tmp_path):
+def test_ensure_fmus_builds_missing_fmus(alone, closed, modes, tmp_path):
+    assert alone.ensure_fmus is closed.ensure_fmus is modes.ensure_fmus   # one function, evesc's
     paths = alone.ensure_fmus(tmp_path)
     assert set(paths) == {"EvVehicle", "EscController", "Driver"}
     for path in paths.values():
@@ -178,7 +205,28 @@ def test_plots_draw_under_agg(alone, closed, modes, vehicle_result, esc_on, jaco
 
 def test_show_plot_true_calls_show(alone, fmus, monkeypatch):
     shown = []
-    monkeypatch.setattr(alone, "BACKEND", "agg")
     monkeypatch.setattr(plt, "show", lambda *a, **k: shown.append(True))
     alone.simulate_vehicle(show_plot=True, fmu_path=fmus["EvVehicle"], stop_time=0.05)
     assert shown == [True] and len(plt.get_fignums()) == 1
+    assert matplotlib.get_backend().lower() == "agg"   # the backend this session chose, untouched
+
+
+def test_scripts_and_evesc_leave_the_users_matplotlib_backend_alone(tmp_path):
+    # Why the scripts need not save and restore the backend: evesc draws on Figure objects, never on pyplot.
+    code = f"""
+import importlib.util, sys
+import matplotlib
+for name in ("vehicle_fmu_alone", "closed_loop", "cosim_vs_mono"):
+    spec = importlib.util.spec_from_file_location(name, {str(SCENARIOS)!r} + "/" + name + ".py")
+    spec.loader.exec_module(importlib.util.module_from_spec(spec))
+from evesc import api, compare, plots, sweep
+scn = api.load_scenario({str(SCENARIOS / "sine_with_dwell.toml")!r}, ["duration=0.2"])
+api.write_run(api.run(scn, mode="mono"), scn, {str(tmp_path / "run")!r})
+rows = [{{"road.mu": str(mu), "driver.amplitude": str(a), "passed": "true"}} for mu in (0.5, 1.0) for a in (1, 2)]
+from pathlib import Path
+sweep.robustness_map(rows, {{"road.mu": [0.5, 1.0], "driver.amplitude": [1, 2]}}, Path({str(tmp_path)!r}))
+assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
+assert "matplotlib.pyplot" not in sys.modules
+"""
+    subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "MPLBACKEND": "svg"})
+    assert (tmp_path / "run" / "path.png").stat().st_size > 0 and (tmp_path / "robustness_map.png").exists()

@@ -205,6 +205,25 @@ def test_split_mu_braking_esc_keeps_the_car_straight():
     assert res["speed"][-1] < 0.1 * scn.driver.speed   # it did brake, nearly to a stop
 
 
+# --------------------------------------------------------------------------- coast-down
+
+@pytest.mark.parametrize("name, overrides", [("coast_down", {}), ("coast_down_grade_wind", {}),
+                                             ("coast_down", {"road.wind_speed": -35.0})])
+def test_coast_down_against_the_plants_road_forces_over_the_effective_mass(name, overrides):
+    # The last case: a tailwind faster than the car, whose air then pushes it forwards.
+    scn = api.load_scenario(SCENARIOS / f"{name}.toml", overrides)
+    c = criteria.criteria(api.run(scn, mode="mono"), scn)["coast_down_deceleration_error"]
+    assert c["pass"] and c["value"] < 1e-3, c
+    b, w, road = scn.vehicle.body, scn.vehicle.wheel, scn.road
+    v_air = c["speed"] + road.wind_speed
+    forces = (0.5 * b.air_density * b.drag_coefficient * b.frontal_area * v_air * abs(v_air)
+              + b.mass * b.gravity * (b.rolling_resistance * math.cos(road.grade) + math.sin(road.grade)))
+    assert c["expected"] == pytest.approx(forces / (b.mass + 4.0 * w.wheel_inertia / w.wheel_radius ** 2),
+                                          rel=1e-12)
+    if road.wind_speed < -c["speed"]:
+        assert c["expected"] < b.rolling_resistance * b.gravity   # less than the rolling resistance alone
+
+
 # --------------------------------------------------------------------------- the scenario library
 
 def test_every_scenario_says_what_it_shows_and_has_criteria():

@@ -1,4 +1,4 @@
-"""The Python API behind the command line: load a scenario, run it in either mode, read results.
+"""The Python API behind the command line: load a scenario, run it in either mode, write its results.
 
 >>> from evesc import api
 >>> scn = api.load_scenario("scenarios/sine_with_dwell.toml", ["esc.enabled=false"])
@@ -107,10 +107,3 @@ def compare_esc(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir
     write_json(comparison, out / "esc_comparison.json")
     return comparison
 
-
-def read_run(out_dir: str | Path) -> tuple[Result, dict[str, Any]]:
-    """A finished run's time series and summary, as `evesc run` wrote them."""
-    import json
-    out = Path(out_dir)
-    summary = json.loads((out / "summary.json").read_text())
-    return Result.read_csv(out / "timeseries.csv", mode=summary.get("mode", "")), summary

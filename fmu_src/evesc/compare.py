@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from . import api
-from .results import Result, atomic_write, write_json
+from .report import write_report
+from .results import Result, write_json
 from .scenario import Scenario
 
 DEFAULT_STEPS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02)
@@ -39,14 +40,18 @@ def errors(cosim: Result, mono: Result) -> dict[str, float]:
     return out
 
 
-# Errors at or below this are solver noise, not coupling error; they are left out of the order fit.
-NOISE_FLOOR = 1e-7  # rad/s
+# Errors at or below these are solver noise, not coupling error; they are left out of the order fit. Where
+# the co-simulation reproduces the monolithic run (Gauss-Seidel, zero-order hold, H dividing the ECU and
+# driver periods), the sine with dwell leaves up to ~1e-8 rad/s of yaw rate and ~1e-9 m of lateral position.
+NOISE_FLOOR = 1e-7            # rad/s: the yaw-rate error (yaw_rate_max_error)
+LATERAL_NOISE_FLOOR = 1e-7    # m: the lateral-position error (lateral_position_max_error)
+NOISE_FLOORS = {"yaw_rate_max_error": NOISE_FLOOR, "lateral_position_max_error": LATERAL_NOISE_FLOOR}
 
 
-def observed_order(steps, errs) -> float | None:
-    """Least-squares slope of log(error) against log(H) over the errors above the solver's noise floor;
-    None if fewer than two such points."""
-    pts = [(math.log(h), math.log(e)) for h, e in zip(steps, errs) if e > NOISE_FLOOR and math.isfinite(e)]
+def observed_order(steps, errs, noise_floor: float = NOISE_FLOOR) -> float | None:
+    """Least-squares slope of log(error) against log(H) over the errors above `noise_floor` (in the errors'
+    unit; by default the yaw rate's, rad/s); None if fewer than two such points."""
+    pts = [(math.log(h), math.log(e)) for h, e in zip(steps, errs) if e > noise_floor and math.isfinite(e)]
     if len(pts) < 2:
         return None
     x, y = np.array(pts).T
@@ -90,7 +95,7 @@ def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLI
                 key = f"{coupling}/{order}"
                 target = report["observed_order"] if variant == "sampled" else \
                     report.setdefault("observed_order_continuous_esc", {})
-                target[key] = observed_order(steps, errs)
+                target[key] = observed_order(steps, errs, NOISE_FLOORS["yaw_rate_max_error"])
         # The adaptive step (Gauss-Seidel, step doubling with rollback) against the fixed steps above.
         for tolerance in tolerances:
             variant_scn = base.with_overrides({"cosim.adaptive": True, "cosim.tolerance": tolerance,
@@ -112,7 +117,7 @@ def compare(scn: Scenario, out: Path, steps=None, fmu_dir=None, couplings=COUPLI
                                    "step_size_max": res.extra["step_size_max"]})
     write_json(report, out / "compare.json")
     _plots(report, overlays, out)
-    atomic_write(out / "report.md", lambda h: h.write(_markdown(report)))
+    write_report(_markdown(report), out)
     print(f"compare: {len(report['runs'])} runs; results in {out}")
     return report
 
@@ -122,7 +127,7 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
     for variant in {r["variant"] for r in report["runs"]}:
         fig = Figure(figsize=(11, 4))
         axes = fig.subplots(1, 2)
-        for metric, ax in zip(("yaw_rate_max_error", "lateral_position_max_error"), axes):
+        for metric, ax in zip(NOISE_FLOORS, axes):
             for coupling in COUPLINGS:
                 for order in ORDERS:
                     rows = [r for r in report["runs"] if r["variant"] == variant and r["coupling"] == coupling
@@ -131,7 +136,7 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
                         continue
                     hs = [r["step_size"] for r in rows]
                     es = [max(r[metric], 1e-16) for r in rows]
-                    p = observed_order(hs, es)
+                    p = observed_order(hs, es, NOISE_FLOORS[metric])
                     label = f"{coupling}/{order}" + (f" (order {p:.2f})" if p is not None else "")
                     ax.loglog(np.array(hs) * 1000, es, "o-" if coupling == "jacobi" else "s--", label=label)
             ax.set_xlabel("communication step H [ms]")

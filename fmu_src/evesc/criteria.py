@@ -12,20 +12,25 @@ steering-wheel angle changes sign; the lateral displacement of the CG is
 measured at BOS + 1.07 s in the frame of the car's heading at BOS (from the
 positions, where a test track double-integrates the lateral acceleration).
 
-The criteria of a run follow its scenario's ``procedure`` (``PROCEDURES``),
-or, when it names none, its manoeuvre (``criteria``).
+The criteria of a run (``PROCEDURES``) follow from its scenario: the manoeuvre
+names the procedure (``MANEUVER_PROCEDURES``), and for a constant steer what the
+car does (steering, braking, split mu, coasting) decides it (``procedure_of``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from .driver import completion_of_steer
+from .driver import completion_of_steer, lane_change_gates
+from .esc import sideslip_bound, understeer_gradient
 from .results import Result
+from .road import aero_drag, rolling_resistance
 from .scenario import Scenario
+from .vehicle import ROLLING_FADE_SPEED
 
 YAW_RATIO_1S_LIMIT = 0.35        # yaw rate at COS + 1.00 s over its peak
 YAW_RATIO_1_75S_LIMIT = 0.20     # yaw rate at COS + 1.75 s over its peak
@@ -155,7 +160,6 @@ COAST_DOWN_TOLERANCE = 0.02   # relative deceleration error against drag and rol
 
 def linear_bicycle_yaw_rate(vx: float, delta: float, scn: Scenario) -> float:
     """Rajamani's steady-state yaw rate Vx delta / (L + K_v Vx^2) of the plant's own parameters (rad/s)."""
-    from .esc import understeer_gradient
     length = scn.vehicle.body.wheelbase
     return vx * delta / (length + understeer_gradient(scn.vehicle) * vx * vx)
 
@@ -172,13 +176,16 @@ def steady_state_bicycle(result: Result, scn: Scenario) -> dict[str, dict]:
 
 
 def coast_down(result: Result, scn: Scenario) -> dict[str, dict]:
-    """Straight coasting: deceleration against (drag + rolling resistance) / (m + 4 J_w / r^2)."""
-    b, w, road = scn.vehicle.body, scn.vehicle.wheel, scn.road
+    """Straight coasting: deceleration against (drag + rolling resistance + grade) / (m + 4 J_w / r^2),
+    the forces from the plant's own road functions, the mass the effective one of the integration
+    (the car and the rotational inertia of its four wheels)."""
+    b, w, rd = scn.vehicle.body, scn.vehicle.wheel, scn.road
     i = len(result.time) // 2
-    vx = result["vx"][i]
-    drag = 0.5 * b.air_density * b.drag_coefficient * b.frontal_area * (vx + road.wind_speed) ** 2
-    rolling = b.rolling_resistance * b.mass * b.gravity * math.cos(road.grade)
-    grade = b.mass * b.gravity * math.sin(road.grade)
+    vx = float(result["vx"][i])
+    weight_normal = b.mass * b.gravity * math.cos(rd.grade)   # the sum of the axle loads (body.axle_loads)
+    drag = aero_drag(vx, rd.wind_speed, b.drag_coefficient, b.frontal_area, b.air_density)
+    rolling = rolling_resistance(vx, weight_normal, b.rolling_resistance, ROLLING_FADE_SPEED)
+    grade = b.mass * b.gravity * math.sin(rd.grade)
     expected = (drag + rolling + grade) / (b.mass + 4.0 * w.wheel_inertia / w.wheel_radius ** 2)
     measured = -float(np.gradient(result["vx"], result.time)[i])
     error = abs(measured - expected) / abs(expected)   # downhill the expected deceleration is negative
@@ -207,13 +214,13 @@ GATE_NAMES = ("entry lane", "side lane", "exit lane")
 def lane_change(result: Result, scn: Scenario) -> dict[str, dict]:
     """ISO 3888-2: a cone is hit where a corner of the footprint crosses a cone line of a gated section;
     the run must also get through the whole course."""
-    from .driver import lane_change_gates
     x, y = footprint_corners(result, scn)
+    course = lane_change_gates(scn.driver)
     # The footprint's edges (corner pairs: front, right, rear, left) where they cross a gate's first or last
     # cones: a corner can sit outside the gated section while an edge still meets its end cone.
     edges = ((0, 1), (1, 3), (3, 2), (2, 0))
     gates = []
-    for name, (x0, x1, y_right, y_left) in zip(GATE_NAMES, lane_change_gates(scn.driver)):
+    for name, (x0, x1, y_right, y_left) in zip(GATE_NAMES, course):
         inside = (x >= x0) & (x <= x1)
         intrusion = np.where(inside, np.maximum(np.maximum(y_right - y, y - y_left), 0.0), 0.0)
         worst = float(np.max(intrusion)) if intrusion.size else 0.0
@@ -229,9 +236,9 @@ def lane_change(result: Result, scn: Scenario) -> dict[str, dict]:
         gates.append({"gate": name, "x": [x0, x1], "y": [y_right, y_left], "hit": worst > 0.0,
                       "max_intrusion": worst})
     hits = sum(g["hit"] for g in gates)
-    exit_end = lane_change_gates(scn.driver)[-1][1]
+    exit_end = course[-1][1]
     beyond = float(np.max(result["x"]) - exit_end)
-    at_entry = np.flatnonzero(result["x"] >= lane_change_gates(scn.driver)[0][0])
+    at_entry = np.flatnonzero(result["x"] >= course[0][0])
     entry_speed = float(result["speed"][at_entry[0]]) if len(at_entry) else None
     return {"cone_gates_hit": {"value": hits, "limit": 0, "pass": hits == 0, "gates": gates,
                                "entry_speed": entry_speed},
@@ -306,7 +313,6 @@ UNDERSTEER_TOLERANCE = 0.10          # relative, against the analytic K_v
 def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:
     """ISO 4138, constant speed with a slowly increasing steer: K = d(delta)/d(ay) - d(L/R)/d(ay)
     (rad per m/s^2) fitted over the linear range, against K_v = m (l_r - l_f) / (2 C_alpha L)."""
-    from .esc import understeer_gradient as analytic_gradient
     b = scn.vehicle.body
     time, ay = result.time, np.abs(result["ay"])
     lo, hi = (f * scn.road.mu * b.gravity for f in UNDERSTEER_RANGE)
@@ -322,7 +328,7 @@ def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:
     d_delta = float(np.polyfit(ay[use], np.abs(result["delta"])[use], 1)[0])
     d_ackermann = float(np.polyfit(ay[use], curvature_term[use], 1)[0])
     simulated = d_delta - d_ackermann
-    expected = analytic_gradient(scn.vehicle)
+    expected = understeer_gradient(scn.vehicle)
     error = abs(simulated - expected) / abs(expected)
     return {"understeer_gradient_error": {
         "value": error, "limit": UNDERSTEER_TOLERANCE, "pass": bool(error <= UNDERSTEER_TOLERANCE),
@@ -339,8 +345,6 @@ TRACKING_ERROR_LIMIT = 0.20          # rms yaw-rate error over the largest refer
 def steady_turn(result: Result, scn: Scenario) -> dict[str, dict]:
     """A ramp into a steady turn (the paper's Figs. 11-12): the yaw rate follows its friction-bounded
     reference and the sideslip stays inside the bound of paper eq. 10 for the road's friction."""
-    import dataclasses
-    from .esc import sideslip_bound
     steering = result.time >= scn.driver.start_time
     r, r_ref = result["yaw_rate"][steering], result["yaw_rate_ref"][steering]
     scale = float(np.max(np.abs(r_ref))) or 1.0

@@ -7,7 +7,10 @@ from pathlib import Path
 
 from . import api, native, plots
 from .compare import errors
-from .results import Result, atomic_write, write_json
+from .criteria import (LATERAL_DISPLACEMENT_LIMIT, LATERAL_DISPLACEMENT_TIME, YAW_RATIO_1_75S_LIMIT,
+                       YAW_RATIO_1S_LIMIT)
+from .report import RUN_PLOTS, plots_section, write_report
+from .results import Result, write_json
 from .scenario import Scenario
 
 
@@ -16,7 +19,6 @@ def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | 
     out = Path(out)
     built = build_fmus(fmu_dir)
     print("built " + ", ".join(str(p) for p in built.values()))
-    fmu_folder = fmu_dir
     base = scenario or Scenario(name="sine_with_dwell",
                                 description="FMVSS 126 sine with dwell at 80 km/h (built-in defaults)")
     runs: dict[str, Result] = {}
@@ -25,7 +27,7 @@ def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | 
         scn = base.with_overrides({"esc.enabled": esc})
         for mode in ("cosim", "mono"):
             label = f"{mode}, ESC {'on' if esc else 'off'}"
-            result = api.run(scn, mode=mode, fmu_dir=fmu_folder)
+            result = api.run(scn, mode=mode, fmu_dir=fmu_dir)
             summaries[label] = api.write_run(result, scn, out / f"{mode}_esc_{'on' if esc else 'off'}")
             runs[label] = result
             print(f"{label}: {'passed' if summaries[label]['passed'] else 'failed'} "
@@ -39,20 +41,23 @@ def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | 
                        for k, v in summaries.items()},
               "cosim_vs_mono": agreement}
     write_json(report, out / "demo.json")
-    atomic_write(out / "report.md", lambda h: h.write(_report_markdown(base, summaries, agreement)))
-    print(f"report: {out / 'report.md'}")
+    path = write_report(_report_markdown(base, summaries, agreement, out), out)
+    print(f"report: {path}")
     return report
 
 
-def _report_markdown(scn: Scenario, summaries: dict, agreement: dict) -> str:
+def _report_markdown(scn: Scenario, summaries: dict, agreement: dict, folder: Path) -> str:
+    """report.md: the FMVSS 126 criteria of the four runs, co-simulation against monolithic, the plots in
+    `folder`."""
     lines = [f"# {scn.name}: ESC on against off, co-simulation against monolithic", "",
              scn.description, "",
              f"Communication step H = {scn.cosim.step * 1000:g} ms ({scn.cosim.coupling}, extrapolation "
              f"{scn.cosim.extrapolation}); ECU period {scn.esc.sample_time * 1000:g} ms; road mu = {scn.road.mu}. "
              f"Physics code: {native.describe()} (`evesc native status`).",
              "", "## FMVSS 126 criteria", "",
-             "| run | yaw ratio at COS+1.00 s (<= 0.35) | yaw ratio at COS+1.75 s (<= 0.20) | "
-             "lateral displacement at BOS+1.07 s (>= 1.83 m) | verdict | wall time |",
+             f"| run | yaw ratio at COS+1.00 s (<= {YAW_RATIO_1S_LIMIT:.2f}) | yaw ratio at COS+1.75 s "
+             f"(<= {YAW_RATIO_1_75S_LIMIT:.2f}) | lateral displacement at BOS+{LATERAL_DISPLACEMENT_TIME:.2f} s "
+             f"(>= {LATERAL_DISPLACEMENT_LIMIT:.2f} m) | verdict | wall time |",
              "|---|---|---|---|---|---|"]
     for label, s in summaries.items():
         c = s["criteria"]
@@ -72,7 +77,6 @@ def _report_markdown(scn: Scenario, summaries: dict, agreement: dict) -> str:
         rel = a["yaw_rate_max_error"] / a["peak_yaw_rate_mono"] if a["peak_yaw_rate_mono"] else float("nan")
         lines.append(f"| {esc} | {a['yaw_rate_max_error']:.3g} rad/s | {rel:.3%} | "
                      f"{a['lateral_position_max_error'] * 100:.3g} cm |")
-    lines += ["", "## Plots", "", "![path](path.png)", "", "![yaw rate](yaw_rate.png)", "",
-              "![speed and radius](speed_radius.png)", "",
+    lines += ["", *plots_section(RUN_PLOTS, folder),
               "Each run's files (timeseries.csv, summary.json, plots) are in the folders beside this report.", ""]
     return "\n".join(lines)

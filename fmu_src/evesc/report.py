@@ -28,16 +28,9 @@ def fmt(value: Any, digits: int = 3) -> str:
 
 def parameter_differences(scn: Scenario) -> list[tuple[str, Any, Any]]:
     """(SECTION.KEY, value, default) of every resolved parameter that differs from the built-in default."""
-    ours, defaults = scn.parameters(), Scenario().parameters()
-    out = []
-    for section, values in ours.items():
-        if not isinstance(values, dict):
-            continue
-        for key, value in values.items():
-            default = defaults.get(section, {}).get(key)
-            if value != default:
-                out.append((f"{section}.{key}", value, default))
-    return out
+    return [(f"{section}.{key}", value, default)
+            for section, changed in scn.differences_from_defaults().items()
+            for key, (value, default) in changed.items()]
 
 
 def parameters_section(scn: Scenario) -> list[str]:

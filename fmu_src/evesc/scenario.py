@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from .parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
-                         SolverParams, VehicleParams, describe_range)
+                         SolverParams, VehicleParams)
 
 TOP_LEVEL_KEYS = ("name", "description", "duration")
 # Section -> record type; "vehicle" is the flat union of the plant's part records.
@@ -70,14 +70,23 @@ class Scenario:
         _apply_overrides(doc, overrides, self.source or "<scenario>")
         return from_document(doc, self.source or "<scenario>", text="")
 
+    def differences_from_defaults(self) -> dict[str, dict[str, tuple[Any, Any]]]:
+        """{section: {key: (value, default)}} of every resolved parameter that differs from the built-in
+        default (sections without any left out)."""
+        mine, defaults = self.parameters(), Scenario().parameters()
+        out: dict[str, dict[str, tuple[Any, Any]]] = {}
+        for section in SECTIONS:
+            changed = {k: (v, defaults[section][k]) for k, v in mine[section].items() if defaults[section][k] != v}
+            if changed:
+                out[section] = changed
+        return out
+
     def _given(self) -> dict[str, Any]:
         """For a scenario built in code, not from a document: its values that differ from the defaults."""
-        mine, defaults = self.parameters(), Scenario().parameters()
+        mine = self.parameters()
         doc: dict[str, Any] = {key: mine[key] for key in TOP_LEVEL_KEYS}
-        for section in SECTIONS:
-            changed = {k: v for k, v in mine[section].items() if defaults[section][k] != v}
-            if changed:
-                doc[section] = changed
+        for section, changed in self.differences_from_defaults().items():
+            doc[section] = {k: value for k, (value, _) in changed.items()}
         return doc
 
 
@@ -116,13 +125,6 @@ def _convert_suffix(section: str, key: str, value: Any, fields: dict, source: st
                 raise ScenarioError(f"{_where(source, text, section, key)}: expected a number, got {value!r}")
             return base, value * factor
     return key, value
-
-
-def _coerce(value: Any, f: dataclasses.Field) -> Any:
-    """TOML integers are fine where a float is expected."""
-    if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
 
 
 def _is_number(value: Any) -> bool:
@@ -206,7 +208,7 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
             if name in clean:
                 raise ScenarioError(f"{_where(source, text, section, key)}: given twice (with and without "
                                     f"a unit suffix)")
-            clean[name] = _coerce(value, fields[name])
+            clean[name] = value   # a TOML integer for a float: the record's checked __init__ converts it
         if section == "road":
             if surface is not None:
                 peak, sliding = SURFACES[surface]
@@ -272,7 +274,3 @@ def load(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenar
     _apply_overrides(doc, overrides, source)
     return from_document(doc, source, text)
 
-
-def field_help(section: str, key: str) -> str:
-    f = section_fields(section)[key]
-    return f"{section}.{key} [{f.metadata['unit']}] {f.metadata['doc']} ({describe_range(f.metadata)})"

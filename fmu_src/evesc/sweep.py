@@ -128,7 +128,7 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     for point in points:  # a bad key or value fails here, before any cluster starts
         scn.with_overrides(point)
     runs = RunsFile(out / "runs.csv", list(grid))
-    todo = [p for p in points if point_key({k: _cell(v) for k, v in p.items()}) not in runs.done]
+    todo = [p for p in points if point_key(p) not in runs.done]
     rows = list(runs.done.values())
     if progress:
         print(f"sweep: {len(points)} points, {len(points) - len(todo)} already done, {len(todo)} to run",
