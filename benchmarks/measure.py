@@ -135,6 +135,32 @@ def _warm_up():
     import evesc.api, evesc.master, evesc.monolithic, evesc.sweep  # noqa: F401
 
 
+def rhs(repeat: int = 1, evaluations: int = 20000) -> dict:
+    """One evaluation of the vehicle's right-hand side (vehicle.derivatives) and of the right-hand side with
+    every output signal (derivatives_and_signals), in a turn with every wheel slipping: the unit of the
+    solver's cost (six evaluations per 1 ms step)."""
+    from evesc import vehicle
+    from evesc.parameters import RoadParams, VehicleParams
+    p, road = VehicleParams(), RoadParams()
+    state = vehicle.initial_state(22.0, p)
+    state[1:3] = [0.3, 0.2]
+    state[6] *= 1.02
+    state[10], state[14], state[18], state[19] = 50.0, 30.0, 0.5, 2.0
+    inputs = [0.05, 100.0, 100.0, 100.0, 100.0, 0.0, 0.0, 50.0, 0.0]
+
+    def once():
+        start = time.perf_counter()
+        for _ in range(evaluations):
+            vehicle.derivatives(state, inputs, p, road)
+        middle = time.perf_counter()
+        for _ in range(evaluations):
+            vehicle.derivatives_and_signals(state, inputs, p, road)
+        end = time.perf_counter()
+        return {"wall_s": end - start, "derivatives_us": (middle - start) / evaluations * 1e6,
+                "with_signals_us": (end - middle) / evaluations * 1e6}
+    return _best(once, repeat)
+
+
 def build(repeat: int = 1) -> dict:
     """evesc.fmu_build.build_fmus into a temporary folder: the three FMUs."""
     from evesc.fmu_build import build_fmus
@@ -161,7 +187,7 @@ def first_step(step: float = 0.001) -> dict:
     return {"wall_s": figures["cold_s"], **figures}
 
 
-MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, mono, libcosim, sweep, build, first_step)}
+MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, rhs, mono, libcosim, sweep, build, first_step)}
 
 if __name__ == "__main__":
     name, options = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}

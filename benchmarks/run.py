@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SECTIONS = ("cosim", "overhead", "mono", "libcosim", "sweep", "build", "first_step")
+SECTIONS = ("cosim", "overhead", "rhs", "mono", "libcosim", "sweep", "build", "first_step")
 
 # Issue 6's targets on a 2-core machine.
 TARGET_REAL_TIME_FACTOR = 30.0          # Gauss-Seidel, three FMUs, H = 1 ms, 30 s simulated
@@ -47,6 +47,8 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
                      {"duration": span, "step": 0.001, "coupling": coupling, "repeat": repeat, "dense": True}))
     jobs.append(("overhead/gauss-seidel/1ms", "overhead",
                  {"duration": span, "step": 0.001, "coupling": "gauss-seidel", "repeat": repeat}))
+    jobs.append(("rhs", "rhs", {"repeat": repeat}))
+    jobs.append(("rhs/python", "rhs", {"repeat": repeat, "python": True}))
     for duration in sorted({6.0, span}):
         jobs.append((f"mono/{duration:g}s", "mono", {"duration": duration, "repeat": repeat}))
     jobs.append(("mono/6s/python", "mono", {"duration": 6.0, "repeat": repeat, "python": True}))
@@ -126,6 +128,10 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
                  get("overhead/gauss-seidel/1ms", "us_per_fmu_per_step"), "us", f"<= {TARGET_OVERHEAD_US:g}"))
     rows.append(("  per doStep made (set, step, get, routing; the ECU steps every 10 ms)",
                  get("overhead/gauss-seidel/1ms", "us_per_fmu_step"), "us", f"<= {TARGET_OVERHEAD_US:g}"))
+    for key, code in (("rhs", "compiled"), ("rhs/python", "Python")):
+        rows.append((f"vehicle right-hand side, one evaluation, {code}",
+                     get(key, "derivatives_us"), "us", ""))
+        rows.append((f"  the same with every output signal, {code}", get(key, "with_signals_us"), "us", ""))
     for key in sorted(k for k in results if k.startswith("mono/")):
         target = f"<= {TARGET_MONO_S:g}" if key == "mono/6s" else ""
         label = f"monolithic reference wall time, {key.split('/')[1]} simulated"

@@ -36,7 +36,7 @@ PROBE = textwrap.dedent("""
     roads = [RoadParams(), RoadParams(mu=0.3, mu_sliding=0.2, split_mu=0.1, grade=0.05, wind_speed=5.0,
                                       patch_mu=0.5, patch_x_start=-1.0, patch_x_end=3.0)]
     rows = []
-    for k in range(600):
+    for k in range(3000):
         s = [rng.uniform(-5, 40), rng.uniform(-3, 3), rng.uniform(-1, 1), rng.uniform(-5, 5), rng.uniform(-5, 5),
              rng.uniform(-3, 3)]
         s += [rng.uniform(-10, 150) for _ in range(4)] + [rng.uniform(-900, 900) for _ in range(4)]
@@ -78,9 +78,9 @@ def test_compiled_physics_gives_the_python_numbers_bit_for_bit(build):
     compiled = _probe({native.DISABLE_VARIABLE: "1"})
     assert python["code"] == "python" and python["vehicle"].endswith("vehicle.py")
     assert compiled["code"].startswith("native") and compiled["vehicle"].endswith(native.abi_tag())
-    assert len(compiled["rows"]) == len(python["rows"]) == 601
+    assert len(compiled["rows"]) == len(python["rows"]) == 3001
     mismatches = [i for i, (a, b) in enumerate(zip(python["rows"], compiled["rows"])) if a != b]
-    assert not mismatches, f"{len(mismatches)} of 601 evaluations differ, first at {mismatches[0]}"
+    assert not mismatches, f"{len(mismatches)} of 3001 evaluations differ, first at {mismatches[0]}"
 
 
 def _package_copy(tmp_path: Path) -> Path:
