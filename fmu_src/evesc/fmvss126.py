@@ -30,7 +30,6 @@ import numpy as np
 
 from . import api, criteria, plots, report
 from .driver import completion_of_steer
-from .esc import understeer_gradient
 from .results import Result, write_json
 from .scenario import Scenario
 
@@ -59,12 +58,10 @@ def base_scenario(overrides: list[str] | dict[str, Any] = (), scn: Scenario | No
 
 def slowly_increasing_steer(base: Scenario, direction: float) -> Scenario:
     """The 13.5 deg/s ramp at constant speed (cruise), long enough to pass 0.5 g with margin."""
-    b = base.vehicle.body
-    vx = base.driver.speed
-    g = b.gravity
+    vx = max(base.driver.speed, 1.0)
     # Twice the linear bicycle's steering-wheel angle at 0.5 g: the tyres soften before the end.
-    swa_linear = (base.driver.steering_ratio * SIS_END_LATERAL_ACCELERATION * g
-                  * (b.wheelbase / max(vx, 1.0) ** 2 + understeer_gradient(base.vehicle)))
+    ay_per_rad = vx * criteria.linear_bicycle_yaw_rate(vx, 1.0, base)   # steady ay per rad of road-wheel angle
+    swa_linear = base.driver.steering_ratio * SIS_END_LATERAL_ACCELERATION * base.vehicle.body.gravity / ay_per_rad
     ramp_time = min(SIS_MAX_RAMP_TIME, 2.0 * swa_linear / SIS_RAMP_RATE)
     return base.with_overrides({"driver.maneuver": "slowly_increasing_steer", "driver.speed_control": "cruise",
                                 "driver.ramp_rate": SIS_RAMP_RATE, "driver.direction": direction,

@@ -494,11 +494,10 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
 
         recorder = Recorder(comps)
         vehicle_inputs = Extrapolator(scn.cosim.extrapolation)
-        veh_conns = [c for c in connections if c.target == "EvVehicle"]
-        drv_conns = [(c.source_index, c.target_index) for c in connections if c.target == "Driver"]
-        ctl_conns = [(outputs[c.source], c.source_index, c.target_index)
-                     for c in connections if c.target == "EscController"]
-        veh_conns = [(outputs[c.source], c.source_index, c.target_index) for c in veh_conns]
+        def wiring(target):
+            """(source output buffer, its index, the target's input index) of every input of `target`."""
+            return [(outputs[c.source], c.source_index, c.target_index) for c in connections if c.target == target]
+        veh_conns, drv_conns, ctl_conns = wiring("EvVehicle"), wiring("Driver"), wiring("EscController")
         v_out, d_in, c_in, v_in = veh.out_buf, drv.in_buf, ctl.in_buf, veh.in_buf
 
         def gather_vehicle_inputs():
@@ -530,8 +529,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         def gauss_seidel(t, step, record, first, final=False):
             """Driver, then controller, sample the plant's outputs at t; the plant then steps with them."""
             if due(drv_every, t):
-                for j, i in drv_conns:
-                    d_in[i] = v_out[j]
+                for buf, j, i in drv_conns:
+                    d_in[i] = buf[j]
                 drv.push()
                 drv.step(t, step * drv_every)
                 drv.pull()
@@ -566,8 +565,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 return
             drv_due, ctl_due = due(drv_every, t), due(ctl_every, t)
             if drv_due:
-                for j, i in drv_conns:
-                    d_in[i] = v_out[j]
+                for buf, j, i in drv_conns:
+                    d_in[i] = buf[j]
                 drv.push()
             if ctl_due:
                 for buf, j, i in ctl_conns:
