@@ -9,6 +9,7 @@ With a step that is exact in both (1/512 s = 1953125 ns) the runs are bit-for-bi
 
 from __future__ import annotations
 
+import io
 import zipfile
 
 import numpy as np
@@ -166,39 +167,36 @@ def test_libcosim_uses_the_bound_friction(libcosim, libcosim_run, fmu_dir, tmp_p
     assert abs(low["y"][-1] - libcosim_run["y"][-1]) > 0.5
 
 
+def _rewritten(archive: bytes, edits: dict) -> bytes:
+    """A copy of a zip archive (as bytes) with the members named in `edits` passed through their function."""
+    out = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(archive)) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            dst.writestr(item, edits[item.filename](data) if item.filename in edits else data)
+    return out.getvalue()
+
+
 def test_a_binding_libcosim_cannot_apply_is_an_error(libcosim, ssp_file, tmp_path):
     # libcosim only logs a warning for a binding it cannot apply; run_with_libcosim turns that into an error.
     broken = tmp_path / "broken.ssp"
-    with zipfile.ZipFile(ssp_file) as src, zipfile.ZipFile(broken, "w") as dst:
-        for item in src.infolist():
-            data = src.read(item)
-            if item.filename == "SystemStructure.ssd":
-                data = data.replace(b'<ssv:Parameter name="mu">', b'<ssv:Parameter name="mu_typo">', 1)
-            dst.writestr(item, data)
+    broken.write_bytes(_rewritten(ssp_file.read_bytes(), {"SystemStructure.ssd": lambda data: data.replace(
+        b'<ssv:Parameter name="mu">', b'<ssv:Parameter name="mu_typo">', 1)}))
     with pytest.raises(RuntimeError, match="mu_typo"):
         run_with_libcosim(broken, duration=0.01, variables=["x"], log_level="error")
+
+
+def _zeroed_hash(model_description: bytes) -> bytes:
+    text = model_description.decode()
+    start = text.index('name="physics_hash"')
+    at = text.index('start="', start) + len('start="')
+    return (text[:at] + "0" * 12 + text[at + 12:]).encode()
 
 
 def test_a_stale_fmu_in_the_ssp_is_refused(libcosim, ssp_file, tmp_path):
     # The FMUs run on the host's evesc (fmi.md): one built from other sources would silently run other code.
     stale = tmp_path / "stale.ssp"
-    with zipfile.ZipFile(ssp_file) as src, zipfile.ZipFile(stale, "w") as dst:
-        for item in src.infolist():
-            data = src.read(item)
-            if item.filename == "resources/Driver.fmu":
-                inner_path = tmp_path / "Driver.fmu"
-                inner_path.write_bytes(data)
-                patched = tmp_path / "Driver_stale.fmu"
-                with zipfile.ZipFile(inner_path) as fin, zipfile.ZipFile(patched, "w") as fout:
-                    for entry in fin.infolist():
-                        content = fin.read(entry)
-                        if entry.filename == "modelDescription.xml":
-                            text = content.decode()
-                            start = text.index('name="physics_hash"')
-                            at = text.index('start="', start) + len('start="')
-                            content = (text[:at] + "0" * 12 + text[at + 12:]).encode()
-                        fout.writestr(entry, content)
-                data = patched.read_bytes()
-            dst.writestr(item, data)
+    stale.write_bytes(_rewritten(ssp_file.read_bytes(), {"resources/Driver.fmu": lambda fmu: _rewritten(
+        fmu, {"modelDescription.xml": _zeroed_hash})}))
     with pytest.raises(StaleFmuError, match="Driver.fmu"):
         run_with_libcosim(stale, duration=0.01, variables=["x"])
