@@ -22,10 +22,13 @@ def test_defaults_are_the_papers_tables_2_and_3():
     assert (b.drag_coefficient, b.frontal_area, b.air_density, b.rolling_resistance) == (0.32, 2.0, 1.22, 0.013)
     assert b.gravity == 9.8
     assert (w.wheel_radius, w.wheel_inertia) == (0.28, 1.85)
-    assert (t.c_sigma, t.c_alpha) == (20000.0, 80000.0)
+    assert t.c_alpha == 80000.0
+    # The one departure from Table 3 (the paper's own Table 1 peak cannot hold with 20000 N): see TyreParams.
+    assert t.c_sigma == 100000.0 and "20000" in dataclasses.fields(TyreParams)[0].metadata["gap"]
     assert RoadParams().mu == 0.8
-    # The paper's "wheel base Lw 0.90" read as the half track.
-    assert b.track_width == pytest.approx(2 * 0.90)
+    # A track the car's width allows: the 1.9 m wide car (the ISO 3888-2 lanes' W) on about 195 mm tyres has
+    # at most W - tyre width - body overhang; the paper's "Lw 0.90" read as a half track (1.80 m) did not fit.
+    assert b.track_width + 0.195 < DriverParams().vehicle_width
     assert b.wheelbase == pytest.approx(b.lf + b.lr)
     # The documented geometry (lr is not in the paper: chosen for a 2.66 m wheelbase), and the path
     # follower assumes the same car.

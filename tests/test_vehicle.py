@@ -30,10 +30,27 @@ def rolling_force(p: VehicleParams, grade: float = 0.0) -> float:
     return b.rolling_resistance * b.mass * b.gravity * math.cos(grade)
 
 
-def bicycle_understeer_gradient(p: VehicleParams) -> float:
-    """Rajamani: K_v = m (l_r - l_f) / (2 C_alpha L), per-tyre stiffness equal front and rear."""
+def static_cornering_stiffness(p: VehicleParams, fz: float) -> float:
+    """Pacejka's load-dependent cornering stiffness, written out here: C_alpha at Fz0 = m g / 4,
+    C(Fz) = C_alpha sin(2 atan(Fz / (p_Ky2 Fz0))) / sin(2 atan(1 / p_Ky2))."""
+    fz0 = p.body.mass * p.body.gravity / 4.0
+    k = p.tyre.cornering_stiffness_peak_load
+    return p.tyre.c_alpha * math.sin(2.0 * math.atan(fz / (k * fz0))) / math.sin(2.0 * math.atan(1.0 / k))
+
+
+def axle_stiffnesses(p: VehicleParams) -> tuple[float, float]:
+    """Per-tyre cornering stiffness front and rear at the static loads m g l_r / (2 L), m g l_f / (2 L)."""
     b = p.body
-    return b.mass * (b.lr - b.lf) / (2.0 * p.tyre.c_alpha * b.wheelbase)
+    weight = b.mass * b.gravity
+    return (static_cornering_stiffness(p, weight * b.lr / (2.0 * b.wheelbase)),
+            static_cornering_stiffness(p, weight * b.lf / (2.0 * b.wheelbase)))
+
+
+def bicycle_understeer_gradient(p: VehicleParams) -> float:
+    """Rajamani: K_v = m (l_r C_r - l_f C_f) / (2 C_f C_r L), per-tyre stiffnesses at the static loads."""
+    b = p.body
+    c_f, c_r = axle_stiffnesses(p)
+    return b.mass * (b.lr * c_r - b.lf * c_f) / (2.0 * c_f * c_r * b.wheelbase)
 
 
 def derivative(values, times, k):
@@ -113,17 +130,23 @@ def test_moderate_braking_deceleration_and_load_transfer(params, road):
 
 
 def test_locked_wheels_decelerate_at_sliding_friction(params, road):
-    """Brakes far beyond the grip lock all four wheels: a = -(mu_sliding m g + drag + rolling) / m."""
+    """Brakes far beyond the grip lock all four wheels: a = -(sum mu_sliding(Fz) Fz + drag) / m, with the
+    friction falling with load, mu(Fz) = mu (1 + p_D2 (Fz / Fz0 - 1)), and no rolling resistance (nothing rolls)."""
     run = simulate_plant(params, road, inputs(0.0, brake=[2500.0] * 4), 1.0, 22.0)
     vx = run.signal("vx")
-    k = min(range(len(vx)), key=lambda i: abs(vx[i] - 16.0))   # well above the 10 m/s sliding speed
+    k = min(range(len(vx)), key=lambda i: abs(vx[i] - 16.0))
     assert 15.0 < vx[k] < 17.0
     for w in vehicle.WHEELS:   # locked: the contact patch slides at (almost) the full travel speed
         assert run.signal(f"slip_ratio_{w}")[k] <= -0.99
     b = params.body
     v = vx[k]
-    expected = -(road.mu_sliding * b.mass * b.gravity + drag_force(params, v) + rolling_force(params)) / b.mass
-    assert derivative(vx, run.times, k) == pytest.approx(expected, rel=0.02)
+    fz0 = b.mass * b.gravity / 4.0
+    p_d2 = params.tyre.friction_load_sensitivity
+    friction = sum(road.mu_sliding * (1.0 + p_d2 * (fz / fz0 - 1.0)) * fz
+                   for fz in (run.signal(f"fz_{w}")[k] for w in vehicle.WHEELS))
+    assert friction < road.mu_sliding * b.mass * b.gravity   # the nose-dive costs grip
+    expected = -(friction + drag_force(params, v)) / b.mass
+    assert derivative(vx, run.times, k) == pytest.approx(expected, rel=0.01)
 
 
 # --------------------------------------------------------------------------- symmetry
@@ -176,7 +199,7 @@ def test_steady_cornering_matches_linear_bicycle_model(params, road, speed):
     if speed == 10.0:
         # Low speed: the CG velocity points into the turn; Rajamani's steady sideslip.
         beta = run.signal("beta")[-1]
-        expected_beta = ((b.lr - b.lf * b.mass * vx ** 2 / (2.0 * params.tyre.c_alpha * length)) * delta
+        expected_beta = ((b.lr - b.lf * b.mass * vx ** 2 / (2.0 * axle_stiffnesses(params)[1] * length)) * delta
                          / (length + k_v * vx ** 2))
         assert beta == pytest.approx(expected_beta, rel=0.02)
         assert beta > 0.0

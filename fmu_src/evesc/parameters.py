@@ -139,8 +139,11 @@ class BodyParams(Record):
     lr: float = param(1.44, "m", "Distance from the CG to the rear axle", lo=0.0, lo_open=True,
                       gap="Not in the paper; 1.44 m gives a 2.66 m wheelbase and 54 % front static load, "
                           "typical of a compact car of 1480 kg.")
-    track_width: float = param(1.80, "m", "Track width (both axles)", lo=0.0, lo_open=True,
-                               gap="The paper's 'wheel base Lw 0.90' is read as the half track, so t = 1.80 m.")
+    track_width: float = param(
+        1.55, "m", "Track width (both axles)", lo=0.0, lo_open=True,
+        gap="Not usable from the paper: its 'wheel base Lw 0.90' read as the half track gives 1.80 m, wider than "
+            "a 1.9 m wide car with 195 mm tyres allows. 1.55 m is the track of compact cars of about 1.5 t "
+            "(1.8 m wide: VW Golf VII 1.55/1.52 m, Toyota Corolla 1.53 m).")
     cg_height: float = param(0.49, "m", "Height of the CG above the road", lo=0.0)
     aero_height: float = param(0.5, "m", "Height at which the aerodynamic drag acts", lo=0.0)
     drag_coefficient: float = param(0.32, "1", "Aerodynamic drag coefficient C_d", lo=0.0)
@@ -150,8 +153,10 @@ class BodyParams(Record):
                                       lo=0.0, hi=0.5)
     gravity: float = param(9.8, "m/s2", "Gravitational acceleration (the paper uses 9.8)", lo=0.0, lo_open=True)
     roll_stiffness_front_share: float = param(
-        0.55, "1", "Share of the lateral load transfer carried by the front axle", lo=0.0, hi=1.0,
-        gap="The paper splits loads per axle only; 0.55 is a typical front anti-roll share.")
+        0.6, "1", "Share of the lateral load transfer carried by the front axle", lo=0.0, hi=1.0,
+        gap="The paper splits loads per axle only. Passenger cars carry 55-70 % of the roll stiffness at the front "
+            "(anti-roll bar sized for stable understeer); the usual starting point is the front static load share "
+            "plus about 5 % (Milliken & Milliken, Race Car Vehicle Dynamics, ch. 18): 0.54 + 0.05, rounded.")
     load_transfer_time_constant: float = param(
         0.05, "s", "Lag of the load transfer behind the accelerations (pitch and roll of the sprung mass)",
         lo=0.0, lo_open=True,
@@ -164,15 +169,36 @@ class BodyParams(Record):
 
 @dataclass(frozen=True, slots=True)
 class TyreParams(Record):
-    """Dugoff tyre (paper eqs 7-8, Table 3). Stiffnesses are per tyre."""
+    """Dugoff tyre (paper eqs 7-8, Table 3), one tyre on all four corners. Stiffnesses are per tyre at the nominal
+    load Fz0 = m g / 4; they and the friction follow the wheel load (tyre.py, after Pacejka's Magic Formula)."""
 
-    c_sigma: float = param(20000.0, "N", "Longitudinal slip stiffness C_sigma per tyre", lo=0.0, lo_open=True)
-    c_alpha: float = param(80000.0, "N/rad", "Cornering stiffness C_alpha per tyre", lo=0.0, lo_open=True)
-    sliding_speed: float = param(
-        10.0, "m/s", "Slip speed at which friction has fallen from the peak to the sliding value",
-        lo=0.0, lo_open=True,
-        gap="Dugoff's friction reduction mu = mu_peak (1 - A_s V_s), with A_s chosen so that a locked "
-            "wheel at test speeds reaches the sliding friction of the paper's Table 1.")
+    c_sigma: float = param(
+        100000.0, "N", "Longitudinal slip stiffness C_sigma per tyre at the nominal load", lo=0.0, lo_open=True,
+        gap="Departs from the paper's 20000 N (about 5.5 Fz0), with which Dugoff's tyre cannot deliver the "
+            "paper's own Table 1 peak at any plausible slip (0.77 mu Fz at 20 % slip). 100 kN = 27.6 Fz0 lies in "
+            "the 15-30 Fz of passenger-car tyres of this size (Pacejka 2012, ch. 1 and 4; Wong, Theory of Ground "
+            "Vehicles, ch. 1); --set vehicle.c_sigma=20000 restores the paper's value.")
+    c_alpha: float = param(80000.0, "N/rad", "Cornering stiffness C_alpha per tyre at the nominal load",
+                           lo=0.0, lo_open=True)
+    cornering_stiffness_peak_load: float = param(
+        2.0, "1", "Load, in units of the nominal load, at which the cornering stiffness peaks (MF p_Ky2)",
+        lo=0.5, hi=10.0,
+        gap="Pacejka 2012 eq. 4.E25, C_a ~ sin(2 atan(Fz / (p_Ky2 Fz0))); p_Ky2 is about 1.5-2.5 for car tyres.")
+    slip_stiffness_load_exponent: float = param(
+        -0.4, "1", "Degression of the slip stiffness with load: C_s ~ Fz exp(p_Kx3 dfz) (MF p_Kx3)",
+        lo=-2.0, hi=0.0,
+        gap="Pacejka 2012 eq. 4.E15 with p_Kx2 = 0; car tyres have p_Kx3 of about -0.5 to 0.")
+    friction_load_sensitivity: float = param(
+        -0.1, "1", "Change of friction with load: mu(Fz) = mu (1 + p_D2 dfz), dfz = Fz / Fz0 - 1 (MF p_Dx2, p_Dy2)",
+        lo=-1.0, hi=0.0,
+        gap="Pacejka 2012 eq. 4.E13; p_D2 is typically -0.05 to -0.15. Makes a loaded axle grip less per newton, "
+            "so lateral load transfer costs grip, as on a real car.")
+    friction_fall_slip: float = param(
+        0.15, "1", "Combined slip sqrt(sigma^2 + tan^2 alpha) up to which friction keeps its peak value; above it "
+        "friction falls smoothly to the sliding value, reached at lock (slip 1)", lo=0.0, hi=0.9,
+        gap="Dugoff's friction reduction written in slip instead of slip speed so that the Table 1 peak is what "
+            "the tyre delivers at its optimum slip at every speed; 0.15 puts the braking optimum at 0.25-0.3 "
+            "slip on dry roads and 0.15-0.2 on snow and ice (Dugoff's saturation is slower than a real tyre's).")
     slip_min_speed: float = param(
         0.5, "m/s", "Smallest speed used in the slip denominators (keeps slip finite at standstill)",
         lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
@@ -223,6 +249,20 @@ class VehicleParams:
     wheel: WheelParams = field(default_factory=WheelParams)
     motor: MotorParams = field(default_factory=MotorParams)
     brake: BrakeParams = field(default_factory=BrakeParams)
+
+    def __post_init__(self) -> None:
+        # The tyre must stay physical at every load a wheel can carry, up to the whole car's weight (dfz = 3).
+        p_d2 = self.tyre.friction_load_sensitivity
+        if 1.0 + 3.0 * p_d2 <= 0.0:
+            raise ParameterError(
+                "TyreParams", "friction_load_sensitivity",
+                f"{p_d2!r} makes the friction vanish at {1.0 - 1.0 / p_d2:.2f} times the nominal load m g / 4, "
+                f"below the whole car's weight (4 times); allowed: value > -1/3")
+
+    @property
+    def nominal_load(self) -> float:
+        """Fz0 = m g / 4 (N): the corner load at which the tyre has the parameters' stiffness and friction."""
+        return 0.25 * self.body.mass * self.body.gravity
 
     @classmethod
     def part_types(cls) -> dict[str, type]:

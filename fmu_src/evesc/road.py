@@ -26,7 +26,8 @@ def aero_drag(vx: float, wind_speed: float, drag_coefficient: float, frontal_are
     return 0.5 * air_density * drag_coefficient * frontal_area * v_air * abs(v_air)
 
 
-def rolling_resistance(vx: float, total_normal_load: float, coefficient: float, fade_speed: float) -> float:
-    """Rolling resistance (N) opposing travel; it fades linearly below fade_speed so a car at rest feels none."""
-    direction = max(-1.0, min(1.0, vx / fade_speed))
-    return coefficient * total_normal_load * direction
+def rolling_resistance(rolling_speed: float, normal_load: float, coefficient: float, fade_speed: float) -> float:
+    """Rolling resistance (N) of one wheel opposing its rolling (rolling_speed = r_eff w); it fades linearly below
+    fade_speed, so a wheel at rest, or locked and sliding, feels none."""
+    direction = max(-1.0, min(1.0, rolling_speed / fade_speed))
+    return coefficient * normal_load * direction

@@ -52,7 +52,7 @@ SIGNAL_NAMES = (
 # Fx, Fy in the wheel frame (N), v_long, v_lat (m/s).
 Corner = tuple[float, float, float, float, float, float, float, float]
 
-# Rolling resistance fades to zero below this speed, so a car at rest feels none.
+# Rolling resistance fades to zero below this rolling (contact) speed, so a wheel at rest feels none.
 ROLLING_FADE_SPEED: Final = 0.1  # m/s
 
 
@@ -65,8 +65,8 @@ def initial_state(speed: float, p: VehicleParams) -> list[float]:
 
 
 def _corner(vx: float, vy: float, r: float, xw: float, yw: float, steered: bool, cos_d: float, sin_d: float,
-            x: float, y: float, cos_psi: float, sin_psi: float, omega: float, fz: float, motor_torque: float,
-            brake_torque: float, p: VehicleParams, road: RoadParams) -> Corner:
+            x: float, y: float, cos_psi: float, sin_psi: float, omega: float, fz: float, fz0: float,
+            motor_torque: float, brake_torque: float, p: VehicleParams, road: RoadParams) -> Corner:
     """One corner of the car, its wheel at (xw, yw) in the body frame: (Fx, Fy on the body, d(omega)/dt,
     the delivered motor torque, Fx, Fy in the wheel frame, v_long, v_lat of the wheel centre)."""
     # Velocity of the wheel centre in the body frame, then in the wheel frame.
@@ -80,8 +80,7 @@ def _corner(vx: float, vy: float, r: float, xw: float, yw: float, steered: bool,
     # Friction where the contact patch is on the road.
     mu_peak, mu_slide = friction_at(road, x + xw * cos_psi - yw * sin_psi, y + xw * sin_psi + yw * cos_psi)
     tyre, radius = p.tyre, p.wheel.wheel_radius
-    fx_w, fy_w = tyre_forces(v_long, v_lat, radius * omega, fz, mu_peak, mu_slide,
-                             tyre.c_sigma, tyre.c_alpha, tyre.sliding_speed, tyre.slip_min_speed)
+    fx_w, fy_w = tyre_forces(v_long, v_lat, radius * omega, fz, fz0, mu_peak, mu_slide, tyre)
     if steered:
         fx_b, fy_b = fx_w * cos_d - fy_w * sin_d, fx_w * sin_d + fy_w * cos_d
     else:
@@ -106,18 +105,24 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
     drag = aero_drag(vx, road.wind_speed, body.drag_coefficient, body.frontal_area, body.air_density)
     front, rear = axle_loads(body, ax_load, drag, road.grade)
     fz_fl, fz_fr, fz_rl, fz_rr = wheel_loads(body, front, rear, ay_load)
-    rolling = rolling_resistance(vx, front + rear, body.rolling_resistance, ROLLING_FADE_SPEED)
+    # Rolling resistance comes from the rolling of each wheel (its hysteresis): a locked, sliding wheel has none.
+    radius, f_roll = p.wheel.wheel_radius, body.rolling_resistance
+    rolling = (rolling_resistance(radius * w_fl, fz_fl, f_roll, ROLLING_FADE_SPEED)
+               + rolling_resistance(radius * w_fr, fz_fr, f_roll, ROLLING_FADE_SPEED)
+               + rolling_resistance(radius * w_rl, fz_rl, f_roll, ROLLING_FADE_SPEED)
+               + rolling_resistance(radius * w_rr, fz_rr, f_roll, ROLLING_FADE_SPEED))
+    fz0 = p.nominal_load
 
     cos_d, sin_d = math.cos(delta), math.sin(delta)
     cos_psi, sin_psi = math.cos(psi), math.sin(psi)
     (x_fl, y_fl), (x_fr, y_fr), (x_rl, y_rl), (x_rr, y_rr) = wheel_positions(body)
-    fl = _corner(vx, vy, r, x_fl, y_fl, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fl, fz_fl, tm_fl, tb_fl,
+    fl = _corner(vx, vy, r, x_fl, y_fl, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fl, fz_fl, fz0, tm_fl, tb_fl,
                  p, road)
-    fr = _corner(vx, vy, r, x_fr, y_fr, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fr, fz_fr, tm_fr, tb_fr,
+    fr = _corner(vx, vy, r, x_fr, y_fr, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fr, fz_fr, fz0, tm_fr, tb_fr,
                  p, road)
-    rl = _corner(vx, vy, r, x_rl, y_rl, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rl, fz_rl, tm_rl, tb_rl,
+    rl = _corner(vx, vy, r, x_rl, y_rl, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rl, fz_rl, fz0, tm_rl, tb_rl,
                  p, road)
-    rr = _corner(vx, vy, r, x_rr, y_rr, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rr, fz_rr, tm_rr, tb_rr,
+    rr = _corner(vx, vy, r, x_rr, y_rr, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rr, fz_rr, fz0, tm_rr, tb_rr,
                  p, road)
 
     dvx, dvy, dr = body_accelerations(body, vx, vy, r, (fl[0], fr[0], rl[0], rr[0]), (fl[1], fr[1], rl[1], rr[1]),
@@ -144,7 +149,7 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
 
     # An accelerometer at the CG reads the specific force: kinematic acceleration minus gravity.
     g_sin = body.gravity * math.sin(road.grade)
-    radius, v_min = p.wheel.wheel_radius, p.tyre.slip_min_speed
+    v_min = p.tyre.slip_min_speed
     power = (0.0 + electrical_power(fl[3], w_fl, motor_p) + electrical_power(fr[3], w_fr, motor_p)
              + electrical_power(rl[3], w_rl, motor_p) + electrical_power(rr[3], w_rr, motor_p))
     signals = (
