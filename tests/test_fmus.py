@@ -157,8 +157,9 @@ def test_controller_alone_passes_the_demand_through_when_disabled(fmus):
     outputs = list(esc.OUTPUT_NAMES)
     off = simulate_fmu(str(fmus["EscController"]), start_values={"enabled": False}, input=signals,
                        output=outputs, stop_time=0.1, step_size=STEP, output_interval=STEP)
-    for w in vehicle.WHEELS:
-        assert np.all(off[f"motor_torque_cmd_{w}"] == 100.0)
+    # The drive demand split by the static load share (0.55 front), half to each wheel of an axle.
+    for w, torque in zip(vehicle.WHEELS, (110.0, 110.0, 90.0, 90.0)):
+        assert np.allclose(off[f"motor_torque_cmd_{w}"], torque, rtol=1e-12)
     assert np.allclose(off["brake_torque_cmd_fl"], 300.0) and np.allclose(off["brake_torque_cmd_rr"], 200.0)
     assert np.all(off["yaw_moment_cmd"] == 0.0) and np.all(off["esc_active"] == 0.0)
     assert np.allclose(off["vx_est"], 22.22)

@@ -69,7 +69,7 @@ def test_fmpy_reads_the_ssd(ssp_file, scn):
     elements = {e.name: e for e in ssd.system.elements}
     assert set(elements) == set(FMU_NAMES)
     assert all(e.source == f"resources/{name}.fmu" for name, e in elements.items())
-    assert len(ssd.system.connections) == 22
+    assert len(ssd.system.connections) == 23   # 9 plant inputs, 10 ECU inputs, 4 driver inputs
     connectors = {(name, c.name): c.kind for name, e in elements.items() for c in e.connectors}
     for c in ssd.system.connections:
         assert connectors[(c.startElement, c.startConnector)] == "output"

@@ -1,20 +1,25 @@
 """Electronic stability control: reference model, control law and torque allocation.
 
 The controller sees sensor signals only (``INPUT_NAMES``): the road-wheel steering
-angle from the steering-angle sensor, the yaw-rate and lateral-acceleration
-sensors, the four wheel speeds and the driver's torque demands. Its model of the
+angle from the steering-angle sensor, the yaw-rate sensor and the lateral and
+longitudinal accelerometers of the ESC sensor cluster, the four wheel speeds and the driver's torque demands. Its model of the
 car (``vehicle``) is a VehicleParams record: by default the plant's own values, a
 perfectly calibrated ECU.
 
 Upper controller: the desired yaw rate and sideslip of paper eqs 9-10 (Rajamani),
-bounded by friction; a sliding variable s = (r - r_des) - xi (beta - bound(beta))
-with a dead band gives the corrective yaw moment M = -K (|s| - dead band) sign(s).
-beta is not measured: it is integrated from d(beta)/dt = ay / Vx - r with a leak.
+bounded by what the road gives (yaw_rate_bound_factor mu g / Vx, 1.0 by default); a
+sliding variable s = dz(r - r_des) - xi (beta - bound(beta)) gives the corrective yaw
+moment M = -K s, the dead zone dz of the yaw-rate error narrower on the understeer side
+than on the oversteer side. beta is not measured: a blended observer integrates
+d(beta)/dt = ay / Vx - r and pulls it towards the single-track model's sideslip where
+the tyres are linear (Piyabongkarn et al., IEEE TCST 17(1), 2009; van Zanten, SAE
+2000-01-1633).
 
 Lower controller: M goes first to a left/right torque difference of the in-wheel
 motors on top of the driver's demand (within motor and friction limits), and
 what the motors cannot give goes to one friction brake: the outer front wheel
-against oversteer, the inner rear wheel against understeer.
+against oversteer, the inner rear wheel against understeer. Against understeer the
+ECU also takes the driver's drive torque away while it acts, so that the car slows.
 """
 
 from __future__ import annotations
@@ -25,9 +30,10 @@ from typing import Final, NamedTuple
 from . import motor
 from .body import WHEEL_SIDE, axle_loads, wheel_loads
 from .parameters import EscParams, VehicleParams
+from .tyre import cornering_stiffness
 
 INPUT_NAMES = (
-    "delta", "yaw_rate", "ay",
+    "delta", "yaw_rate", "ay", "ax",
     "omega_fl", "omega_fr", "omega_rl", "omega_rr",
     "drive_torque_demand", "brake_torque_demand",
 )
@@ -40,24 +46,40 @@ OUTPUT_NAMES = (
 
 # Below this estimated speed the sideslip integrator and the references rest.
 _REFERENCE_MIN_SPEED: Final = 1.0  # m/s
+# The sideslip observer trusts the linear model fully up to this share of the friction, and least from the next.
+_MODEL_TRUSTED_USAGE: Final = 0.5
+_MODEL_IGNORED_USAGE: Final = 0.8
 # Remaining yaw moments smaller than this are not worth a brake application.
 _BRAKE_MIN_MOMENT: Final = 1.0  # N m
 
 
+def static_cornering_stiffnesses(vehicle: VehicleParams) -> tuple[float, float]:
+    """Cornering stiffness of one front and one rear tyre at their static loads (N/rad): the ECU's linear model."""
+    front, rear = axle_loads(vehicle.body, 0.0, 0.0, 0.0)
+    fz0 = vehicle.nominal_load
+    return (cornering_stiffness(0.5 * front, fz0, vehicle.tyre), cornering_stiffness(0.5 * rear, fz0, vehicle.tyre))
+
+
 def understeer_gradient(vehicle: VehicleParams) -> float:
-    """K_v = m (l_r C_a,r - l_f C_a,f) / (2 C_a,f C_a,r L) (s^2/m, rad per m/s^2), per-tyre stiffness."""
-    b, t = vehicle.body, vehicle.tyre
-    ca = t.c_alpha
-    return b.mass * (b.lr * ca - b.lf * ca) / (2.0 * ca * ca * b.wheelbase)
+    """K_v = m (l_r C_a,r - l_f C_a,f) / (2 C_a,f C_a,r L) (s^2/m, rad per m/s^2), per-tyre stiffnesses at the
+    static axle loads (the load-sensitive tyre makes the more loaded front tyres stiffer)."""
+    b = vehicle.body
+    c_front, c_rear = static_cornering_stiffnesses(vehicle)
+    return b.mass * (b.lr * c_rear - b.lf * c_front) / (2.0 * c_front * c_rear * b.wheelbase)
+
+
+def steady_yaw_rate(delta: float, vx: float, vehicle: VehicleParams) -> float:
+    """The linear single-track car's steady yaw rate Vx delta / (L + K_v Vx^2) (rad/s): the driver's wish."""
+    return vx * delta / (vehicle.body.wheelbase + understeer_gradient(vehicle) * vx * vx)
 
 
 def desired_yaw_rate(delta: float, vx: float, vehicle: VehicleParams, esc: EscParams) -> float:
-    """Paper eq. 9: r_des = Vx delta / (L + K_v Vx^2), bounded by factor mu g / Vx (rad/s)."""
+    """Paper eq. 9: r_des = Vx delta / (L + K_v Vx^2), bounded by factor mu g / Vx (rad/s): what the driver asks
+    for, as far as the road can give it."""
     if vx < _REFERENCE_MIN_SPEED:
         return 0.0
-    b = vehicle.body
-    r = vx * delta / (b.wheelbase + understeer_gradient(vehicle) * vx * vx)
-    bound = esc.yaw_rate_bound_factor * esc.mu_estimate * b.gravity / vx
+    r = steady_yaw_rate(delta, vx, vehicle)
+    bound = esc.yaw_rate_bound_factor * esc.mu_estimate * vehicle.body.gravity / vx
     return max(-bound, min(bound, r))
 
 
@@ -72,87 +94,204 @@ def desired_sideslip(delta: float, vx: float, vehicle: VehicleParams, esc: EscPa
         return 0.0
     b = vehicle.body
     length = b.wheelbase
-    beta = ((b.lr - b.lf * b.mass * vx * vx / (2.0 * vehicle.tyre.c_alpha * length)) * delta
+    c_rear = static_cornering_stiffnesses(vehicle)[1]
+    beta = ((b.lr - b.lf * b.mass * vx * vx / (2.0 * c_rear * length)) * delta
             / (length + understeer_gradient(vehicle) * vx * vx))
     bound = sideslip_bound(vehicle, esc)
     return max(-bound, min(bound, beta))
 
 
-def speed_estimate(omegas, vehicle: VehicleParams) -> float:
-    """Vx estimate (m/s) from the four wheel speeds: their mean times the rolling radius."""
-    return vehicle.wheel.wheel_radius * 0.25 * (omegas[0] + omegas[1] + omegas[2] + omegas[3])
+def _wheel_vx(omega: float, x_wheel: float, y_wheel: float, delta: float, yaw_rate: float, tan_beta: float,
+              radius: float) -> float:
+    """The car's Vx a free-rolling wheel at (x_wheel, y_wheel), steered by delta, implies: its rolling speed is
+    the velocity of its centre along the wheel plane, (Vx - r y) cos delta + (Vx tan beta + r x) sin delta."""
+    cos_d, sin_d = math.cos(delta), math.sin(delta)
+    return (omega * radius + yaw_rate * (y_wheel * cos_d - x_wheel * sin_d)) / (cos_d + tan_beta * sin_d)
 
 
-def sideslip_rate(beta_est: float, ay: float, yaw_rate: float, vx_est: float, esc: EscParams) -> float:
-    """d(beta_est)/dt = ay / Vx - r - beta_est / T_leak (rad/s); rests at low speed."""
-    leak = beta_est / esc.sideslip_leak_time
+def speed_estimate(omegas, delta: float, yaw_rate: float, beta_est: float, vehicle: VehicleParams) -> float:
+    """Vx estimate (m/s) from the four wheel speeds, each turned into the Vx it implies (its position, the
+    steering angle, the measured yaw rate and the sideslip estimate), then the mean of the middle two: a braked
+    or spinning wheel is the slowest or the fastest and drops out."""
+    b = vehicle.body
+    radius, half, tan_beta = vehicle.wheel.wheel_radius, 0.5 * b.track_width, math.tan(beta_est)
+    w0 = _wheel_vx(omegas[0], b.lf, half, delta, yaw_rate, tan_beta, radius)
+    w1 = _wheel_vx(omegas[1], b.lf, -half, delta, yaw_rate, tan_beta, radius)
+    w2 = _wheel_vx(omegas[2], -b.lr, half, 0.0, yaw_rate, tan_beta, radius)
+    w3 = _wheel_vx(omegas[3], -b.lr, -half, 0.0, yaw_rate, tan_beta, radius)
+    lowest = min(min(w0, w1), min(w2, w3))
+    highest = max(max(w0, w1), max(w2, w3))
+    return 0.5 * (w0 + w1 + w2 + w3 - lowest - highest)
+
+
+def model_sideslip(yaw_rate: float, ay: float, vx_est: float, vehicle: VehicleParams) -> float:
+    """Sideslip (rad) of the linear single-track model from the measured yaw rate and lateral acceleration:
+    the rear axle carries m ay l_f / L with slip angle (v_y - l_r r) / V_x, so
+    beta = l_r r / V_x - m ay l_f / (2 C_a,r L). Right while the rear tyres are linear."""
+    b = vehicle.body
+    c_rear = static_cornering_stiffnesses(vehicle)[1]
+    return b.lr * yaw_rate / vx_est - b.mass * ay * b.lf / (2.0 * c_rear * b.wheelbase)
+
+
+def sideslip_rate(beta_est: float, ay: float, ax: float, yaw_rate: float, vx_est: float, vehicle: VehicleParams,
+                  esc: EscParams) -> float:
+    """d(beta_est)/dt (rad/s) of the blended observer: the kinematic integral, exact for a planar body,
+    (ay cos beta - ax sin beta) / V - r with V = Vx / cos beta (the ax term matters while the car slows in a
+    drift), pulled towards the
+    single-track model's sideslip with the time constant sideslip_model_time, the pull weighted by how linear
+    the tyres are (1 up to |ay| = 0.5 mu g, falling to sideslip_model_weight_min at 0.8 mu g), so that steady
+    drift at the limit is integrated, not forgotten. Rests towards zero at low speed."""
     if vx_est < _REFERENCE_MIN_SPEED:
-        return -leak
-    return ay / vx_est - yaw_rate - leak
+        return -beta_est / esc.sideslip_model_time
+    # Dugoff's tyre is linear up to half its friction; beyond 0.8 mu g the model is all but ignored.
+    usage = abs(ay) / (esc.mu_estimate * vehicle.body.gravity)
+    ramp = max(0.0, min(1.0, (_MODEL_IGNORED_USAGE - usage) / (_MODEL_IGNORED_USAGE - _MODEL_TRUSTED_USAGE)))
+    weight = esc.sideslip_model_weight_min + (1.0 - esc.sideslip_model_weight_min) * ramp
+    pull = weight * (model_sideslip(yaw_rate, ay, vx_est, vehicle) - beta_est) / esc.sideslip_model_time
+    cos_b, sin_b = math.cos(beta_est), math.sin(beta_est)
+    return (ay * cos_b - ax * sin_b) * cos_b / vx_est - yaw_rate + pull
+
+
+def _dead_zone(value: float, band: float) -> float:
+    """value less the band, zero inside it."""
+    if abs(value) <= band:
+        return 0.0
+    return value - math.copysign(band, value)
 
 
 def corrective_yaw_moment(yaw_rate: float, yaw_rate_ref: float, beta_est: float, vx_est: float,
                           vehicle: VehicleParams, esc: EscParams) -> float:
-    """Yaw moment (N m) from the sliding variable with a dead band; zero below min_speed."""
+    """Yaw moment (N m) from the sliding variable s = dz(r - r_ref) - xi (beta - bound(beta)), zero below
+    min_speed. The yaw-rate error has its dead band (dead_band where the car yaws more than the reference,
+    understeer_dead_band where it yaws less in the reference's direction); the sideslip term acts as soon as the
+    estimate passes its bound."""
     if vx_est < esc.min_speed:
         return 0.0
     bound = sideslip_bound(vehicle, esc)
     beta_excess = beta_est - max(-bound, min(bound, beta_est))
+    error = yaw_rate - yaw_rate_ref
+    # Understeer: the car yaws the reference's way, but less.
+    understeer = error * yaw_rate_ref < 0.0 and yaw_rate * yaw_rate_ref >= 0.0
     # beta < 0 is the rear sliding out of a left turn: it asks for the same clockwise moment as too much yaw.
-    s = (yaw_rate - yaw_rate_ref) - esc.sideslip_weight * beta_excess
-    if abs(s) <= esc.dead_band:
-        return 0.0
-    moment = -esc.yaw_moment_gain * (s - math.copysign(esc.dead_band, s))
+    s = _dead_zone(error, esc.understeer_dead_band if understeer else esc.dead_band) \
+        - esc.sideslip_weight * beta_excess
+    moment = -esc.yaw_moment_gain * s
     return max(-esc.yaw_moment_max, min(esc.yaw_moment_max, moment))
+
+
+def is_understeer(moment: float, yaw_rate: float) -> bool:
+    """The corrective moment adds to the car's own yaw: it turns too little (against oversteer the moment
+    opposes the yaw)."""
+    return moment * yaw_rate > 0.0
+
+
+def understeer_error(yaw_rate: float, yaw_rate_ref: float) -> float:
+    """How much less the car yaws than the reference, in the reference's direction (rad/s, >= 0)."""
+    if yaw_rate * yaw_rate_ref < 0.0:
+        return 0.0
+    return max(0.0, abs(yaw_rate_ref) - abs(yaw_rate))
+
+
+def drive_torque_factor(yaw_rate_wish: float, yaw_rate_ref: float, ay: float, vehicle: VehicleParams,
+                        esc: EscParams) -> float:
+    """Share of the driver's drive torque the ECU lets through. Where the driver asks for more yaw than the road
+    can give (the unbounded wish beyond the friction-bounded reference) and the tyres are near their limit
+    (|ay| >= understeer_min_lateral_acceleration mu g), the car cannot follow: the ECU takes the drive torque
+    away, all of it once the wish exceeds the bound by understeer_torque_band (linear in between), so that the
+    car slows and can turn in. Steady signals: no on/off chatter, no burst of torque while the turn lasts."""
+    if not esc.enabled or esc.understeer_torque_band <= 0.0:
+        return 1.0
+    if abs(ay) < esc.understeer_min_lateral_acceleration * esc.mu_estimate * vehicle.body.gravity:
+        return 1.0
+    excess = abs(yaw_rate_wish) - abs(yaw_rate_ref)
+    return max(0.0, min(1.0, 1.0 - excess / esc.understeer_torque_band))
+
+
+def _braking_room(index: int, motors: list[float], brakes: list[float], fz, radius: float, esc: EscParams) -> float:
+    """How much more braking torque (N m) the wheel can take before its total torque, motor less brake, asks
+    for more than its grip mu Fz r."""
+    return max(0.0, esc.mu_estimate * fz[index] * radius + motors[index] - brakes[index])
 
 
 def allocate(moment: float, yaw_rate: float, ay: float, omegas, drive_demand: float, brake_demand: float,
              vehicle: VehicleParams, esc: EscParams) -> tuple[list[float], list[float]]:
-    """Motor and brake torque commands (N m, order fl, fr, rl, rr) that add `moment` to the driver's demand."""
+    """Motor and brake torque commands (N m, order fl, fr, rl, rr) that add `moment` to the driver's demand.
+
+    The driver's drive demand is split front/rear by drive_front_share. Against oversteer: a left/right torque
+    difference of the motors on both axles (within motor and friction limits), the rest by the outer front
+    brake. Against understeer: the inner rear wheel is braked, by its motor (regenerating) and then by its
+    friction brake, so that the car slows as it turns in (the front tyres have no grip to spare).
+    """
     b = vehicle.body
     radius = vehicle.wheel.wheel_radius
-    base = 0.25 * drive_demand
+    front_drive = 0.5 * esc.drive_front_share * drive_demand
+    rear_drive = 0.5 * (1.0 - esc.drive_front_share) * drive_demand
     front_share = esc.brake_front_share
     brakes = [0.5 * front_share * brake_demand] * 2 + [0.5 * (1.0 - front_share) * brake_demand] * 2
+    motors = [front_drive, front_drive, rear_drive, rear_drive]
     if moment == 0.0:
-        return [base] * 4, brakes
+        return motors, brakes
     half = 0.5 * b.track_width
     # The ECU's estimate of the wheel loads: static loads plus the measured lateral transfer.
     front, rear = axle_loads(b, 0.0, 0.0, 0.0)
     fz = wheel_loads(b, front, rear, ay)
+    # Braking a right wheel, or driving a left one, turns the car clockwise (moment < 0).
+    right = moment < 0.0
+    if is_understeer(moment, yaw_rate):
+        index = 3 if right else 2
+        wanted = abs(moment) / half * radius      # braking torque at the inner rear wheel
+        room = _braking_room(index, motors, brakes, fz, radius, esc)
+        regen = max(0.0, min(wanted, motor.torque_limit(omegas[index], vehicle.motor) + motors[index], room))
+        motors[index] -= regen
+        brakes[index] += max(0.0, min(vehicle.brake.brake_torque_max - brakes[index], room - regen, wanted - regen))
+        return motors, brakes
     # +-dF on the right/left wheels of both axles gives the yaw moment 2 t dF.
     delta_torque = moment / (2.0 * b.track_width) * radius
-    motors = [0.0] * 4
     achieved = 0.0
     for i in range(4):
+        base = motors[i]
         limit = min(motor.torque_limit(omegas[i], vehicle.motor), esc.mu_estimate * fz[i] * radius)
-        wanted = base - WHEEL_SIDE[i] * delta_torque
-        command = max(-limit, min(limit, wanted))
+        command = max(-limit, min(limit, base - WHEEL_SIDE[i] * delta_torque))
         motors[i] = command
         achieved += -WHEEL_SIDE[i] * half * (command - base) / radius
     remaining = moment - achieved
     if abs(remaining) > _BRAKE_MIN_MOMENT:
-        # Braking a right wheel turns the car clockwise (moment < 0).
-        right = remaining < 0.0
-        oversteer = remaining * yaw_rate < 0.0
-        index = (1 if right else 0) if oversteer else (3 if right else 2)
+        index = 1 if remaining < 0.0 else 0    # the outer front wheel
         wanted = abs(remaining) / half * radius
-        limit = min(vehicle.brake.brake_torque_max, esc.mu_estimate * fz[index] * radius)
-        brakes[index] += min(limit, wanted)
+        room = _braking_room(index, motors, brakes, fz, radius, esc)
+        brakes[index] += max(0.0, min(vehicle.brake.brake_torque_max - brakes[index], room, wanted))
     return motors, brakes
+
+
+def control_reference(yaw_rate_ref: float, yaw_rate: float, ay: float, vehicle: VehicleParams,
+                      esc: EscParams) -> float:
+    """The yaw-rate reference the control law acts on: the desired one, except that below
+    understeer_min_lateral_acceleration times mu g a car yawing less than it is not understeering (its tyres
+    have grip to spare: it lags the steer, as in a step steer), so there the reference is the yaw rate itself."""
+    limit = esc.understeer_min_lateral_acceleration * esc.mu_estimate * vehicle.body.gravity
+    if abs(ay) < limit and understeer_error(yaw_rate, yaw_rate_ref) > 0.0:
+        return yaw_rate
+    return yaw_rate_ref
 
 
 def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams) -> tuple[tuple, float]:
     """Controller outputs (OUTPUT_NAMES order) and d(beta_est)/dt for the current sensor readings."""
-    (delta, yaw_rate, ay, w_fl, w_fr, w_rl, w_rr, drive_demand, brake_demand) = sensors
+    (delta, yaw_rate, ay, ax, w_fl, w_fr, w_rl, w_rr, drive_demand, brake_demand) = sensors
     omegas = (w_fl, w_fr, w_rl, w_rr)
-    vx_est = speed_estimate(omegas, vehicle)
+    vx_est = speed_estimate(omegas, delta, yaw_rate, beta_est, vehicle)
     r_ref = desired_yaw_rate(delta, vx_est, vehicle, esc)
     beta_ref = desired_sideslip(delta, vx_est, vehicle, esc)
-    moment = corrective_yaw_moment(yaw_rate, r_ref, beta_est, vx_est, vehicle, esc) if esc.enabled else 0.0
-    motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive_demand, brake_demand, vehicle, esc)
+    beta_rate = sideslip_rate(beta_est, ay, ax, yaw_rate, vx_est, vehicle, esc)
+    r_control = control_reference(r_ref, yaw_rate, ay, vehicle, esc)
+    # Phase-plane control of the sideslip: the estimate a preview time ahead, so a drift is met before the bound.
+    beta_ahead = beta_est + esc.sideslip_preview_time * beta_rate
+    moment = corrective_yaw_moment(yaw_rate, r_control, beta_ahead, vx_est, vehicle, esc) if esc.enabled else 0.0
+    if drive_demand > 0.0 and vx_est >= _REFERENCE_MIN_SPEED:
+        drive_demand *= drive_torque_factor(steady_yaw_rate(delta, vx_est, vehicle), r_ref, ay, vehicle, esc)
+    drive = drive_demand
+    motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive, brake_demand, vehicle, esc)
     outputs = (*motors, *brakes, r_ref, beta_ref, moment, 1.0 if moment != 0.0 else 0.0, beta_est, vx_est)
-    return outputs, sideslip_rate(beta_est, ay, yaw_rate, vx_est, esc)
+    return outputs, beta_rate
 
 
 class EcuState(NamedTuple):

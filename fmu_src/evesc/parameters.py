@@ -352,20 +352,58 @@ class EscParams(Record):
                                lo=0.0, hi=0.1)
     mu_estimate: float = param(0.8, "1", "Road friction the ECU assumes for its bounds (scenarios default it "
                                "to the road's peak friction: a perfect friction estimator)", lo=0.05, hi=2.0)
-    yaw_rate_bound_factor: float = param(0.85, "1", "Desired yaw rate bounded by this times mu g / Vx (eq. 9)",
-                                         lo=0.0, lo_open=True, hi=2.0)
+    yaw_rate_bound_factor: float = param(
+        1.0, "1", "Desired yaw rate bounded by this times mu g / Vx (eq. 9), for understeer and oversteer alike",
+        lo=0.0, lo_open=True, hi=2.0,
+        gap="The paper (after Rajamani) bounds at 0.85 mu g / Vx, a margin for a reference to steer by; as the "
+            "reference that detects understeer and oversteer it makes a car turning at 0.85-1.0 mu g read as "
+            "oversteer and hides limit understeer, so the default is what the road gives, 1.0 (0.85 is one --set "
+            "away).")
     sideslip_bound_factor: float = param(0.02, "s2/m", "Sideslip bound atan(factor mu g) (eq. 10)",
                                          lo=0.0, lo_open=True, hi=1.0)
     yaw_moment_gain: float = param(20000.0, "N.m.s/rad", "Corrective yaw moment per rad/s of sliding variable",
                                    lo=0.0, gap="Tuned on the sine with dwell.")
     sideslip_weight: float = param(3.0, "1/s", "Weight xi of the sideslip excess in s = e_r + xi e_beta",
                                    lo=0.0)
-    dead_band: float = param(0.03, "rad/s", "No intervention while |s| is below this (silent in normal driving)",
-                             lo=0.0)
+    dead_band: float = param(0.03, "rad/s", "No intervention while the car yaws less than this more than the "
+                             "reference (oversteer side; silent in normal driving)", lo=0.0)
+    understeer_dead_band: float = param(
+        0.02, "rad/s", "No intervention while the car yaws less than this less than the reference (understeer "
+        "side)", lo=0.0,
+        gap="At the limit the car yaws (0.9-0.97) mu g / Vx against the bound of mu g / Vx: 0.02 rad/s lets the "
+            "ECU see limit understeer at 80 km/h from mu 0.5 up, and keeps it silent below about 0.8 mu g.")
+    understeer_torque_band: float = param(
+        0.02, "rad/s", "How far the driver's yaw-rate wish (eq. 9 unbounded) may exceed the road's bound, near the "
+        "limit, before the ECU has taken all the drive torque away (linearly from zero excess); 0 = never",
+        lo=0.0, gap="Production ESCs cut engine torque on understeer (van Zanten 2000); 0.02 rad/s is a tenth of "
+                    "the bound at 80 km/h on a wet road.")
+    understeer_min_lateral_acceleration: float = param(
+        0.6, "1", "Understeer is acted on only from this lateral acceleration on, as a share of mu g (below it the "
+        "car lags the steer with grip to spare)", lo=0.0, hi=1.0,
+        gap="Dugoff's tyre leaves its linear range at half its friction; 0.6 keeps the ECU silent in the ISO 7401 "
+            "step steer (4 m/s^2 on dry asphalt, 0.51 mu g) and lets it act at the limit.")
     min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0)
     yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0)
-    sideslip_leak_time: float = param(2.0, "s", "Time constant of the leak that keeps the integrated sideslip "
-                                      "estimate from drifting", lo=0.0, lo_open=True)
+    sideslip_preview_time: float = param(
+        0.3, "s", "The sideslip term acts on the estimate this far ahead, beta + T d(beta)/dt (phase-plane "
+        "control: a growing drift is met before it passes the bound); 0 = on beta alone", lo=0.0, hi=2.0,
+        gap="Phase-plane (beta, d beta/dt) stability control, after Inagaki et al., AVEC 1994; 0.3 s keeps the "
+            "sideslip of the ramp into a turn on snow and ice within the eq. 10 bound.")
+    sideslip_model_time: float = param(
+        0.5, "s", "Sideslip observer: time constant with which the kinematic integral is pulled towards the "
+        "single-track model's sideslip where the tyres are linear", lo=0.0, lo_open=True,
+        gap="Blended kinematic/model-based observer (Piyabongkarn et al. 2009); replaces a leak to zero that "
+            "forgot steady drift.")
+    sideslip_model_weight_min: float = param(
+        0.0, "1", "Sideslip observer: weight of the model from 0.8 mu g on (1 up to 0.5 mu g, linear between)",
+        lo=0.0, hi=1.0, gap="0: at the limit the observer integrates the kinematics alone, which the plant's "
+                            "ideal sensors allow (0.01 already lets the steady drift on snow be underestimated "
+                            "by 10 %); with sensor offsets a small weight keeps the integral from drifting.")
+    drive_front_share: float = param(
+        0.55, "1", "Share of the driver's drive torque demand on the front motors", lo=0.0, hi=1.0,
+        gap="The static front load share (l_r / L = 0.54, rounded): each axle then uses the same share of its grip "
+            "in traction, as the torque split of four-wheel-drive cars is set for traction (e.g. electric AWD "
+            "with equal front and rear motors run near 50/50).")
     brake_front_share: float = param(0.6, "1", "Share of the driver's brake demand on the front axle",
                                      lo=0.0, hi=1.0)
 
