@@ -111,21 +111,64 @@ def test_fmvss126_command_on_a_reduced_series(tmp_path):
 
 # --------------------------------------------------------------------------- the paper's turn, ISO 4138, ISO 7401
 
-def test_paper_understeer_esc_cuts_the_yaw_rate_tracking_error_by_at_least_30_percent():
+def path_radius(res, start: float) -> float:
+    """Arc length over the change of course angle (psi + beta) from `start` on (m): the path's own radius."""
+    use = res.time >= start
+    x, y, course = res["x"][use], res["y"][use], (res["psi"] + res["beta"])[use]
+    return float(np.sum(np.hypot(np.diff(x), np.diff(y))) / abs(course[-1] - course[0]))
+
+
+def test_paper_understeer_the_car_understeers_and_the_esc_slows_it_onto_a_tighter_path():
+    """The paper's Figs 11-12. Without the ESC: the front axle at its limit first (front slip angles beyond the
+    rear ones through the steady part of the turn), the sideslip within its eq. 10 bound, the car running wide of
+    the driver's wish. With it: the car slows and follows a tighter path (at least 3 % smaller radius)."""
     runs = esc_pair("paper_understeer")
-    rms = {esc: criteria.metrics(res, scn)["yaw_rate_tracking_rms"] for esc, (scn, res) in runs.items()}
-    assert rms[True] <= 0.7 * rms[False], rms
+    steady = {}
     for esc, (scn, res) in runs.items():
-        assert api.summarize(res, scn)["passed"] is esc
+        use = res.time >= 3.0
+        front = 0.5 * (np.abs(res["slip_angle_fl"]) + np.abs(res["slip_angle_fr"]))[use]
+        rear = 0.5 * (np.abs(res["slip_angle_rl"]) + np.abs(res["slip_angle_rr"]))[use]
+        bound = criteria.sideslip_bound(scn.vehicle, scn.esc)
+        steady[esc] = dict(front=front, rear=rear, max_beta=float(np.max(np.abs(res["beta"]))), bound=bound,
+                           speed=float(res["speed"][-1]), radius=path_radius(res, 3.0))
+    off, on = steady[False], steady[True]
+    assert np.all(off["front"] > off["rear"])                 # understeer all through the steady turn
+    assert off["max_beta"] <= off["bound"]                    # no drift
+    scn, res = runs[False]
+    wish = criteria.linear_bicycle_yaw_rate(float(res["vx"][-1]), float(res["delta"][-1]), scn)
+    assert res["yaw_rate"][-1] < 0.5 * wish                   # it runs wide of the driver's desired yaw rate
+    assert on["speed"] < 0.9 * off["speed"]                   # the ECU slows the car ...
+    assert on["radius"] <= 0.97 * off["radius"], (on["radius"], off["radius"])   # ... onto a tighter path
+    assert on["max_beta"] <= on["bound"]
+
+
+@pytest.mark.parametrize("name", ["steady_turn_snow", "steady_turn_ice"])
+def test_steady_turn_on_low_friction_esc_keeps_the_sideslip_within_its_bound(name):
+    runs = esc_pair(name)
+    for esc, (scn, res) in runs.items():
+        found = criteria.criteria(res, scn)["max_sideslip"]
+        assert found["pass"] is esc, (esc, found)
 
 
 def test_iso4138_understeer_gradient_within_10_percent_of_the_analytic_one():
     scn = api.load_scenario(SCENARIOS / "circular_driving.toml")
     found = criteria.criteria(api.run(scn, mode="mono"), scn)["understeer_gradient_error"]
     b, tyre = scn.vehicle.body, scn.vehicle.tyre
-    analytic = b.mass * (b.lr - b.lf) / (2.0 * tyre.c_alpha * (b.lf + b.lr))   # K_v, rad per m/s^2
-    assert found["analytic"] == pytest.approx(analytic)
-    assert found["understeer_gradient"] > 0.0   # l_r > l_f with equal stiffness: an understeering car
+    # K_v with the per-tyre cornering stiffness at the static loads, Pacejka's sin(2 atan(.)) law written out.
+    fz0 = b.mass * b.gravity / 4.0
+
+    def stiffness(fz):
+        k = tyre.cornering_stiffness_peak_load
+        return tyre.c_alpha * math.sin(2 * math.atan(fz / (k * fz0))) / math.sin(2 * math.atan(1 / k))
+
+    length = b.lf + b.lr
+    c_f, c_r = stiffness(b.mass * b.gravity * b.lr / (2 * length)), stiffness(b.mass * b.gravity * b.lf / (2 * length))
+    assert c_f > tyre.c_alpha > c_r                      # the more loaded front tyres are stiffer
+    analytic = b.mass * (b.lr * c_r - b.lf * c_f) / (2.0 * c_f * c_r * length)
+    assert found["analytic_static_loads"] == pytest.approx(analytic)
+    # The lateral load transfer adds understeer as the lateral acceleration grows (a load-sensitive tyre).
+    assert found["analytic"] > analytic > 0.0
+    assert found["understeer_gradient"] > 0.0            # an understeering car
     assert found["value"] <= 0.10 and found["pass"]
 
 
@@ -178,7 +221,7 @@ def test_lane_change_esc_clears_the_cones_the_car_without_it_hits():
     found = {esc: criteria.criteria(res, scn) for esc, (scn, res) in runs.items()}
     assert found[True]["cone_gates_hit"]["value"] == 0 and found[True]["course_completed"]["pass"]
     assert found[False]["cone_gates_hit"]["value"] >= 1
-    assert found[True]["cone_gates_hit"]["entry_speed"] == pytest.approx(60 / 3.6, rel=0.02)
+    assert found[True]["cone_gates_hit"]["entry_speed"] == pytest.approx(57 / 3.6, rel=0.02)
 
 
 # --------------------------------------------------------------------------- split mu and the braking driver

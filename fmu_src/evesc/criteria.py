@@ -27,6 +27,7 @@ from scipy.signal import butter, filtfilt
 
 from .driver import completion_of_steer, lane_change_gates
 from .esc import sideslip_bound, understeer_gradient
+from .tyre import cornering_stiffness
 from .results import Result
 from .road import aero_drag, rolling_resistance
 from .scenario import Scenario
@@ -151,6 +152,9 @@ def metrics(result: Result, scn: Scenario) -> dict[str, float]:
         "max_lateral_position": float(np.max(np.abs(result["y"]))),
         "esc_active_time": float(np.sum(result["esc_active"][:-1] * np.diff(result.time))),
         "max_yaw_moment_cmd": float(np.max(np.abs(result["yaw_moment_cmd"]))),
+        # The ECU's sideslip observer against the plant's true sideslip (the ECU never sees the latter).
+        "sideslip_estimate_error_max": float(np.max(np.abs(result["beta_est"] - result["beta"]))),
+        "sideslip_estimate_error_final": float(abs(result["beta_est"][-1] - result["beta"][-1])),
     }
 
 
@@ -310,9 +314,27 @@ UNDERSTEER_RANGE = (0.05, 0.35)      # lateral acceleration range of the fit, in
 UNDERSTEER_TOLERANCE = 0.10          # relative, against the analytic K_v
 
 
+def linear_tyre_steer_excess(ay: np.ndarray, vehicle) -> np.ndarray:
+    """delta - L/R = alpha_f - alpha_r (rad) of a car with linear, load-sensitive tyres in a steady turn at ay:
+    each axle carries m ay l_other / L with the sum of its two tyres' cornering stiffnesses at the static
+    loads shifted by the lateral transfer (split by the roll-stiffness share). Its slope at ay -> 0 is
+    K_v = m (l_r C_r - l_f C_f) / (2 C_f C_r L); the transfer makes it grow with ay, as on a real car."""
+    b = vehicle.body
+    front, rear = b.mass * b.gravity * b.lr / b.wheelbase, b.mass * b.gravity * b.lf / b.wheelbase
+    transfer = b.mass * np.abs(ay) * b.cg_height / b.track_width
+    d_front = b.roll_stiffness_front_share * transfer
+    d_rear = transfer - d_front
+    fz0, tyre = vehicle.nominal_load, vehicle.tyre
+    stiffness = np.vectorize(lambda fz: cornering_stiffness(fz, fz0, tyre))
+    c_front = stiffness(0.5 * front + d_front) + stiffness(np.maximum(0.5 * front - d_front, 0.0))
+    c_rear = stiffness(0.5 * rear + d_rear) + stiffness(np.maximum(0.5 * rear - d_rear, 0.0))
+    return b.mass * np.abs(ay) / b.wheelbase * (b.lr / c_front - b.lf / c_rear)
+
+
 def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:
     """ISO 4138, constant speed with a slowly increasing steer: K = d(delta)/d(ay) - d(L/R)/d(ay)
-    (rad per m/s^2) fitted over the linear range, against K_v = m (l_r - l_f) / (2 C_alpha L)."""
+    (rad per m/s^2) fitted over the linear range, against the same fit of the linear single-track car with the
+    load-dependent stiffnesses (linear_tyre_steer_excess: K_v at the static loads, plus the lateral transfer)."""
     b = scn.vehicle.body
     time, ay = result.time, np.abs(result["ay"])
     lo, hi = (f * scn.road.mu * b.gravity for f in UNDERSTEER_RANGE)
@@ -328,11 +350,12 @@ def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:
     d_delta = float(np.polyfit(ay[use], np.abs(result["delta"])[use], 1)[0])
     d_ackermann = float(np.polyfit(ay[use], curvature_term[use], 1)[0])
     simulated = d_delta - d_ackermann
-    expected = understeer_gradient(scn.vehicle)
+    expected = float(np.polyfit(ay[use], linear_tyre_steer_excess(ay[use], scn.vehicle), 1)[0])
     error = abs(simulated - expected) / abs(expected)
     return {"understeer_gradient_error": {
         "value": error, "limit": UNDERSTEER_TOLERANCE, "pass": bool(error <= UNDERSTEER_TOLERANCE),
         "understeer_gradient": simulated, "analytic": expected,
+        "analytic_static_loads": understeer_gradient(scn.vehicle),
         "understeer_gradient_deg_per_g": math.degrees(simulated) * b.gravity,
         "lateral_acceleration_range": [lo, hi], "speed": float(np.mean(speed[use]))}}
 
