@@ -37,10 +37,12 @@ def test_braking_to_a_stop_and_standing_still():
     assert finite(run)
     vx = run.state("vx")
     stopped = [v for t, v in zip(run.times, vx) if t > 4.0]
-    assert max(abs(v) for v in stopped) < 0.02          # at rest
-    assert min(vx) > -0.02                              # never driven backwards by the brakes
+    assert max(abs(v) for v in stopped) < 1e-4          # at rest
+    x = run.state("x")
+    stop = next(k for k, v in enumerate(vx) if v <= 0.0)
+    assert min(x[stop:]) > x[stop] - 0.01               # rocks back on its tyres by millimetres, never rolls back
     for w in ("omega_fl", "omega_fr", "omega_rl", "omega_rr"):
-        assert min(run.state(w)) > -0.1
+        assert min(run.state(w)) > -0.2
 
 
 def test_reversing_turns_the_other_way():

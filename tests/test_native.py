@@ -41,6 +41,7 @@ PROBE = textwrap.dedent("""
              rng.uniform(-3, 3)]
         s += [rng.uniform(-10, 150) for _ in range(4)] + [rng.uniform(-900, 900) for _ in range(4)]
         s += [rng.uniform(0, 2500) for _ in range(4)] + [rng.uniform(-8, 8), rng.uniform(-8, 8)]
+        s += [rng.uniform(-0.25, 0.25) for _ in range(4)]   # tyre deflections, up to beyond full slip
         if k % 7 == 0:
             s[0] = s[1] = 0.0
             s[6:10] = [0.0] * 4

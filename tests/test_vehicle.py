@@ -95,19 +95,23 @@ def test_motor_torque_starts_the_car_forwards(params, road):
 
 
 @pytest.mark.parametrize("speed, brake_torque", [(10.0, 500.0), (20.0, 2500.0)])
-def test_braked_car_stops_and_wheels_never_spin_backwards(params, road, speed, brake_torque):
+def test_braked_car_stops_and_rests_without_rolling_back(params, road, speed, brake_torque):
     duration = 5.0
     run = simulate_plant(params, road, inputs(0.0, brake=[brake_torque] * 4), duration, speed)
-    min_omega = min(min(s[OMEGAS]) for s in run.states)
-    assert min_omega >= -1e-6
-    vx = run.signal("vx")
+    vx, x = run.signal("vx"), run.signal("x")
+    stop = next(k for k, v in enumerate(vx) if v <= 0.0)
+    # Once stopped, the car rocks back on its tyres (their deflection under the braking force springs back,
+    # a few millimetres), the brakes holding the wheels: no rolling back.
+    assert min(x[stop:]) >= x[stop] - 0.01
+    radius = params.wheel.wheel_radius
+    for w in range(4):
+        omegas = [s[OMEGAS][w] for s in run.states[stop:]]
+        assert min(omegas) * radius >= -0.05           # at most the brake slipping in the rebound
     assert abs(vx[-1]) <= 1e-6
     # At rest for the last second: no creeping either way.
     last_second = run.states[-1000:]
     assert max(abs(s[STATE_INDEX["vx"]]) for s in last_second) <= 1e-4
-    x = run.signal("x")
     assert abs(x[-1] - x[-1000]) <= 1e-4
-    assert min(vx) >= -1e-4
 
 
 def test_moderate_braking_deceleration_and_load_transfer(params, road):
@@ -329,3 +333,37 @@ def test_axle_loads_sum_to_weight_under_any_acceleration(params):
                 assert front > b.mass * b.gravity * b.lr / b.wheelbase
             if ay > 0.0:   # left turn: right wheels gain load
                 assert fz[1] > fz[0] and fz[3] > fz[2]
+
+
+# --------------------------------------------------------------------------- standing on a grade
+
+def test_braked_car_holds_on_a_grade_without_creeping(params):
+    """2000 N m per wheel on a 0.15 rad grade: once the brakes have built up, less than 1 mm in 20 s."""
+    road = RoadParams(grade=0.15)
+    run = simulate_plant(params, road, inputs(0.0, brake=[2000.0] * 4), 22.0, 0.0, output_step=0.01)
+    x = run.signal("x")
+    k = min(range(len(run.times)), key=lambda i: abs(run.times[i] - 2.0))
+    assert abs(x[-1] - x[k]) < 1e-3
+    assert max(abs(v) for v in x) < 0.01          # it only settled onto its tyres' deflection
+
+
+def test_brakes_release_on_a_grade_below_the_holding_torque(params):
+    """The holding torque is m g sin(theta) r_eff over four wheels; a little less and the car rolls back."""
+    b, grade = params.body, 0.15
+    road = RoadParams(grade=grade)
+    hold = b.mass * b.gravity * math.sin(grade) * params.wheel.wheel_radius / 4.0
+    held = simulate_plant(params, road, inputs(0.0, brake=[1.1 * hold] * 4), 10.0, 0.0, output_step=0.01)
+    assert abs(held.signal("x")[-1]) < 0.05
+    slips = simulate_plant(params, road, inputs(0.0, brake=[0.5 * hold] * 4), 10.0, 0.0, output_step=0.01)
+    assert slips.signal("x")[-1] < -1.0
+
+
+def test_car_without_brakes_rolls_back_as_the_grade_asks(params):
+    """Free wheels on a 0.04 rad grade: a = -(m g sin(theta) + rolling) / (m + 4 J / r^2)."""
+    grade = 0.04
+    run = simulate_plant(params, RoadParams(grade=grade), inputs(), 4.0, 0.0, output_step=0.01)
+    vx = run.signal("vx")
+    k = min(range(len(run.times)), key=lambda i: abs(run.times[i] - 3.0))
+    b = params.body
+    expected = -(b.mass * b.gravity * math.sin(grade) - rolling_force(params, grade)) / effective_mass(params)
+    assert derivative(vx, run.times, k) == pytest.approx(expected, rel=0.02)

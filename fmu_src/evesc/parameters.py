@@ -199,6 +199,19 @@ class TyreParams(Record):
         gap="Dugoff's friction reduction written in slip instead of slip speed so that the Table 1 peak is what "
             "the tyre delivers at its optimum slip at every speed; 0.15 puts the braking optimum at 0.25-0.3 "
             "slip on dry roads and 0.15-0.2 on snow and ice (Dugoff's saturation is slower than a real tyre's).")
+    relaxation_length: float = param(
+        0.2, "m", "Longitudinal relaxation length: the tyre's deflection carries the slip, C_sigma / L is its "
+        "stiffness at rest", lo=0.0, lo_open=True,
+        gap="Pacejka 2012 ch. 7: L = C_sigma / c_x with the longitudinal carcass stiffness c_x of car tyres of "
+            "about 400-700 kN/m; 100 kN / 500 kN/m = 0.2 m.")
+    low_speed_damping: float = param(
+        8000.0, "N.s/m", "Damping of the tyre's longitudinal deflection at rest (faded out by "
+        "low_speed_damping_speed)", lo=0.0,
+        gap="The relaxation model is undamped at rest (Pacejka 2012 ch. 7 adds low-speed damping); 8000 N s/m "
+            "damps the car's 6 Hz fore-aft mode on its tyres to about 0.3 of critical.")
+    low_speed_damping_speed: float = param(
+        1.0, "m/s", "Speed (of the wheel centre or its contact) below which the low-speed damping fades in",
+        lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
     slip_min_speed: float = param(
         0.5, "m/s", "Smallest speed used in the slip denominators (keeps slip finite at standstill)",
         lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
@@ -236,8 +249,9 @@ class BrakeParams(Record):
     brake_time_constant: float = param(0.07, "s", "First-order lag of the brake pressure build-up",
                                        lo=0.0, lo_open=True, gap="Hydraulic brakes: 50-100 ms.")
     brake_hold_speed: float = param(
-        0.1, "m/s", "Contact speed below which the brake torque fades to zero so it holds but never reverses",
-        lo=0.0, lo_open=True, gap="Regularisation of the stick-slip of a brake at standstill.")
+        0.1, "m/s", "Contact speed below which a brake sticks: it holds the wheel with whatever torque that takes, "
+        "up to its own (Karnopp's static friction)", lo=0.0, lo_open=True,
+        gap="The stick band of Karnopp's friction model (Karnopp 1985, J. Dyn. Sys. Meas. Control 107).")
 
 
 @dataclass(frozen=True, slots=True)

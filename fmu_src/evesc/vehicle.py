@@ -17,7 +17,7 @@ from .body import axle_loads, body_accelerations, wheel_loads, wheel_positions
 from .motor import delivered_torque, electrical_power, torque_rate as motor_torque_rate
 from .parameters import RoadParams, VehicleParams
 from .road import aero_drag, friction_at, rolling_resistance
-from .tyre import slip_angle, slip_ratio, tyre_forces
+from .tyre import slip_angle, slip_ratio, transient_tyre_forces
 
 WHEELS = ("fl", "fr", "rl", "rr")
 
@@ -27,6 +27,7 @@ STATE_NAMES = (
     "motor_torque_fl", "motor_torque_fr", "motor_torque_rl", "motor_torque_rr",
     "brake_torque_fl", "brake_torque_fr", "brake_torque_rl", "brake_torque_rr",
     "ax_load", "ay_load",
+    "tyre_deflection_fl", "tyre_deflection_fr", "tyre_deflection_rl", "tyre_deflection_rr",
 )
 
 INPUT_NAMES = (
@@ -49,8 +50,8 @@ SIGNAL_NAMES = (
 )
 
 # What _corner returns: Fx, Fy on the body (N), d(omega)/dt (rad/s^2), delivered motor torque (N m),
-# Fx, Fy in the wheel frame (N), v_long, v_lat (m/s).
-Corner = tuple[float, float, float, float, float, float, float, float]
+# Fx, Fy in the wheel frame (N), v_long, v_lat (m/s), d(tyre deflection)/dt (m/s).
+Corner = tuple[float, float, float, float, float, float, float, float, float]
 
 # Rolling resistance fades to zero below this rolling (contact) speed, so a wheel at rest feels none.
 ROLLING_FADE_SPEED: Final = 0.1  # m/s
@@ -65,10 +66,11 @@ def initial_state(speed: float, p: VehicleParams) -> list[float]:
 
 
 def _corner(vx: float, vy: float, r: float, xw: float, yw: float, steered: bool, cos_d: float, sin_d: float,
-            x: float, y: float, cos_psi: float, sin_psi: float, omega: float, fz: float, fz0: float,
-            motor_torque: float, brake_torque: float, p: VehicleParams, road: RoadParams) -> Corner:
+            x: float, y: float, cos_psi: float, sin_psi: float, omega: float, deflection: float, fz: float,
+            fz0: float, motor_torque: float, brake_torque: float, p: VehicleParams, road: RoadParams) -> Corner:
     """One corner of the car, its wheel at (xw, yw) in the body frame: (Fx, Fy on the body, d(omega)/dt,
-    the delivered motor torque, Fx, Fy in the wheel frame, v_long, v_lat of the wheel centre)."""
+    the delivered motor torque, Fx, Fy in the wheel frame, v_long, v_lat of the wheel centre,
+    d(tyre deflection)/dt)."""
     # Velocity of the wheel centre in the body frame, then in the wheel frame.
     u = vx - r * yw
     v = vy + r * xw
@@ -80,14 +82,17 @@ def _corner(vx: float, vy: float, r: float, xw: float, yw: float, steered: bool,
     # Friction where the contact patch is on the road.
     mu_peak, mu_slide = friction_at(road, x + xw * cos_psi - yw * sin_psi, y + xw * sin_psi + yw * cos_psi)
     tyre, radius = p.tyre, p.wheel.wheel_radius
-    fx_w, fy_w = tyre_forces(v_long, v_lat, radius * omega, fz, fz0, mu_peak, mu_slide, tyre)
+    fx_w, fy_w, deflection_rate = transient_tyre_forces(v_long, v_lat, radius * omega, deflection, fz, fz0,
+                                                        mu_peak, mu_slide, tyre)
     if steered:
         fx_b, fy_b = fx_w * cos_d - fy_w * sin_d, fx_w * sin_d + fy_w * cos_d
     else:
         fx_b, fy_b = fx_w, fy_w
     drive = delivered_torque(motor_torque, omega, p.motor)
-    spin_acc = (drive + brake.wheel_torque(brake_torque, omega, radius, p.brake) - radius * fx_w) / p.wheel.wheel_inertia
-    return fx_b, fy_b, spin_acc, drive, fx_w, fy_w, v_long, v_lat
+    inertia = p.wheel.wheel_inertia
+    others = drive - radius * fx_w
+    spin_acc = (others + brake.wheel_torque(brake_torque, omega, radius, others, inertia, p.brake)) / inertia
+    return fx_b, fy_b, spin_acc, drive, fx_w, fy_w, v_long, v_lat, deflection_rate
 
 
 def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams, road: RoadParams,
@@ -98,7 +103,8 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
      w_fl, w_fr, w_rl, w_rr,
      tm_fl, tm_fr, tm_rl, tm_rr,
      tb_fl, tb_fr, tb_rl, tb_rr,
-     ax_load, ay_load) = state
+     ax_load, ay_load,
+     u_fl, u_fr, u_rl, u_rr) = state
     delta = inputs[0]
     body, motor_p, brake_p = p.body, p.motor, p.brake
 
@@ -116,14 +122,14 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
     cos_d, sin_d = math.cos(delta), math.sin(delta)
     cos_psi, sin_psi = math.cos(psi), math.sin(psi)
     (x_fl, y_fl), (x_fr, y_fr), (x_rl, y_rl), (x_rr, y_rr) = wheel_positions(body)
-    fl = _corner(vx, vy, r, x_fl, y_fl, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fl, fz_fl, fz0, tm_fl, tb_fl,
-                 p, road)
-    fr = _corner(vx, vy, r, x_fr, y_fr, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fr, fz_fr, fz0, tm_fr, tb_fr,
-                 p, road)
-    rl = _corner(vx, vy, r, x_rl, y_rl, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rl, fz_rl, fz0, tm_rl, tb_rl,
-                 p, road)
-    rr = _corner(vx, vy, r, x_rr, y_rr, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rr, fz_rr, fz0, tm_rr, tb_rr,
-                 p, road)
+    fl = _corner(vx, vy, r, x_fl, y_fl, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fl, u_fl, fz_fl, fz0,
+                 tm_fl, tb_fl, p, road)
+    fr = _corner(vx, vy, r, x_fr, y_fr, True, cos_d, sin_d, x, y, cos_psi, sin_psi, w_fr, u_fr, fz_fr, fz0,
+                 tm_fr, tb_fr, p, road)
+    rl = _corner(vx, vy, r, x_rl, y_rl, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rl, u_rl, fz_rl, fz0,
+                 tm_rl, tb_rl, p, road)
+    rr = _corner(vx, vy, r, x_rr, y_rr, False, cos_d, sin_d, x, y, cos_psi, sin_psi, w_rr, u_rr, fz_rr, fz0,
+                 tm_rr, tb_rr, p, road)
 
     dvx, dvy, dr = body_accelerations(body, vx, vy, r, (fl[0], fr[0], rl[0], rr[0]), (fl[1], fr[1], rl[1], rr[1]),
                                       drag + rolling, road.grade)
@@ -143,6 +149,7 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
         brake.torque_rate(tb_rl, inputs[7], brake_p), brake.torque_rate(tb_rr, inputs[8], brake_p),
         (ax_kin - ax_load) / tau,
         (ay_kin - ay_load) / tau,
+        fl[8], fr[8], rl[8], rr[8],
     ]
     if not want_signals:
         return derivs, ()
