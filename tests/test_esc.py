@@ -281,6 +281,20 @@ def test_understeer_dead_band_is_narrower_than_the_oversteer_one(params, esc_par
         assert m * r_ref > 0.0
 
 
+def test_understeer_correction_fades_out_as_the_sideslip_nears_its_bound(params, esc_params):
+    """Turning an understeering car in must not make it drift: at half the sideslip bound half the moment, at
+    the bound none (the oversteer side keeps its full correction)."""
+    bound = math.atan(esc_params.sideslip_bound_factor * esc_params.mu_estimate * params.body.gravity)
+    k, under = esc_params.yaw_moment_gain, esc_params.understeer_dead_band
+    r_ref, error = 0.3, 0.05
+    full = k * (error - under)
+    for beta, share in ((0.0, 1.0), (-0.5 * bound, 0.5), (0.5 * bound, 0.5), (-bound, 0.0)):
+        m = esc.corrective_yaw_moment(r_ref - error, r_ref, beta, 20.0, params, esc_params)
+        assert m == pytest.approx(share * full, rel=1e-9, abs=1e-9), beta
+    over = esc.corrective_yaw_moment(r_ref + error, r_ref, -0.5 * bound, 20.0, params, esc_params)
+    assert over == pytest.approx(-k * (error - esc_params.dead_band), rel=1e-9)
+
+
 def test_yaw_rate_against_the_reference_is_not_understeer(params, esc_params):
     """A car yawing the other way than the reference gets the oversteer band, even though it yaws 'less'."""
     k, over = esc_params.yaw_moment_gain, esc_params.dead_band

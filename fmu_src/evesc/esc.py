@@ -164,7 +164,7 @@ def corrective_yaw_moment(yaw_rate: float, yaw_rate_ref: float, beta_est: float,
     """Yaw moment (N m) from the sliding variable s = dz(r - r_ref) - xi (beta - bound(beta)), zero below
     min_speed. The yaw-rate error has its dead band (dead_band where the car yaws more than the reference,
     understeer_dead_band where it yaws less in the reference's direction); the sideslip term acts as soon as the
-    estimate passes its bound."""
+    estimate passes its bound. The understeer correction fades out as the sideslip nears its bound."""
     if vx_est < esc.min_speed:
         return 0.0
     bound = sideslip_bound(vehicle, esc)
@@ -173,8 +173,12 @@ def corrective_yaw_moment(yaw_rate: float, yaw_rate_ref: float, beta_est: float,
     # Understeer: the car yaws the reference's way, but less.
     understeer = error * yaw_rate_ref < 0.0 and yaw_rate * yaw_rate_ref >= 0.0
     # beta < 0 is the rear sliding out of a left turn: it asks for the same clockwise moment as too much yaw.
-    s = _dead_zone(error, esc.understeer_dead_band if understeer else esc.dead_band) \
-        - esc.sideslip_weight * beta_excess
+    yaw_term = _dead_zone(error, esc.understeer_dead_band if understeer else esc.dead_band)
+    if understeer:
+        # Turning the car in must not make it drift: the understeer correction fades out as the sideslip
+        # approaches its bound (the inner rear brake costs the rear axle grip).
+        yaw_term *= max(0.0, 1.0 - abs(beta_est) / bound)
+    s = yaw_term - esc.sideslip_weight * beta_excess
     moment = -esc.yaw_moment_gain * s
     return max(-esc.yaw_moment_max, min(esc.yaw_moment_max, moment))
 
