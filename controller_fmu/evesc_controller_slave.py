@@ -27,11 +27,13 @@ class EscController(EvescSlave):
     """ESC upper controller (reference model, sliding-mode yaw moment) and lower controller (allocation)."""
 
     description = ("Electronic stability control ECU: desired yaw rate and sideslip (paper eqs 9-10), "
-                   "sliding-mode corrective yaw moment with a dead band, allocation to in-wheel motor torque "
-                   "differences and one friction brake; sampled with period sample_time")
+                   "sliding-mode corrective yaw moment with dead bands, allocation to in-wheel motor torque "
+                   "differences and one friction brake, drive torque taken away on limit understeer; sampled "
+                   "with period sample_time")
     assumptions = (
-        "The ECU sees sensor signals only: steering angle, yaw rate, lateral acceleration, wheel speeds and "
-        "the driver's torque demands; the sideslip is estimated by a leaky integrator.",
+        "The ECU sees sensor signals only: steering angle, yaw rate, lateral and longitudinal acceleration, "
+        "wheel speeds and the driver's torque demands; the sideslip is estimated by a blended observer (the "
+        "planar kinematics integrated, pulled towards the single-track model where the tyres are linear).",
         "Its model of the car (the vehicle parameters here) defaults to the plant's values: a perfectly "
         "calibrated ECU.",
         "It samples at the start time and at the first communication point of each new period k * sample_time "
