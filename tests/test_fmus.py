@@ -316,3 +316,40 @@ def test_non_finite_state_names_the_state(vehicle_slave, monkeypatch):
                         lambda f, t, y, t_end, *rest: integrator.Step([math.inf] + y[1:], 0.001, 7, y, None))
     assert vehicle_slave.do_step(0.0, STEP) is False
     assert "state vx = inf at t = 0.001 s is not finite" in vehicle_slave.log_queue[-1].msg
+
+
+def _refused(instance, call, *args) -> str:
+    before = len(instance.log)
+    with pytest.raises(FMICallException):
+        call(*args)
+    return "\n".join(message for _, message in instance.log[before:])
+
+
+def test_calls_out_of_the_fmi_state_machine_are_refused(fmus, unzipped):
+    """ALLOWED in fmi_slave.py, the Reference FMUs' table: each case below was accepted before."""
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    slave, delta = instance.slave, instance.vr["delta"]
+    assert "fmi2ExitInitializationMode is not allowed in the instantiated state (only initialization)" in \
+        _refused(instance, slave.exitInitializationMode)
+    instance.initialize()
+    slave.doStep(0.0, STEP)
+    assert "fmi2EnterInitializationMode is not allowed in the stepping state" in \
+        _refused(instance, slave.enterInitializationMode)
+    assert "fmi2SetupExperiment is not allowed in the stepping state" in \
+        _refused(instance, slave.setupExperiment, None, 0.0)
+    slave.terminate()
+    assert "fmi2DoStep is not allowed in the terminated state (only stepping)" in \
+        _refused(instance, slave.doStep, STEP, STEP)
+    assert "fmi2SetReal is not allowed in the terminated state" in _refused(instance, slave.setReal, [delta], [0.1])
+    assert "fmi2Terminate is not allowed in the terminated state" in _refused(instance, slave.terminate)
+    assert len(instance.get(["vx"])) == 1   # reading stays allowed
+    slave.freeInstance()
+
+
+def test_a_step_beyond_the_documented_maximum_is_refused_at_once(fmus, unzipped):
+    from evesc.fmi_slave import MAX_STEP_SIZE
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    instance.initialize()
+    assert f"1e+308 s is beyond the maximum {MAX_STEP_SIZE:g} s" in _refused(instance, instance.slave.doStep, 0.0, 1e308)
+    instance.slave.doStep(0.0, STEP)   # still usable
+    instance.free()

@@ -13,12 +13,24 @@ per-variable lambdas of pythonfmu are slow, fmi.md), the initialization-mode
 protocol, statuses and log messages, the complete FMU state, units in the model
 description and the build-time physics hash.
 
-How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper):
-``do_step`` returning False is fmi2Discard; any exception leaving a call is
-fmi2Fatal (there is no way to return fmi2Error). So run-time failures (bad inputs,
-solver failure) make ``do_step`` return False with an error-level log message,
-and the instance stays usable; failures in the other calls (invalid parameters at
-exitInitializationMode) raise after logging.
+How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper,
+src/pythonfmu/PySlaveInstance.cpp): ``do_step`` returning False is fmi2Discard; any
+exception leaving a call is fmi2Fatal (there is no way to return fmi2Error). So
+run-time failures (bad inputs, solver failure) make ``do_step`` return False with
+an error-level log message, and the instance stays usable; failures in the other
+calls (invalid parameters at exitInitializationMode, a call the state table
+refuses) raise after logging.
+
+Raising into pythonfmu 0.7 is only safe as this module does it: on an exception its
+``handle_py_exception`` calls ``cleanPyObject``, which drops its references to the
+instance, its class and its log queue without clearing the pointers, and the
+instance's destructor (fmi2FreeInstance) drops them again: a use-after-free.
+Every entry point pythonfmu calls therefore catches every exception (BaseException:
+KeyboardInterrupt and SystemExit too), logs it and, before raising a SlaveError in
+its place, gives pythonfmu the extra references it will drop (``_fail``). A
+KeyboardInterrupt that Python's default SIGINT handler raises at the very first
+instruction of a call, before its ``try``, cannot be caught in Python: the evesc
+master replaces that handler by a flag while FMUs run (master.interrupts_deferred).
 
 Only the slaves import this module: the physics never imports pythonfmu.
 """
@@ -29,8 +41,10 @@ import copy
 import ctypes
 import dataclasses
 import functools
+import json
 import math
 import re
+import weakref
 from dataclasses import dataclass
 from typing import Any, Iterable
 from xml.etree.ElementTree import Element, SubElement
@@ -52,8 +66,29 @@ _VARIABLE_CLASS = {float: Real, bool: Boolean, str: String}
 TYPE_NAME = {float: "Real", bool: "Boolean", str: "String"}
 
 # Life cycle of an instance (FMI 2.0 co-simulation state machine, the part pythonfmu reaches).
-INSTANTIATED, INITIALIZATION, STEPPING = "instantiated", "initialization", "stepping"
-_MODES = {mode: mode for mode in (INSTANTIATED, INITIALIZATION, STEPPING)}
+INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization", "stepping", "terminated"
+_MODES = {mode: mode for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
+_EVERY_STATE = frozenset(_MODES)
+_SETTABLE = frozenset((INSTANTIATED, INITIALIZATION, STEPPING))
+
+# The states in which each FMI call is allowed, as the Reference FMUs check them (their MASK_fmi2* table),
+# checked in one place (EvescSlave._enter). One deliberate widening: fmi2Get* also in the instantiated state,
+# where it returns the start values (a host reads the constant physics_hash before initialising).
+# fmi2DoStep is refused beyond MAX_STEP_SIZE.
+ALLOWED: dict[str, frozenset] = {
+    "fmi2SetupExperiment": frozenset((INSTANTIATED,)),
+    "fmi2EnterInitializationMode": frozenset((INSTANTIATED,)),
+    "fmi2ExitInitializationMode": frozenset((INITIALIZATION,)),
+    "fmi2DoStep": frozenset((STEPPING,)),
+    "fmi2Terminate": frozenset((STEPPING,)),
+    **{f"fmi2Get{kind}": _EVERY_STATE for kind in ("Real", "Integer", "Boolean", "String")},
+    **{f"fmi2Set{kind}": _SETTABLE for kind in ("Real", "Integer", "Boolean", "String")},
+    "fmi2GetFMUstate": _EVERY_STATE,
+    "fmi2SetFMUstate": _EVERY_STATE,
+}
+# The longest communication step a doStep accepts (s): the longest scenario duration. A step beyond it is
+# refused rather than integrated (doStep(0, 1e308) would otherwise run for ever).
+MAX_STEP_SIZE = 3600.0
 
 
 class SlaveError(Exception):
@@ -157,15 +192,46 @@ _FMI_FUNCTIONS = {
 
 
 def _fmi_call(method):
-    """An FMI entry point other than doStep: a failure is logged, then raised (pythonfmu: fmi2Fatal)."""
+    """An FMI entry point other than doStep: checked against ALLOWED; any failure (any BaseException) is
+    logged, then raised as a SlaveError with pythonfmu's references compensated (pythonfmu: fmi2Fatal)."""
+    function = _FMI_FUNCTIONS[method.__name__]
+
     @functools.wraps(method)
     def call(self, *args):
         try:
+            self._enter(function)
             return method(self, *args)
-        except Exception as exc:
-            self._fail(_FMI_FUNCTIONS[method.__name__], exc)
-            raise
+        except BaseException as exc:
+            raise self._fail(function, exc) from None
     return call
+
+
+def _class_fmi_call(function: str):
+    """A class-level entry point pythonfmu calls on the class (FMU-state serialization): any failure raises a
+    SlaveError after compensating the references pythonfmu drops from the calling instance. pythonfmu passes
+    no instance, so every live hosted instance of the class is compensated: the caller exactly, any other by
+    one leaked reference (a bounded leak on a failure path, where an uncompensated caller would crash)."""
+    def wrap(method):
+        @functools.wraps(method)
+        def call(cls, *args):
+            try:
+                return method(cls, *args)
+            except BaseException as exc:
+                reason = _reason(exc)
+                for slave in list(cls._hosted_instances):
+                    if type(slave) is cls:
+                        slave._compensate()
+                raise SlaveError(f"{function} failed: {reason}") from None
+        return classmethod(call)
+    return wrap
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, SlaveError):
+        return str(exc)
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (KeyboardInterrupt)"
+    return f"{type(exc).__name__}: {exc}"
 
 
 def first_non_finite(values, names) -> str | None:
@@ -190,6 +256,8 @@ class EvescSlave(Fmi2Slave):
     license = "MIT"
     version = __version__
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
+    # The instances pythonfmu hosts in this process (for the class-level entry points' compensation).
+    _hosted_instances: "weakref.WeakSet[EvescSlave]" = weakref.WeakSet()
 
     # -- the hooks a slave implements
     def configure(self, values: dict[str, Any]) -> Any:
@@ -214,6 +282,7 @@ class EvescSlave(Fmi2Slave):
         super().__init__(**kwargs)
         # Instantiated by the pythonfmu binary (it passes its logger), not by the builder or a test.
         self._hosted = "logger" in kwargs
+        self._mode = INSTANTIATED
         ports = self.all_ports()
         names = [p.name for p in ports]
         duplicates = sorted({n for n in names if names.count(n) > 1})
@@ -250,7 +319,6 @@ class EvescSlave(Fmi2Slave):
         hash_index = self._ranges[str][LOCAL][0]
         self._buffers[str][hash_index] = provenance.build_hash(self.resources)
 
-        self._mode = INSTANTIATED
         self._start_time = 0.0
         self._time = 0.0
         self._config = None
@@ -258,6 +326,8 @@ class EvescSlave(Fmi2Slave):
         self._dirty = True
         # Output start values: what exitInitializationMode gives with the default parameters at t = 0.
         self._initial_unknowns()
+        if self._hosted:
+            EvescSlave._hosted_instances.add(self)
 
     def _variable(self, port: Port):
         kwargs = {"causality": getattr(Fmi2Causality, port.causality), "description": port.description}
@@ -280,18 +350,20 @@ class EvescSlave(Fmi2Slave):
     # -- get/set over the buffers
     def get_real(self, vrs):
         try:
+            # fmi2GetReal is allowed in every state (ALLOWED): nothing to check on this hot path.
             if self._dirty and self._mode is INITIALIZATION:
                 self._initial_unknowns()  # outputs follow the parameters and inputs set so far
             buffer = self._real
             if vrs == self._all_outputs:
                 return buffer[self._out_lo:self._out_hi]
             return [buffer[vr] for vr in vrs]
-        except Exception as exc:
-            self._fail("fmi2GetReal", exc)
-            raise
+        except BaseException as exc:
+            raise self._fail("fmi2GetReal", exc) from None
 
     def set_real(self, vrs, values):
         try:
+            if self._mode not in _SETTABLE:
+                self._enter("fmi2SetReal")
             if vrs == self._all_inputs and len(values) == len(vrs):
                 self._real[self._in_lo:self._in_hi] = values
                 self._dirty = True
@@ -305,9 +377,8 @@ class EvescSlave(Fmi2Slave):
                     raise SlaveError(self._not_settable(vr))
                 buffer[vr] = value
             self._dirty = True
-        except Exception as exc:
-            self._fail("fmi2SetReal", exc)
-            raise
+        except BaseException as exc:
+            raise self._fail("fmi2SetReal", exc) from None
 
     def _get(self, kind, vrs):
         if self._dirty and self._mode is INITIALIZATION:
@@ -394,7 +465,7 @@ class EvescSlave(Fmi2Slave):
 
     @_fmi_call
     def terminate(self):
-        pass
+        self._mode = TERMINATED
 
     def _configure(self):
         try:
@@ -425,9 +496,12 @@ class EvescSlave(Fmi2Slave):
         """One communication step; False (fmi2Discard) with a logged reason leaves the instance unchanged."""
         try:
             if self._mode is not STEPPING:
-                raise SlaveError("doStep before exitInitializationMode")
+                self._enter("fmi2DoStep")
             if not (step_size > 0.0 and math.isfinite(step_size)):
                 raise SlaveError(f"communication step size {step_size!r} s must be positive and finite")
+            if step_size > MAX_STEP_SIZE:
+                raise SlaveError(f"communication step size {step_size!r} s is beyond the maximum "
+                                 f"{MAX_STEP_SIZE:g} s")
             if abs(current_time - self._time) > 1e-9 * max(1.0, abs(self._time)):
                 raise SlaveError(f"out of time order: this instance is at t = {self._time!r} s")
             inputs = self._real[self._in_lo:self._in_hi]
@@ -440,9 +514,12 @@ class EvescSlave(Fmi2Slave):
             self._model = model
             self._time = current_time + step_size
             return True
-        except Exception as exc:
-            reason = str(exc) if isinstance(exc, SlaveError) else f"{type(exc).__name__}: {exc}"
-            self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: {reason}")
+        except BaseException as exc:   # KeyboardInterrupt and SystemExit too: nothing may reach pythonfmu
+            try:
+                self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: "
+                                f"{_reason(exc)}")
+            except BaseException:
+                pass
             return False
 
     # -- status and log
@@ -450,9 +527,24 @@ class EvescSlave(Fmi2Slave):
         # The FMI logger takes a printf format: a literal % must be doubled.
         self.log(f"{type(self).__name__} {self.instance_name}: {message}".replace("%", "%%"), Fmi2Status.error)
 
-    def _fail(self, call: str, exc: Exception) -> None:
-        reason = str(exc) if isinstance(exc, SlaveError) else f"{type(exc).__name__}: {exc}"
-        self._log_error(f"{call} failed: {reason}")
+    def _enter(self, call: str) -> None:
+        """Refuse `call` unless the FMI state machine allows it in this instance's state (ALLOWED)."""
+        if self._mode not in ALLOWED[call]:
+            allowed = " or ".join(sorted(ALLOWED[call]))
+            raise SlaveError(f"{call} is not allowed in the {self._mode} state (only {allowed})")
+
+    def _fail(self, call: str, exc: BaseException) -> SlaveError:
+        """Log the failure of an entry point and return the SlaveError to raise into pythonfmu in its place,
+        with pythonfmu's references compensated. Never raises itself."""
+        reason = _reason(exc)
+        try:
+            self._log_error(f"{call} failed: {reason}")
+        except BaseException:
+            pass
+        self._compensate()
+        return SlaveError(f"{call} failed: {reason}")
+
+    def _compensate(self) -> None:
         if self._hosted:
             # pythonfmu 0.7 releases its references to the instance, its class and its log queue once when an
             # exception reaches it and once more at fmi2FreeInstance. Give it the extra references it will drop,
@@ -471,17 +563,58 @@ class EvescSlave(Fmi2Slave):
 
     @_fmi_call
     def _set_fmu_state(self, state):
+        model = self._check_state(state)
         parameters_before = self.parameter_values()
         for kind, values in zip(_TYPES, state["buffers"]):
-            if len(values) != len(self._buffers[kind]):
-                raise SlaveError("the FMU state belongs to another model")
             self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
         self._mode = _MODES[state["mode"]]   # the canonical object: modes are compared with `is`
         self._start_time, self._time, self._dirty = state["start_time"], state["time"], state["dirty"]
-        self._model = None if state["model"] is None else self.decode_state(_plain(state["model"]))
+        self._model = model
         # The records follow from the (fixed) parameters; rebuild them only if those differ.
         if self._mode is STEPPING and (self._config is None or self.parameter_values() != parameters_before):
             self._config = self._configure()
+
+    def _check_state(self, state):
+        """The decoded model state of `state`; refuses anything but an FMU state of this model (before any of
+        it is applied)."""
+        if not (isinstance(state, dict) and set(state) == _STATE_KEYS):
+            raise SlaveError("not an evesc FMU state")
+        buffers = state["buffers"]
+        if not (isinstance(buffers, list) and len(buffers) == len(_TYPES)
+                and all(isinstance(values, list) and len(values) == len(self._buffers[kind])
+                        and all(type(v) is kind or (kind is float and type(v) is int) for v in values)
+                        for kind, values in zip(_TYPES, buffers))):
+            raise SlaveError(f"the FMU state belongs to another model than {type(self).__name__}")
+        if not isinstance(state["mode"], str) or state["mode"] not in _MODES or type(state["dirty"]) is not bool \
+                or not all(
+                    type(state[key]) in (int, float) and math.isfinite(state[key]) for key in ("start_time", "time")):
+            raise SlaveError("the FMU state is damaged (mode, times)")
+        if state["model"] is None:
+            return None
+        try:
+            return self.decode_state(_plain(state["model"]))
+        except Exception as exc:
+            raise SlaveError(f"the FMU state's model state is damaged ({type(exc).__name__}: {exc})") from None
+
+    @_class_fmi_call("fmi2SerializeFMUstate")
+    def _fmu_state_to_bytes(cls, state) -> bytes:
+        return json.dumps(state).encode("utf-8")
+
+    @_class_fmi_call("fmi2DeSerializeFMUstate")
+    def _fmu_state_from_bytes(cls, data) -> dict:
+        if not isinstance(data, bytes) or len(data) > _MAX_STATE_BYTES:
+            raise SlaveError(f"not an evesc FMU state (over {_MAX_STATE_BYTES} bytes)")
+        try:
+            state = json.loads(data.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise SlaveError(f"not an evesc FMU state (not JSON: {exc})") from None
+        if not (isinstance(state, dict) and set(state) == _STATE_KEYS):
+            raise SlaveError("not an evesc FMU state (other keys)")
+        return state
+
+
+_STATE_KEYS = frozenset(("mode", "start_time", "time", "dirty", "buffers", "model"))
+_MAX_STATE_BYTES = 64 * 1024 * 1024
 
 
 def _plain(obj):

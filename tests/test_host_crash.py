@@ -1,0 +1,144 @@
+"""The host process survives whatever reaches the FMUs (issue 12, items 1-3).
+
+pythonfmu 0.7 turns an exception leaving a slave call into fmi2Fatal and, on the way, drops its references to
+the instance, its class and its log queue; fmi2FreeInstance drops them again (fmi_slave.py's docstring).
+Each case runs in a fresh interpreter with PYTHONMALLOC=debug and gc.collect() between calls, so freed
+objects are overwritten and reused at once: on the code before the fix every case here ended by SIGSEGV.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from evesc.fmu_build import build_fmus
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+PRELUDE = """
+import gc, math, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+
+FMUS = sys.argv[1]
+def load(model):
+    path = f"{FMUS}/{model}.fmu"
+    return read_model_description(path), extract(path)
+vehicle = load("EvVehicle")
+
+def instance(name, fmu=vehicle):
+    md, unzipdir = fmu
+    f = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=name)
+    f.instantiate()
+    gc.collect()
+    return f
+
+def initialised(name, fmu=vehicle):
+    f = instance(name, fmu)
+    f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
+    gc.collect()
+    return f
+
+def fails(call, *args):
+    try:
+        call(*args)
+    except FMICallException as exc:
+        gc.collect()
+        return str(exc)
+    raise AssertionError(f"{call.__name__} did not fail")
+
+def cycles(n, steps=10):
+    for i in range(n):
+        f = initialised(f"cycle{i}")
+        for k in range(steps):
+            f.doStep(k * 0.001, 0.001)
+        f.terminate(); gc.collect(); f.freeInstance(); gc.collect()
+
+def slave_class():
+    return sys.modules["evesc_vehicle_slave"].EvVehicle
+"""
+
+
+def run_host(fmu_dir, body: str) -> str:
+    script = PRELUDE + textwrap.dedent(body) + "\nprint('host survived')\n"
+    env = {**os.environ, "PYTHONMALLOC": "debug", "PYTHONFAULTHANDLER": "1"}
+    proc = subprocess.run([sys.executable, "-c", script, str(fmu_dir)], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, f"host ended with {proc.returncode}:\n{proc.stdout}\n{proc.stderr[-3000:]}"
+    assert "host survived" in proc.stdout
+    return proc.stdout
+
+
+def test_a_keyboard_interrupt_inside_do_step_is_a_discard_and_the_host_survives(fmu_dir):
+    out = run_host(fmu_dir, """
+        car = initialised("car")
+        car.doStep(0.0, 0.001)
+        original = slave_class().step
+        def interrupted(*args):
+            raise KeyboardInterrupt
+        slave_class().step = interrupted
+        print(fails(car.doStep, 0.001, 0.001))
+        slave_class().step = original
+        car.doStep(0.001, 0.001)   # the instance is still usable
+        car.terminate(); gc.collect(); car.freeInstance(); gc.collect()
+        cycles(20)
+    """)
+    assert "status 2 (discard)" in out
+
+
+@pytest.mark.parametrize("exception", ["KeyboardInterrupt", "SystemExit(3)", "GeneratorExit"])
+def test_any_exception_in_initialisation_is_fatal_and_the_host_survives(fmu_dir, exception):
+    out = run_host(fmu_dir, f"""
+        car = instance("car")
+        original = slave_class().configure
+        car.setupExperiment(startTime=0.0); car.enterInitializationMode()
+        def broken(*args):
+            raise {exception}
+        slave_class().configure = broken
+        print(fails(car.exitInitializationMode))
+        slave_class().configure = original
+        car.freeInstance(); gc.collect()
+        cycles(20)
+    """)
+    assert "status 4 (fatal)" in out
+
+
+def test_bad_state_bytes_are_refused_and_the_host_survives(fmu_dir):
+    out = run_host(fmu_dir, """
+        car, other = initialised("car"), initialised("other")
+        car.doStep(0.0, 0.001); other.doStep(0.0, 0.001)
+        for junk in (b"not json at all", b"\\xff\\xfe", b"[1, 2]", b'{"mode": "stepping"}', b"[" * 100000):
+            print(fails(car.deSerializeFMUstate, junk))
+        # A state of another model is refused when it is applied, naming why.
+        driver = load("Driver")
+        d = initialised("driver", driver)
+        foreign = car.deSerializeFMUstate(d.serializeFMUstate(d.getFMUstate()))
+        print(fails(car.setFMUstate, foreign))
+        d.terminate(); d.freeInstance(); gc.collect()
+        for f, t in ((car, 0.001), (other, 0.001)):
+            f.doStep(t, 0.001); f.terminate(); gc.collect(); f.freeInstance(); gc.collect()
+        cycles(20)
+    """)
+    assert out.count("fmi2DeSerializeFMUstate failed with status 4 (fatal)") == 5
+    assert "fmi2SetFMUstate failed with status 4 (fatal)" in out
+
+
+def test_the_nan_input_recipe_then_fifty_cycles(fmu_dir):
+    run_host(fmu_dir, """
+        car = initialised("car")
+        ref = [v.valueReference for v in vehicle[0].modelVariables if v.name == "delta"]
+        car.setReal(ref, [math.nan])
+        print(fails(car.doStep, 0.0, 0.001))
+        car.terminate(); gc.collect(); car.freeInstance(); gc.collect()
+        cycles(50)
+    """)
