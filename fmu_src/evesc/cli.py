@@ -323,6 +323,8 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    from .interrupts import exit_on_sigterm
+    exit_on_sigterm()   # SIGTERM unwinds like Ctrl-C: temp folders and partial files are removed
     try:
         return args.func(args)
     except (ScenarioError, UsageError) as exc:
@@ -331,6 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"evesc: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        print("evesc: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # one clear line for the user; the traceback with --debug
         if args.debug:

@@ -30,7 +30,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference)
 from fmpy.fmi1 import calloc, free
 
-from . import driver as driver_model, esc as esc_model, vehicle
+from . import driver as driver_model, esc as esc_model, interrupts, vehicle
 from .fmu_build import fmu_paths
 from .results import Result
 from .scenario import Scenario
@@ -333,7 +333,7 @@ class RealtimePacer:
 _ERROR_SIGNALS = ("vx", "vy", "yaw_rate", "x", "y", "psi")
 
 
-def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> dict:
+def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out, pending) -> dict:
     """Step doubling with rollback (as PyFMI's master does): one step of H against two of H/2 from the
     same saved FMU states; the difference estimates the coupling error of the half steps, which are kept
     when it is within the tolerance. The step never crosses the next sample instant of a sampled block,
@@ -364,6 +364,7 @@ def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out) -> 
 
     first = True
     while end - t > 1e-12 * max(1.0, end):
+        pending.check()
         step = min(h, cfg.max_step, end - t)
         for period in periods:
             step = min(step, next_sample_time(t, period) - t)
@@ -435,7 +436,14 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     """Co-simulate the scenario; rows at every communication point k * H, as the monolithic run.
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
+    Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
+    freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu).
     """
+    with interrupts.deferred() as pending:
+        return _simulate(scn, fmu_dir, debug, realtime, realtime_factor, check_hash, ecu, pending)
+
+
+def _simulate(scn, fmu_dir, debug, realtime, realtime_factor, check_hash, ecu, pending) -> Result:
     paths = fmu_paths(fmu_dir)
     for path in paths.values():
         if not path.exists():
@@ -593,9 +601,10 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         communicate = jacobi_step if jacobi else gauss_seidel
         start = wallclock.perf_counter()
         if adaptive:
-            extra = _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out)
+            extra = _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out, pending)
         else:
             for k in range(n_steps + 1):  # the last point only samples and records: the run ends there
+                pending.check()
                 communicate(k * h, h, recorder.record, k == 0, k == n_steps)
                 if pacer is not None and k < n_steps:
                     pacer.wait(k + 1)

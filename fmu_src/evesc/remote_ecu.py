@@ -20,6 +20,7 @@ import struct
 from pathlib import Path
 from urllib.parse import urlparse
 
+from . import interrupts
 from .master import FMU_IO, Component
 
 MAGIC = b"EVE1"
@@ -116,7 +117,8 @@ class EcuServer:
                     and data[4] != OP_INIT:
                 reply = self._last[1]   # a resent request: answer again, do not step again
             else:
-                reply = self.handle(data)
+                with interrupts.deferred():   # no KeyboardInterrupt inside the controller FMU's code
+                    reply = self.handle(data)
                 self._last = ((client, seq), reply)
             self.sock.sendto(reply, client)
             if stop_after_free and len(data) > 4 and data[4] == OP_FREE:

@@ -1,0 +1,69 @@
+"""SIGINT and SIGTERM held off while FMU code runs, delivered between steps.
+
+Python's default SIGINT handler raises KeyboardInterrupt at whatever bytecode runs when the signal lands,
+which during a co-simulation is most often inside a slave, under pythonfmu's C++ wrapper: an exception
+there is fmi2Fatal, and pythonfmu 0.7 then frees objects it still uses (fmi_slave.py). While FMUs run,
+`deferred()` replaces the handlers by one that only records the signal; the master asks `pending` between
+communication steps and unwinds with `Interrupted`, frees its FMUs, and on leaving the block the previous
+handlers are restored and the signal is delivered to them (KeyboardInterrupt for SIGINT by default).
+Outside the main thread (signal handlers cannot be set there) nothing changes.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(BaseException):
+    """Unwinds the master after a deferred signal; `deferred()` turns it back into the signal."""
+
+
+class _Pending:
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __call__(self, signum, frame):   # the handler: only record
+        self.signum = signum
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise Interrupted(self.signum)
+
+
+@contextmanager
+def deferred():
+    pending = _Pending()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in SIGNALS:
+            if signal.getsignal(sig) is not signal.SIG_IGN:   # an ignored signal stays ignored
+                previous[sig] = signal.signal(sig, pending)
+    try:
+        yield pending
+    except Interrupted:
+        pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if pending.signum is not None:
+            # The block is left (its FMUs freed): the signal goes to the handler it was meant for, and if
+            # that one returns, the run still stopped early: no result.
+            signal.raise_signal(pending.signum)
+            if pending.signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(128 + pending.signum)
+
+
+def exit_on_sigterm() -> None:
+    """SIGTERM as SystemExit(143) (main thread only): finally blocks and atexit then remove temp files."""
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+        signal.signal(signal.SIGTERM, _terminate)
+
+
+def _terminate(signum, frame):
+    raise SystemExit(128 + signum)

@@ -1,0 +1,64 @@
+"""Ctrl-C and SIGTERM during a co-simulation run (issue 12, item 1): the signal lands inside FMU code,
+deterministically (the plant's integrator sends it on its 200th call, from inside the vehicle slave's doStep);
+the run stops between steps, frees its FMUs, exits 130 (143 for SIGTERM) and leaves no temp folder."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from evesc.fmu_build import build_fmus
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+def interrupted_run(fmu_dir, tmp_path, signum, extra_args=()):
+    script = textwrap.dedent(f"""
+        import gc, os, sys
+        from evesc import cli, integrator
+        original, calls = integrator.integrate, [0]
+        def integrate(*args, **kwargs):
+            calls[0] += 1
+            if calls[0] == 200:
+                os.kill(os.getpid(), {int(signum)})   # delivered at the next bytecode: inside the slave
+            if calls[0] % 50 == 0:
+                gc.collect()
+            return original(*args, **kwargs)
+        integrator.integrate = integrate
+        sys.exit(cli.main(["run", "scenarios/sine_with_dwell.toml", "--out", sys.argv[2], "--fmu-dir", sys.argv[1],
+                           "--set", "duration=2", *sys.argv[3:]]))
+    """)
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    env = {**os.environ, "PYTHONMALLOC": "debug", "TMPDIR": str(temp)}
+    proc = subprocess.run([sys.executable, "-c", script, str(fmu_dir), str(tmp_path / "out"), *extra_args],
+                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    return proc, sorted(p.name for p in temp.iterdir())
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_inside_fmu_code_stops_the_run_cleanly(fmu_dir, tmp_path, signum, code):
+    proc, left = interrupted_run(fmu_dir, tmp_path, signum)
+    assert proc.returncode == code, proc.stderr[-3000:]
+    if signum == signal.SIGINT:
+        assert proc.stderr.strip().splitlines()[-1] == "evesc: interrupted"
+    assert left == []
+    assert not (tmp_path / "out" / "summary.json").exists()   # no result from a run that was stopped
+
+
+def test_the_previous_handlers_are_back_after_a_run(fmu_dir):
+    from evesc import api
+    from evesc.scenario import load
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    api.run(load(os.path.join(ROOT, "scenarios/sine_with_dwell.toml"), ["duration=0.01"]), fmu_dir=fmu_dir)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
