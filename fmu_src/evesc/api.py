@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from . import criteria, native, plots, report
+from .outputs import check_target
 from .results import Result, write_csv, write_json
 from .scenario import Scenario, load
 
@@ -65,6 +66,8 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("summary.json", "timeseries.csv", "report.md"):
+        check_target(out / name)   # before anything is removed or written
     stale = out / "summary.json"
     if stale.exists():
         stale.unlink()  # a half-rewritten directory must not look complete

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from .outputs import OutputError
 from .scenario import Scenario, ScenarioError, load
 
 
@@ -327,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     exit_on_sigterm()   # SIGTERM unwinds like Ctrl-C: temp folders and partial files are removed
     try:
         return args.func(args)
-    except (ScenarioError, UsageError) as exc:
+    except (ScenarioError, UsageError, OutputError) as exc:
         if args.debug:
             raise
         print(f"evesc: error: {exc}", file=sys.stderr)

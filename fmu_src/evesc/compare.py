@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import api
+from .outputs import save_png
 from .report import write_report
 from .results import Result, write_json
 from .scenario import Scenario
@@ -145,7 +146,7 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
             ax.legend(fontsize=7)
         fig.suptitle(f"{report['scenario']} ({variant} ESC): co-simulation error against H")
         fig.tight_layout()
-        fig.savefig(out / f"error_vs_step_{variant}.png", dpi=110)
+        save_png(fig, out / f"error_vs_step_{variant}.png")
     for variant in {r["variant"] for r in report["runs"]}:
         fig = Figure(figsize=(6, 4))
         ax = fig.subplots()
@@ -163,7 +164,7 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
         ax.legend()
         ax.set_title(f"accuracy per wall time ({variant} ESC)")
         fig.tight_layout()
-        fig.savefig(out / f"accuracy_vs_wall_time_{variant}.png", dpi=110)
+        save_png(fig, out / f"accuracy_vs_wall_time_{variant}.png")
     fig = Figure(figsize=(9, 4))
     ax = fig.subplots()
     for label, res in overlays.items():
@@ -173,7 +174,7 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "trajectories.png", dpi=110)
+    save_png(fig, out / "trajectories.png")
 
 
 def _markdown(report: dict) -> str:

@@ -8,6 +8,7 @@ import numpy as np
 # Figures without pyplot: drawing PNGs must not switch the backend of a user's session.
 from matplotlib.figure import Figure
 
+from .outputs import save_png
 from .results import Result
 
 # Radii beyond this are shown as straight running.
@@ -98,10 +99,7 @@ def yaw_rate_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.part.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
-    return path
+    return save_png(fig, path)   # an unpredictable temp name: concurrent plots never clash
 
 
 # --------------------------------------------------------------------------- FMVSS 126 procedure

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .outputs import OutputError, check_target, replacing  # noqa: F401 (the writers' API)
 
 
 @dataclass
@@ -47,19 +47,9 @@ class Result:
 
 
 def atomic_write(path: Path, write) -> None:
-    """Write through `write(handle)` into a temporary file, then rename it to `path`."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as handle:
-            write(handle)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """Write through `write(handle)` into a temporary file, then rename it to `path` (`replacing`)."""
+    with replacing(path) as handle:
+        write(handle)
 
 
 def write_csv(result: Result, path: Path) -> None:

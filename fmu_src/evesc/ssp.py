@@ -19,6 +19,7 @@ from xml.etree import ElementTree as ET
 
 from .fmu_build import fmu_paths
 from .master import FMU_IO, FMU_NAMES, parameter_values
+from .outputs import check_target, replacing
 from .scenario import Scenario
 
 NS = {
@@ -95,14 +96,13 @@ def export_ssp(scn: Scenario, out: Path, fmu_dir=None) -> Path:
     for path in paths.values():
         if not path.exists():
             raise FileNotFoundError(f"{path}: FMU not found; build the FMUs with `evesc build`")
+    check_target(out)   # before any work: a directory, a device or a symlink is never replaced
+    ssd = ET.tostring(system_structure(scn).getroot(), encoding="utf-8", xml_declaration=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.part")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
-        archive.writestr("SystemStructure.ssd",
-                         ET.tostring(system_structure(scn).getroot(), encoding="utf-8", xml_declaration=True))
+    with replacing(out, binary=True) as handle, zipfile.ZipFile(handle, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("SystemStructure.ssd", ssd)
         for name, path in paths.items():
             archive.write(path, f"resources/{name}.fmu")
-    tmp.replace(out)
     return out
 
 

@@ -1,0 +1,86 @@
+"""Output files that cannot be overwritten by mistake or mixed (issue 12).
+
+Every file evesc writes goes through `replacing`: a temporary file made with O_EXCL beside the target under
+an unpredictable name, renamed onto the target, which must be a regular file or absent (never a directory, a
+device, a FIFO or a symlink).
+Standard library only: the command line imports this before numpy.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+
+class OutputError(ValueError):
+    """An output path that must not or cannot be written (exit 2, one message naming it)."""
+
+
+def check_target(path: Path) -> None:
+    """Refuse an output target that exists and is not a regular file (a directory, a device, a FIFO, a
+    socket or a symlink: nothing is ever written through or over one)."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(mode):
+        kind = next((name for test, name in _KINDS if test(mode)), "not a regular file")
+        raise OutputError(f"{path}: is a {kind}, not a regular file: refusing to replace it")
+
+
+_KINDS = ((stat.S_ISDIR, "directory"), (stat.S_ISLNK, "symbolic link"), (stat.S_ISCHR, "character device"),
+          (stat.S_ISBLK, "block device"), (stat.S_ISFIFO, "FIFO"), (stat.S_ISSOCK, "socket"))
+
+
+def _open(fd: int, binary: bool):
+    return os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="", encoding="utf-8")
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextmanager
+def replacing(path: str | Path, binary: bool = False):
+    """A file object on a new temporary file beside `path`, renamed onto it when the block ends.
+
+    The temporary file is made by tempfile.mkstemp in the target's directory (O_CREAT | O_EXCL, an
+    unpredictable name: never an existing file or a symlink), gets the mode a plain open() would give
+    (0666 less the umask), and is removed on every failure; `path` must be a regular file or absent, checked
+    before and again just before the rename. An OSError (a full disk, say) becomes an OutputError naming
+    `path`."""
+    path = Path(path)
+    check_target(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        with _open(fd, binary) as handle:
+            yield handle
+        check_target(path)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        if isinstance(exc, OSError):
+            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        raise
+
+
+def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
+    """A matplotlib figure written as PNG through `replacing`."""
+    path = Path(path)
+    with replacing(path, binary=True) as handle:
+        fig.savefig(handle, dpi=dpi, format="png")
+    return path

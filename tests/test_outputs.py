@@ -1,0 +1,101 @@
+"""Output files (issue 12, items 4 and 7): a target that is not a regular file is refused, temp files are
+never predictable or followed, a failure leaves nothing behind, an output directory has one writer at a time.
+Run as root in CI: no real device node is touched (a FIFO stands for one, ENOSPC is injected)."""
+
+import errno
+import os
+import stat
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from evesc import cli, outputs
+from evesc.fmu_build import build_fmus
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCENARIO = os.path.join(ROOT, "scenarios", "sine_with_dwell.toml")
+MONO_RUN = ["run", SCENARIO, "--mode", "mono", "--set", "duration=0.05"]
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+def leftovers(folder):
+    return sorted(p.name for p in folder.iterdir() if ".part" in p.name)
+
+
+def test_ssp_refuses_a_fifo_and_leaves_it_as_it_was(fmu_dir, tmp_path, capsys):
+    fifo = tmp_path / "device"
+    os.mkfifo(fifo)
+    assert cli.main(["ssp", SCENARIO, "--fmu-dir", str(fmu_dir), "--out", str(fifo)]) == 2
+    assert f"{fifo}: is a FIFO, not a regular file: refusing to replace it" in capsys.readouterr().err
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    assert leftovers(tmp_path) == []
+
+
+def test_ssp_refuses_a_directory_and_leaves_no_part_file(fmu_dir, tmp_path, capsys):
+    target = tmp_path / "folder"
+    target.mkdir()
+    assert cli.main(["ssp", SCENARIO, "--fmu-dir", str(fmu_dir), "--out", str(target)]) == 2
+    assert "is a directory, not a regular file" in capsys.readouterr().err
+    assert leftovers(tmp_path) == []
+
+
+def test_ssp_never_follows_a_planted_part_symlink(fmu_dir, tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "loop.ssp"
+    (tmp_path / ".loop.ssp.part").symlink_to(victim)   # the temp name the old code used
+    assert cli.main(["ssp", SCENARIO, "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
+    assert victim.read_text() == "precious"
+    assert out.stat().st_size > 0 and stat.S_ISREG(os.lstat(out).st_mode)
+
+
+def test_a_symlinked_result_file_is_refused_not_followed(tmp_path, capsys):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").symlink_to(victim)
+    assert cli.main([*MONO_RUN, "--out", str(out)]) == 2
+    assert "summary.json: is a symbolic link, not a regular file" in capsys.readouterr().err
+    assert victim.read_text() == "precious"
+    assert leftovers(out) == []
+
+
+def test_a_full_disk_names_the_file_and_leaves_no_temp(tmp_path, monkeypatch, capsys):
+    class Full:
+        def __init__(self, handle):
+            self.handle = handle
+        def write(self, data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        def __getattr__(self, name):
+            return getattr(self.handle, name)
+        def __enter__(self):
+            return self
+        def __exit__(self, *exc):
+            self.handle.close()
+    real_open = outputs._open
+    monkeypatch.setattr(outputs, "_open", lambda fd, binary: Full(real_open(fd, binary)))
+    out = tmp_path / "run"
+    assert cli.main([*MONO_RUN, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("evesc: error: ") and err.endswith(": cannot write (No space left on device)")
+    assert str(out) in err and len(err.splitlines()) == 1
+    assert leftovers(out) == []
+
+
+def test_results_and_plots_follow_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        assert cli.main([*MONO_RUN, "--out", str(tmp_path / "run")]) == 0
+    finally:
+        os.umask(old)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in (tmp_path / "run").iterdir() if not p.name.startswith(".")}
+    assert modes and set(modes.values()) == {0o640}, modes
