@@ -99,3 +99,28 @@ def test_results_and_plots_follow_the_umask(tmp_path):
         os.umask(old)
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in (tmp_path / "run").iterdir() if not p.name.startswith(".")}
     assert modes and set(modes.values()) == {0o640}, modes
+
+
+def test_an_empty_out_is_refused(capsys):
+    assert cli.main([*MONO_RUN, "--out", ""]) == 2
+    assert "--out: an empty path" in capsys.readouterr().err
+
+
+def test_a_second_writer_into_one_directory_is_refused(tmp_path, capsys):
+    out = tmp_path / "shared"
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
+        import sys
+        from evesc.outputs import lock_output_dir
+        lock_output_dir(sys.argv[1])
+        print("locked", flush=True)
+        sys.stdin.read()
+    """), str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert cli.main([*MONO_RUN, "--out", str(out)]) == 2
+        assert f"{out}: another evesc command is writing there now" in capsys.readouterr().err
+        assert not (out / "summary.json").exists()
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    assert cli.main([*MONO_RUN, "--out", str(out)]) == 0   # free again once the first one is done

@@ -47,15 +47,9 @@ def _scenario(args) -> Scenario:
 
 
 def _out_dir(path: str) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".evesc-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise UsageError(f"--out {path}: not writable ({exc.strerror or exc})") from None
-    return out
+    """The output directory, created, writable and locked for this command (results.lock_output_dir)."""
+    from .outputs import lock_output_dir
+    return lock_output_dir(path)
 
 
 def cmd_run(args) -> int:

@@ -2,7 +2,7 @@
 
 Every file evesc writes goes through `replacing`: a temporary file made with O_EXCL beside the target under
 an unpredictable name, renamed onto the target, which must be a regular file or absent (never a directory, a
-device, a FIFO or a symlink).
+device, a FIFO or a symlink). An output directory is locked for the command that writes into it.
 Standard library only: the command line imports this before numpy.
 """
 
@@ -76,6 +76,41 @@ def replacing(path: str | Path, binary: bool = False):
         if isinstance(exc, OSError):
             raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
         raise
+
+
+LOCK_NAME = ".evesc.lock"
+_HELD_LOCKS: dict[str, int] = {}
+
+
+def lock_output_dir(out: str | Path) -> Path:
+    """Create `out` if need be and hold an exclusive lock on it for the rest of this process (fcntl.flock on
+    out/.evesc.lock, opened without following a symlink): a second evesc command writing there at the same
+    time is refused with an OutputError instead of mixing its files with this one's."""
+    import fcntl
+    if not str(out).strip():
+        raise OutputError("--out: an empty path (give a directory)")
+    out = Path(out)
+    key = os.path.realpath(out)
+    if key in _HELD_LOCKS:
+        return out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        raise OutputError(f"{out}: not writable ({exc.strerror or exc})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OutputError(f"{out / LOCK_NAME}: not a regular file")
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise OutputError(f"{out}: another evesc command is writing there now; wait for it to finish or "
+                          f"choose another --out") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    _HELD_LOCKS[key] = fd
+    return out
 
 
 def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
