@@ -202,7 +202,7 @@ def cmd_sweep(args) -> int:
         raise UsageError(f"--workers {args.workers}: expected 1 or more")
     out = _out_dir(args.out)
     rows = sweep(scn, grid, out, workers=args.workers, scheduler=args.scheduler, mode=args.mode,
-                 fmu_dir=args.fmu_dir)
+                 fmu_dir=args.fmu_dir, fresh=args.fresh)
     failed = sum(1 for r in rows if r.get("error"))
     passed = sum(1 for r in rows if str(r.get("passed")).lower() == "true")
     figure = robustness_map(rows, grid, out, metric=args.metric)
@@ -282,6 +282,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://HOST:8786")
     p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
     p.add_argument("--metric", help="colour the robustness map by this runs.csv column instead of pass/fail")
+    p.add_argument("--fresh", action="store_true",
+                   help="start over: remove the runs.csv (and sweep.json, robustness_map.png) of an earlier sweep")
     p.add_argument("--out", default="out/sweep")
     p.set_defaults(func=cmd_sweep)
 

@@ -11,13 +11,16 @@ same directory again skips the points already done.
 from __future__ import annotations
 
 import csv
+import io
 import itertools
+import json
 import os
 import sys
 import time as wallclock
 from pathlib import Path
 from typing import Any
 
+from .outputs import check_target, replacing, save_png
 from .scenario import Scenario, ScenarioError, parse_value
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
@@ -36,7 +39,10 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
         parsed = [parse_value(v.strip()) for v in values.split(",") if v.strip()]
         if not parsed:
             raise ScenarioError(f"--grid {key}: no values")
-        grid[key] = parsed
+        unique: dict[str, Any] = {}
+        for value in parsed:   # a value given twice (also as 1e-3 and 0.001) runs once
+            unique.setdefault(_cell(value), value)
+        grid[key] = list(unique.values())
     return grid
 
 
@@ -79,46 +85,157 @@ def run_point(scn: Scenario, point: dict[str, Any], mode: str, fmu_dir: str | No
 
 
 class RunsFile:
-    """runs.csv, appended row by row (flushed), readable for a resumed sweep."""
+    """runs.csv, one row per grid point, beside sweep.json: what determines every run of the sweep (the
+    scenario as resolved after its overrides, the mode, the physics code), so that a resumed sweep never
+    returns rows of other runs.
 
-    def __init__(self, path: Path, grid_columns: list[str]):
+    Rows are appended as they arrive (flushed and synced); the file is rewritten whole, atomically, when a
+    row brings columns the header lacks (a first row that is an error has no criteria or metrics), and when
+    it is opened with a damaged tail (a row cut short by a kill is not done) or with error rows (their points
+    run again and get one row each)."""
+
+    def __init__(self, path: Path, grid_columns: list[str], identity: dict[str, Any] | None = None,
+                 fresh: bool = False):
         self.path = path
+        self.meta = path.with_name("sweep.json")
         self.grid_columns = grid_columns
-        self.columns: list[str] | None = None
+        self.identity = identity
+        check_target(path)
+        check_target(self.meta)
+        if fresh:
+            for stale in (path, self.meta, path.with_name("robustness_map.png")):
+                check_target(stale)
+                if stale.exists():
+                    stale.unlink()
+        self.columns: list[str] = [*grid_columns, *STATUS_COLUMNS]
+        self.rows: list[dict[str, Any]] = []
         self.done: dict[str, dict[str, str]] = {}
         if path.exists() and path.stat().st_size:
-            with open(path, newline="") as handle:
-                reader = csv.DictReader(handle)
-                self.columns = list(reader.fieldnames or [])
-                missing = [c for c in grid_columns if c not in self.columns]
-                if missing:
-                    raise ScenarioError(f"{path}: holds another sweep (no column {missing[0]}); choose "
-                                        f"another --out")
-                for row in reader:
-                    if not row.get("error"):
-                        self.done[point_key({k: row[k] for k in grid_columns})] = row
+            self._check_identity()
+            self._read()
+        elif identity is not None:
+            write_json_file(self.meta, identity)
+
+    def _check_identity(self) -> None:
+        if self.identity is None:
+            return
+        try:
+            stored = json.loads(self.meta.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ScenarioError(f"{self.path}: no sweep.json beside it says which runs it holds; choose another "
+                                f"--out, or give --fresh to start over") from None
+        except ValueError:
+            raise ScenarioError(f"{self.meta}: damaged; choose another --out, or give --fresh to start "
+                                f"over") from None
+        differences = identity_differences(stored, self.identity, self.grid_columns)
+        if differences:
+            shown = "; ".join(differences[:3]) + (f"; and {len(differences) - 3} more" if len(differences) > 3 else "")
+            raise ScenarioError(f"{self.path}: holds runs of another sweep ({shown}); choose another --out, or "
+                                f"give --fresh to start over")
+
+    def _read(self) -> None:
+        with open(self.path, encoding="utf-8", newline="") as handle:
+            text = handle.read()
+        records = list(csv.reader(io.StringIO(text, newline="")))
+        header = records[0] if records else []
+        missing = [c for c in self.grid_columns if c not in header]
+        if missing:
+            raise ScenarioError(f"{self.path}: holds another sweep (no column {missing[0]}); choose "
+                                f"another --out, or give --fresh to start over")
+        body = records[1:]
+        damaged = bool(body) and not text.endswith("\n")   # the last row was cut short
+        if damaged:
+            body = body[:-1]
+        complete = [r for r in body if len(r) == len(header)]
+        damaged = damaged or len(complete) != len(body)
+        rows = [dict(zip(header, r)) for r in complete]
+        good = [r for r in rows if not r.get("error")]
+        self.columns = header
+        self.rows = good
+        for row in good:
+            self.done[point_key({k: row[k] for k in self.grid_columns})] = row
+        if damaged or len(good) != len(rows):
+            self._rewrite()
+
+    def _rewrite(self) -> None:
+        with replacing(self.path) as handle:
+            writer = csv.DictWriter(handle, fieldnames=self.columns, extrasaction="ignore", restval="")
+            writer.writeheader()
+            for row in self.rows:
+                writer.writerow(_cells(row))
+            handle.flush()
+            os.fsync(handle.fileno())
 
     def append(self, row: dict[str, Any]) -> None:
-        new = not self.path.exists() or not self.path.stat().st_size
-        if self.columns is None:
-            rest = [c for c in row if c not in self.grid_columns and c not in STATUS_COLUMNS]
-            self.columns = [*self.grid_columns, *STATUS_COLUMNS, *rest]
-        with open(self.path, "a", newline="") as handle:
+        new_columns = [c for c in row if c not in self.columns]
+        self.rows.append(row)
+        if new_columns or not self.path.exists() or not self.path.stat().st_size:
+            self.columns = [*self.columns, *new_columns]
+            self._rewrite()
+            return
+        check_target(self.path)
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC)
+        with os.fdopen(fd, "a", newline="", encoding="utf-8") as handle:
             writer = csv.DictWriter(handle, fieldnames=self.columns, extrasaction="ignore", restval="")
-            if new:
-                writer.writeheader()
-            writer.writerow({k: _cell(v) if isinstance(v, bool) else v for k, v in row.items()})
+            writer.writerow(_cells(row))
             handle.flush()
             os.fsync(handle.fileno())
 
 
+def _cells(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: _cell(v) if isinstance(v, bool) else v for k, v in row.items()}
+
+
+def write_json_file(path: Path, obj: Any) -> None:
+    with replacing(path) as handle:
+        json.dump(obj, handle, indent=2)
+        handle.write("\n")
+
+
+def sweep_identity(scn: Scenario, mode: str) -> dict[str, Any]:
+    """Everything besides the grid values that determines a run of the sweep."""
+    from .provenance import physics_hash
+    return {"scenario": scn.parameters(), "mode": mode, "physics_hash": physics_hash()}
+
+
+def identity_differences(stored: dict[str, Any], now: dict[str, Any], grid_columns: list[str]) -> list[str]:
+    """What differs between two sweep identities, one phrase each (grid keys excluded: the grid sets them)."""
+    out = []
+    if stored.get("mode") != now["mode"]:
+        out.append(f"mode {stored.get('mode')} there, {now['mode']} now")
+    if stored.get("physics_hash") != now["physics_hash"]:
+        out.append(f"physics code {str(stored.get('physics_hash'))[:12]} there, {now['physics_hash'][:12]} now")
+    before, after = _flat(stored.get("scenario") or {}), _flat(now["scenario"])
+    for key in sorted(set(before) | set(after)):
+        if key not in grid_columns and before.get(key) != after.get(key):
+            out.append(f"{key} = {_short(before.get(key))} there, {_short(after.get(key))} now")
+    return out
+
+
+def _flat(parameters: dict[str, Any]) -> dict[str, Any]:
+    flat = {}
+    for key, value in parameters.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return flat
+
+
+def _short(value) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | None = None,
           scheduler: str | None = None, mode: str = "cosim", fmu_dir: str | None = None,
-          progress: bool = True, runner=run_point) -> list[dict[str, Any]]:
+          progress: bool = True, runner=run_point, fresh: bool = False) -> list[dict[str, Any]]:
     """Run every grid point (skipping those runs.csv already holds); returns all rows, old and new.
 
     `runner(scn, point, mode, fmu_dir) -> row` runs one point on a worker (run_point unless a caller
-    wraps it). A worker that dies is replaced and its point retried (Dask's retries).
+    wraps it). A worker that dies is replaced and its point retried (Dask's retries). Rows already in
+    runs.csv are reused only if sweep.json says they were made by the same scenario, mode and physics code;
+    otherwise the sweep is refused naming what differs (`fresh`: start over).
     """
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -127,7 +244,7 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     points = grid_points(grid)
     for point in points:  # a bad key or value fails here, before any cluster starts
         scn.with_overrides(point)
-    runs = RunsFile(out / "runs.csv", list(grid))
+    runs = RunsFile(out / "runs.csv", list(grid), sweep_identity(scn, mode), fresh=fresh)
     todo = [p for p in points if point_key(p) not in runs.done]
     rows = list(runs.done.values())
     if progress:
@@ -220,6 +337,4 @@ def robustness_map(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out: 
                         f"{metric or 'pass (green) / fail (red)'}")
         fig.colorbar(image, ax=panel)
     fig.tight_layout()
-    path = out / "robustness_map.png"
-    fig.savefig(path, dpi=110)
-    return path
+    return save_png(fig, out / "robustness_map.png")
