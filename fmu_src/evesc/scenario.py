@@ -237,9 +237,21 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
         except TypeError as exc:  # pragma: no cover - guarded by the field checks above
             raise ScenarioError(f"{source}: [{section}]: {exc}") from None
     records["driver"] = _resolve_table_file(records["driver"], source, text)
+    _check_grid(float(duration), records["cosim"], source, text)
     return Scenario(name=top.get("name", Path(source).stem if source.endswith(".toml") else "scenario"),
                     description=top.get("description", ""), duration=float(duration), source=source,
                     document=copy.deepcopy(doc), **records)
+
+
+def _check_grid(duration: float, cosim, source: str, text: str) -> None:
+    """A fixed communication step must divide the duration (both modes record on that grid): a run of
+    0.05 s at 0.1 s, or of 1 s at 0.0007 s, is refused rather than cut short."""
+    if cosim.adaptive:
+        return
+    steps = round(duration / cosim.step)
+    if steps < 1 or abs(steps * cosim.step - duration) > 1e-9 * max(1.0, duration):
+        raise ScenarioError(f"{_where(source, text, 'cosim', 'step')}: the duration {duration!r} s is not a "
+                            f"whole number of steps of {cosim.step!r} s")
 
 
 def _resolve_table_file(drv: DriverParams, source: str, text: str) -> DriverParams:
