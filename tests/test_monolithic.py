@@ -79,3 +79,19 @@ def test_sample_schedule():
     assert sample_due(0.01, 0.0, 0.01)
     assert sample_due(3 * 0.1, 0.29, 0.01)  # floating-point multiples still hit the grid
     assert sample_due(0.005, 0.004, 0.0)    # period 0: every call
+
+
+def test_a_failed_solver_step_is_reported_with_scipy_s_reason(monkeypatch):
+    """The divergence report read `solver.message`, which scipy's RK45 does not have (AttributeError)."""
+    from scipy.integrate import RK45
+    from evesc import monolithic
+    from evesc.scenario import Scenario
+
+    class Failing(RK45):
+        def step(self):
+            self.status = "failed"
+            return "Required step size is less than spacing between numbers."
+    monkeypatch.setattr(monolithic, "RK45", Failing)
+    with pytest.raises(monolithic.DivergenceError, match=r"the run diverged at t = 0\.0000 s: .*"
+                                                          r"\(Required step size is less than spacing"):
+        api.run(Scenario().with_overrides({"duration": 0.1}), mode="mono")

@@ -165,15 +165,14 @@ def simulate(scn: Scenario) -> Result:
                       first_step=min(h_abs, t_next - t) if h_abs else None)
         while solver.status == "running":
             try:
-                solver.step()
+                message = solver.step()   # scipy's reason when the step failed (the solver keeps no copy)
             except (ValueError, OverflowError, ZeroDivisionError) as exc:
                 # A non-finite trial state reached a math function: the run has diverged.
                 culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names, rtol, atol)
                 raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} ({exc})") from None
             if solver.status == "failed":
                 culprit = non_finite[0] if non_finite else _fastest_state(solver, state_names, rtol, atol)
-                raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} "
-                                      f"({solver.message})")
+                raise DivergenceError(f"the run diverged at t = {solver.t:.4f} s: {culprit} ({message})")
             if solver.t < t_next:
                 h_abs = solver.h_abs  # keep the controller's step, not the clipped last one
         evaluations += solver.nfev
