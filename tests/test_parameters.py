@@ -46,13 +46,13 @@ def test_every_default_record_is_valid_and_documented(record):
     assert instance == record(**instance.as_dict())
 
 
-@pytest.mark.parametrize("mass", [0.0, -1.0, -1480.0])
-def test_nonpositive_mass_is_rejected(mass):
+@pytest.mark.parametrize("mass", [0.0, -1.0, -1480.0, 1e-308, 99.9, 100000.1, 1e308])
+def test_a_mass_outside_100_kg_to_100_t_is_rejected(mass):
     with pytest.raises(ParameterError) as info:
         BodyParams(mass=mass)
     message = str(info.value)
     assert "mass" in message
-    assert "0.0 < value" in message   # the allowed range, open at zero
+    assert "100.0 <= value <= 100000.0" in message   # the allowed range: 100 kg to 100 t
     assert info.value.name == "mass" and info.value.record == "BodyParams"
     assert isinstance(info.value, ValueError)
 

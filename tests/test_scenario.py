@@ -82,7 +82,7 @@ def test_overrides_rederive_dependent_defaults(tmp_path):
 
 @pytest.mark.parametrize("text, expected", [
     ("[road]\nmux = 0.3\n", ["road.mux", "did you mean 'mu'", ":2:"]),
-    ("[vehicle]\nmass = -1.0\n", ["vehicle.mass", "out of range", "0.0 < value", ":2:"]),
+    ("[vehicle]\nmass = -1.0\n", ["vehicle.mass", "out of range", "100.0 <= value", ":2:"]),
     ("[road]\nmu = 2.5\n", ["road.mu", "value <= 2.0"]),
     ("[driver]\nspeed = \"fast\"\n", ["driver.speed", "expected a number"]),
     ("[driver]\nmaneuver = \"slalom\"\n", ["driver.maneuver", "'sine_with_dwell'"]),

@@ -133,7 +133,7 @@ def _check_at_construction(cls: Any) -> None:
 class BodyParams(Record):
     """The rigid body, its geometry and the aerodynamic and rolling resistance (paper Table 2)."""
 
-    mass: float = param(1480.0, "kg", "Vehicle mass", lo=0.0, lo_open=True)
+    mass: float = param(1480.0, "kg", "Vehicle mass", lo=100.0, hi=100000.0)   # 100 kg to 100 t
     yaw_inertia: float = param(1808.0, "kg.m2", "Yaw moment of inertia about the CG", lo=0.0, lo_open=True)
     lf: float = param(1.22, "m", "Distance from the CG to the front axle", lo=0.0, lo_open=True)
     lr: float = param(1.44, "m", "Distance from the CG to the rear axle", lo=0.0, lo_open=True,
