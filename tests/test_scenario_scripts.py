@@ -129,9 +129,10 @@ def test_closed_loop_with_esc_passes_fmvss126(esc_on, closed):
 
 
 def test_closed_loop_prints_a_criterion_it_cannot_evaluate_as_n_a(closed, fmu_dir, capsys):
-    # 1.5 s ends before COS + 1 s: the yaw ratios have no value (None), the lateral displacement has one.
-    short = closed.run_closed_loop(show_plot=False, fmu_dir=fmu_dir, settings=["duration=1.5"])
-    scn = api.load_scenario(closed.HERE / "sine_with_dwell.toml", ["duration=1.5"])
+    # 2.5 s ends before COS + 1 s: the yaw ratios have no value (None); BOS + 1.07 s is inside the run, so the
+    # lateral displacement has one.
+    short = closed.run_closed_loop(show_plot=False, fmu_dir=fmu_dir, settings=["duration=2.5"])
+    scn = api.load_scenario(closed.HERE / "sine_with_dwell.toml", ["duration=2.5"])
     found = criteria.criteria(short, scn)
     assert found["yaw_ratio_1s"]["value"] is None and found["lateral_displacement"]["value"] is not None
     lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines() if line.strip()}

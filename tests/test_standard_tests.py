@@ -283,3 +283,13 @@ def test_run_writes_a_report_with_criteria_and_changed_parameters(tmp_path):
     assert "`yaw_rate_response_time`" in text and "](yaw_rate.png)" in text
     assert "| `driver.maneuver` | step_steer | sine_with_dwell |" in text
     assert "`esc.enabled`" not in text   # unchanged from the default
+
+
+def test_lateral_displacement_of_a_run_shorter_than_bos_plus_1_07_s_is_not_a_value():
+    """It was the last sample held by np.interp, reported as a pass (2.573 m at 2.0 s)."""
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 2.0})
+    found = criteria.fmvss126(api.run(scn, mode="mono"), scn)
+    lateral = found["lateral_displacement"]
+    assert lateral["time"] > 2.0
+    assert lateral["value"] is None and lateral["pass"] is False and lateral["note"] == "run too short"
+    assert found["yaw_ratio_1s"]["value"] is None   # as the yaw ratios already said

@@ -128,6 +128,10 @@ def fmvss126(result: Result, scn: Scenario) -> dict[str, dict]:
         out[key] = {"value": yaw_t / peak, "limit": limit, "pass": bool(yaw_t / peak <= limit), "time": t,
                     "yaw_rate": yaw_t, "yaw_rate_peak": peak, "yaw_rate_peak_time": t_peak}
     t_lat = bos + LATERAL_DISPLACEMENT_TIME
+    if t_lat > time[-1] + 1e-9:   # np.interp would hold the last sample and report it as the value
+        out["lateral_displacement"] = {"value": None, "limit": LATERAL_DISPLACEMENT_LIMIT, "pass": False,
+                                       "time": t_lat, "bos": bos, "cos": cos, "note": "run too short"}
+        return out
     x0, y0, psi0 = (_at(result, n, bos) for n in ("x", "y", "psi"))
     x1, y1 = _at(result, "x", t_lat), _at(result, "y", t_lat)
     lateral = (-(x1 - x0) * math.sin(psi0) + (y1 - y0) * math.cos(psi0)) * drv.direction
