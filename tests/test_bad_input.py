@@ -25,3 +25,74 @@ def test_a_step_that_does_not_divide_the_duration_is_refused_in_both_modes(capsy
                   "--out", str(tmp_path))
     assert err.endswith(f"cosim.step: the duration {duration!r} s is not a whole number of steps of {step!r} s")
     assert not (tmp_path / "summary.json").exists()
+
+
+def scenario(tmp_path, text: str | bytes, name="s.toml"):
+    path = tmp_path / name
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text)
+    return str(path)
+
+
+def run_refused(capsys, tmp_path, path, *extra):
+    return refused(capsys, "run", path, "--mode", "mono", "--out", str(tmp_path / "out"), *extra)
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[road]\nsurface = ["ice"]\n', "s.toml:2: road.surface: unknown surface ['ice']; one of paper,"),
+    ("a = " + "[" * 3000 + "]" * 3000 + "\n", "s.toml: malformed TOML: arrays or tables nested too deeply"),
+    ("[esc]\nsample_time = 1e-300\n", "s.toml:2: esc.sample_time: 1e-300 s is below the smallest period 1e-05 s"),
+    ("[road]\nmu = 0.01\n", "s.toml:2: road.mu: 0.01 is out of range; allowed: 0.05 <= value <= 2.0 for the ECU's"),
+    ("[vehicle]\nmu = 0.5\n", "s.toml:2: vehicle.mu: unknown key; mu belongs in [road]"),
+    ('name = "x\\u001b[31mred"\n', "s.toml:1: name: control characters (terminal escapes) are not allowed"),
+    ("[vehicle]\n" + "k" * 5000 + " = 1\n", "s.toml:2: vehicle." + "k" * 40 + "... (5000 characters): unknown key"),
+    ("a" + ".a" * 150000 + " = 1\n", "s.toml:1: a line of 300005 characters (at most 10000)"),
+])
+def test_scenario_mistakes_exit_2_with_one_line(capsys, tmp_path, text, message):
+    err = run_refused(capsys, tmp_path, scenario(tmp_path, text))
+    assert message in err
+    assert len(err) < 300   # nothing echoed whole
+
+
+def test_a_mistake_in_set_is_the_command_line_s_not_the_file_s(capsys, tmp_path):
+    err = run_refused(capsys, tmp_path, SCENARIO, "--set", "vehicle.mass=-1")
+    assert err == "evesc: error: --set vehicle.mass: -1.0 kg is out of range; allowed: 100.0 <= value <= 100000.0"
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path):
+    path = scenario(tmp_path, b'\xef\xbb\xbfname = "bom"\nduration = 0.05\n')
+    assert cli.main(["run", path, "--mode", "mono", "--out", str(tmp_path / "out")]) == 0
+
+
+def test_a_scenario_that_is_not_a_small_regular_file_is_refused_unread(capsys, tmp_path):
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)   # stands for /dev/zero: opening it must not block, reading it must not start
+    assert run_refused(capsys, tmp_path, str(fifo)).endswith("pipe.toml: not a regular file")
+    big = scenario(tmp_path, "# padding\n" * 200000, "big.toml")
+    assert run_refused(capsys, tmp_path, big).endswith("big.toml: larger than 1 MiB: not a scenario file")
+
+
+def table_scenario(tmp_path, table_file):
+    return scenario(tmp_path, f'duration = 0.05\n[driver]\nmaneuver = "table"\ntable_file = "{table_file}"\n')
+
+
+def test_the_table_must_be_a_csv_file_and_its_contents_are_not_echoed(capsys, tmp_path):
+    err = run_refused(capsys, tmp_path, table_scenario(tmp_path, "/etc/passwd"))
+    assert err.endswith("driver.table_file: '/etc/passwd' is not a .csv file (time, steering_wheel_angle)")
+    secret = tmp_path / "secret.csv"
+    secret.write_text("root:x:0:0\nsecret-second-line,TOKEN\n")
+    err = run_refused(capsys, tmp_path, table_scenario(tmp_path, secret))
+    assert "secret.csv:2: expected 'time, steering_wheel_angle' numbers" in err and "TOKEN" not in err
+
+
+@pytest.mark.parametrize("content, message", [
+    ("time,steering_wheel_angle\n0.0,0.0\n0.5,oops\n", "steer.csv:3: expected 'time, steering_wheel_angle' numbers"),
+    ("0.0,0.0\n0.5," + "9" * 200000 + "\n", "field larger than field limit"),
+    ("0.0,0.0\n0.0,1.0\n", "steer.csv:2: time 0.0 does not increase"),
+])
+def test_bad_table_contents_exit_2_at_load(capsys, tmp_path, content, message):
+    table = tmp_path / "steer.csv"
+    table.write_text(content)
+    assert message in run_refused(capsys, tmp_path, table_scenario(tmp_path, table))

@@ -1,12 +1,13 @@
 """evesc sweep on a local Dask cluster of two workers: rows equal single runs, failures are rows, resumable."""
 
 import csv
+import functools
 
 import pytest
 
 from evesc import api
 from evesc.fmu_build import build_fmus
-from evesc.scenario import Scenario
+from evesc.scenario import Scenario, ScenarioError
 from evesc.sweep import parse_grid, robustness_map, sweep
 
 
@@ -42,16 +43,42 @@ def test_sweep_rows_equal_single_runs_and_resume(fmus, tmp_path):
     assert len(again) == 4 and len(read_rows(tmp_path / "runs.csv")) == 4
 
 
+def fail_at_run_time(maneuver, scn, point, mode, fmu_dir):
+    """run_point, with the run of one manoeuvre failing inside it (as a solver that gives up would)."""
+    from evesc import api
+    from evesc.sweep import run_point
+    if point["driver.maneuver"] != maneuver:
+        return run_point(scn, point, mode, fmu_dir)
+    real = api.run
+
+    def gives_up(*args, **kwargs):
+        raise RuntimeError("the solver gave up at t = 0.5 s\nsecond line")
+    api.run = gives_up
+    try:
+        return run_point(scn, point, mode, fmu_dir)
+    finally:
+        api.run = real
+
+
 def test_a_failing_point_is_a_row_not_the_end(fmus, tmp_path):
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.0})
+    grid = parse_grid(['driver.maneuver="constant","step_steer"'])
+    rows = sweep(scn, grid, tmp_path, workers=2, mode="mono", fmu_dir=fmus, progress=False,
+                 runner=functools.partial(fail_at_run_time, "step_steer"))
+    by_maneuver = {r["driver.maneuver"]: r for r in read_rows(tmp_path / "runs.csv")}
+    assert by_maneuver["constant"]["error"] == ""
+    assert by_maneuver["step_steer"]["error"] == "RuntimeError: the solver gave up at t = 0.5 s"
+    assert len(rows) == 2
+
+
+def test_a_malformed_table_refuses_the_sweep_before_it_starts(tmp_path):
     bad_table = tmp_path / "steer.csv"
     bad_table.write_text("time,steering_wheel_angle\n0.0,0.0\n0.5,oops\n")
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.0, "driver.table_file": str(bad_table)})
-    grid = parse_grid(['driver.maneuver="constant","table"'])  # the malformed table fails at run time
-    rows = sweep(scn, grid, tmp_path, workers=2, mode="mono", fmu_dir=fmus, progress=False)
-    by_maneuver = {r["driver.maneuver"]: r for r in read_rows(tmp_path / "runs.csv")}
-    assert by_maneuver["constant"]["error"] == ""
-    assert "steer.csv:3" in by_maneuver["table"]["error"]
-    assert len(rows) == 2
+    grid = parse_grid(['driver.maneuver="constant","table"'])
+    with pytest.raises(ScenarioError, match="steer.csv:3"):
+        sweep(scn, grid, tmp_path / "out", mode="mono", progress=False)
+    assert not (tmp_path / "out" / "runs.csv").exists()
 
 
 def test_robustness_map_over_two_axes(tmp_path):

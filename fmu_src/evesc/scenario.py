@@ -8,11 +8,15 @@ line. Keys may carry a unit suffix where the record's unit is rad or m/s:
 
 from __future__ import annotations
 
+import contextvars
+import csv
 import copy
 import dataclasses
 import difflib
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +36,17 @@ DEFAULT_SLIDING_RATIO = SURFACES["paper"][1] / SURFACES["paper"][0]
 
 class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the file, key and line."""
+
+
+# Limits checked before anything is parsed: a scenario is a small text file.
+MAX_SCENARIO_BYTES = 1 << 20
+MAX_LINE_CHARS = 10_000      # tomllib's time grows with the square of a dotted key's length
+MAX_TABLE_BYTES = 16 << 20
+MIN_SAMPLE_TIME = 1e-5       # s: the smallest communication step (cosim.step); 0 = continuous
+_SHOWN_KEY_CHARS = 60
+
+# The dotted keys the current overrides set: a mistake in one is the command line's, not the file's.
+_OVERRIDDEN: contextvars.ContextVar[frozenset] = contextvars.ContextVar("overridden", default=frozenset())
 
 
 def section_fields(section: str) -> dict[str, dataclasses.Field]:
@@ -68,7 +83,11 @@ class Scenario:
         """A copy with `SECTION.KEY=VALUE` overrides applied to the given keys, then resolved and checked."""
         doc = copy.deepcopy(self.document) if self.document else self._given()
         _apply_overrides(doc, overrides, self.source or "<scenario>")
-        return from_document(doc, self.source or "<scenario>", text="")
+        token = _OVERRIDDEN.set(_override_keys(overrides))
+        try:
+            return from_document(doc, self.source or "<scenario>", text="")
+        finally:
+            _OVERRIDDEN.reset(token)
 
     def differences_from_defaults(self) -> dict[str, dict[str, tuple[Any, Any]]]:
         """{section: {key: (value, default)}} of every resolved parameter that differs from the built-in
@@ -105,15 +124,25 @@ def _line_of(text: str, section: str | None, key: str) -> int | None:
 
 
 def _where(source: str, text: str, section: str | None, key: str) -> str:
+    if (f"{section}.{key}" if section else key) in _OVERRIDDEN.get():
+        return f"--set {_shown(section, key)}"
     line = _line_of(text, section, key) if text else None
-    shown = key if key.isprintable() and key.strip() == key and key else repr(key)  # one line, visible
-    dotted = f"{section}.{shown}" if section else shown
+    dotted = _shown(section, key)
     return f"{source}:{line}: {dotted}" if line else f"{source}: {dotted}"
 
 
+def _shown(section: str | None, key: str) -> str:
+    """The key as a message shows it: one visible line, at most _SHOWN_KEY_CHARS characters."""
+    if len(key) > _SHOWN_KEY_CHARS:
+        key = key[:_SHOWN_KEY_CHARS - 20] + f"... ({len(key)} characters)"
+    shown = key if key.isprintable() and key.strip() == key and key else repr(key)
+    return f"{section}.{shown}" if section else shown
+
+
 def _unknown(source: str, text: str, section: str | None, key: str, valid) -> ScenarioError:
-    near = difflib.get_close_matches(key, list(valid), n=1)
-    hint = f"; did you mean '{near[0]}'?" if near else ""
+    home = [other for other in SECTIONS if other != section and key in section_fields(other)]
+    near = difflib.get_close_matches(key, list(valid), n=1) if len(key) <= 100 else []
+    hint = f"; {key} belongs in [{home[0]}]" if home else f"; did you mean '{near[0]}'?" if near else ""
     return ScenarioError(f"{_where(source, text, section, key)}: unknown key{hint}")
 
 
@@ -183,6 +212,10 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
             raise ScenarioError(f"{_where(source, text, None, key)}: expected a string, got {top[key]!r}")
+        allowed = "" if key == "name" else "\n\t"
+        if key in top and any(not c.isprintable() and c not in allowed for c in top[key]):
+            raise ScenarioError(f"{_where(source, text, None, key)}: control characters (terminal escapes) "
+                                f"are not allowed")
     duration = top.get("duration", 6.0)
     if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (0 < duration <= 3600):
         raise ScenarioError(f"{_where(source, text, None, 'duration')}: expected a number of seconds in "
@@ -196,9 +229,9 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
         surface = None
         for key, value in raw.items():
             if section == "road" and key == "surface":
-                if value not in SURFACES:
-                    raise ScenarioError(f"{_where(source, text, section, key)}: unknown surface {value!r}; "
-                                        f"one of {', '.join(SURFACES)}")
+                if not isinstance(value, str) or value not in SURFACES:
+                    raise ScenarioError(f"{_where(source, text, section, key)}: unknown surface "
+                                        f"{_short(value)}; one of {', '.join(SURFACES)}")
                 surface = value
                 continue
             name, value = _convert_suffix(section, key, value, fields, source, text)
@@ -220,6 +253,7 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
         values[section] = clean
 
     # The ECU's friction estimate defaults to the road's peak friction (a perfect estimator).
+    derived_estimate = "mu_estimate" not in values["esc"]
     values["esc"].setdefault("mu_estimate", values["road"].get("mu", RoadParams().mu))
 
     records = {}
@@ -231,21 +265,28 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
                 records[section] = typ(**values[section])
         except ParameterError as exc:
             key = exc.name
-            where = _where(source, text, section, key)
             detail = str(exc).split(": ", 1)[1]
-            raise ScenarioError(f"{where}: {detail}") from None
+            if section == "esc" and key == "mu_estimate" and derived_estimate:
+                # Not a key the user wrote: the estimate follows road.mu, which is the value to change.
+                raise ScenarioError(f"{_where(source, text, 'road', 'mu')}: {detail} for the ECU's friction "
+                                    f"estimate, which follows road.mu unless esc.mu_estimate is given") from None
+            raise ScenarioError(f"{_where(source, text, section, key)}: {detail}") from None
         except TypeError as exc:  # pragma: no cover - guarded by the field checks above
             raise ScenarioError(f"{source}: [{section}]: {exc}") from None
     records["driver"] = _resolve_table_file(records["driver"], source, text)
-    _check_grid(float(duration), records["cosim"], source, text)
+    _check_grid(float(duration), records["cosim"], records["esc"], records["driver"], source, text)
     return Scenario(name=top.get("name", Path(source).stem if source.endswith(".toml") else "scenario"),
                     description=top.get("description", ""), duration=float(duration), source=source,
                     document=copy.deepcopy(doc), **records)
 
 
-def _check_grid(duration: float, cosim, source: str, text: str) -> None:
+def _check_grid(duration: float, cosim, esc, driver, source: str, text: str) -> None:
     """A fixed communication step must divide the duration (both modes record on that grid): a run of
     0.05 s at 0.1 s, or of 1 s at 0.0007 s, is refused rather than cut short."""
+    for section, period in (("esc", esc.sample_time), ("driver", driver.sample_time)):
+        if 0.0 < period < MIN_SAMPLE_TIME:
+            raise ScenarioError(f"{_where(source, text, section, 'sample_time')}: {period!r} s is below the "
+                                f"smallest period {MIN_SAMPLE_TIME:g} s (0 = evaluated continuously)")
     if cosim.adaptive:
         return
     steps = round(duration / cosim.step)
@@ -264,25 +305,83 @@ def _resolve_table_file(drv: DriverParams, source: str, text: str) -> DriverPara
     path = Path(drv.table_file)
     if not path.is_absolute() and source.endswith(".toml"):
         path = Path(source).parent / path
-    if not path.is_file():
-        raise ScenarioError(f"{_where(source, text, 'driver', 'table_file')}: no such file {str(path)!r}")
+    where = _where(source, text, 'driver', 'table_file')
+    if path.suffix.lower() != ".csv":
+        raise ScenarioError(f"{where}: {_short(str(path))} is not a .csv file (time, steering_wheel_angle)")
+    try:
+        info = os.stat(path)
+    except OSError:
+        raise ScenarioError(f"{where}: no such file {_short(str(path))}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise ScenarioError(f"{where}: {_short(str(path))} is not a regular file")
+    if info.st_size > MAX_TABLE_BYTES:
+        raise ScenarioError(f"{where}: {_short(str(path))} is larger than {MAX_TABLE_BYTES >> 20} MiB")
+    from .driver import load_steering_table
+    try:
+        load_steering_table(str(path))   # its mistakes are the scenario's, named now (exit 2), not mid-run
+    except (OSError, ValueError, UnicodeDecodeError, csv.Error) as exc:
+        # The reader quotes the offending row: the file's contents are not echoed (it may be any file).
+        reason = re.sub(r"(, got | in )\[.*\]$", "", str(exc))
+        raise ScenarioError(f"{where}: {_printable(reason, 200)}") from None
     return dataclasses.replace(drv, table_file=str(path.resolve()))
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    return _printable(repr(value), limit)
+
+
+def _printable(text: str, limit: int) -> str:
+    """One visible line of at most `limit` characters (no terminal escapes)."""
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def load(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenario:
     """Read a scenario file and apply `SECTION.KEY=VALUE` overrides."""
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{source}: no such scenario file") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{source}: cannot read the scenario file ({exc.__class__.__name__})") from None
+    text = _read_scenario(path, source)
+    for number, line in enumerate(text.splitlines(), start=1):
+        if len(line) > MAX_LINE_CHARS:
+            raise ScenarioError(f"{source}:{number}: a line of {len(line)} characters (at most "
+                                f"{MAX_LINE_CHARS})")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: malformed TOML: arrays or tables nested too deeply") from None
     _apply_overrides(doc, overrides, source)
-    return from_document(doc, source, text)
+    token = _OVERRIDDEN.set(_override_keys(overrides))
+    try:
+        return from_document(doc, source, text)
+    finally:
+        _OVERRIDDEN.reset(token)
+
+
+def _read_scenario(path: Path, source: str) -> str:
+    """The file's text: a regular file of at most MAX_SCENARIO_BYTES, UTF-8 (a byte-order mark allowed)."""
+    try:
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        with open(fd, "rb") as handle:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise ScenarioError(f"{source}: not a regular file")
+            data = handle.read(MAX_SCENARIO_BYTES + 1)
+    except FileNotFoundError:
+        raise ScenarioError(f"{source}: no such scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read the scenario file ({exc.__class__.__name__})") from None
+    if len(data) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{source}: larger than {MAX_SCENARIO_BYTES >> 20} MiB: not a scenario file")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{source}: cannot read the scenario file (not UTF-8 at byte {exc.start})") from None
+
+
+def _override_keys(overrides) -> frozenset:
+    if isinstance(overrides, dict):
+        return frozenset(overrides)
+    return frozenset(item.split("=", 1)[0].strip() for item in overrides if "=" in item)
 
