@@ -14,8 +14,9 @@ def refused(capsys, *args) -> str:
     code = cli.main(list(args))
     err = capsys.readouterr().err.strip()
     assert code == 2, err
-    assert len(err.splitlines()) == 1 and err.startswith("evesc: error: ")
-    return err
+    errors = [line for line in err.splitlines() if line.startswith("evesc: error: ")]
+    assert len(errors) == 1 and err.splitlines()[-1] == errors[0], err   # one line, the last (after progress)
+    return errors[0]
 
 
 @pytest.mark.parametrize("mode", ["mono", "cosim"])
@@ -96,3 +97,38 @@ def test_bad_table_contents_exit_2_at_load(capsys, tmp_path, content, message):
     table = tmp_path / "steer.csv"
     table.write_text(content)
     assert message in run_refused(capsys, tmp_path, table_scenario(tmp_path, table))
+
+
+def test_build_dest_at_a_file_is_refused(capsys, tmp_path):
+    target = tmp_path / "a_file"
+    target.write_text("not a folder")
+    assert refused(capsys, "build", "--dest", str(target)).endswith(f"--dest {target}: not a directory")
+    assert target.read_text() == "not a folder"
+
+
+def test_an_unreachable_scheduler_is_refused(capsys, tmp_path):
+    err = refused(capsys, "sweep", SCENARIO, "--mode", "mono", "--grid", "road.mu=0.5",
+                  "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "sweep"))
+    assert err.endswith("--scheduler tcp://127.0.0.1:1: no Dask scheduler answered within 5 s (OSError)")
+
+
+def test_a_sweep_metric_that_is_no_column_is_refused(capsys, tmp_path):
+    out = tmp_path / "sweep"
+    err = refused(capsys, "sweep", SCENARIO, "--mode", "mono", "--workers", "1", "--set", "duration=0.1",
+                  "--grid", "road.mu=0.5,0.9", "--grid", "driver.amplitude=2,3", "--metric", "peak_yaw_rat",
+                  "--out", str(out))
+    assert "--metric 'peak_yaw_rat': not a column of" in err and "peak_yaw_rate" in err
+    assert not (out / "robustness_map.png").exists()
+    assert cli.main(["sweep", SCENARIO, "--mode", "mono", "--workers", "1", "--set", "duration=0.1",
+                     "--grid", "road.mu=0.5,0.9", "--grid", "driver.amplitude=2,3", "--metric", "peak_yaw_rate",
+                     "--out", str(out)]) == 0
+    assert (out / "robustness_map.png").exists()
+
+
+def test_compare_where_every_run_fails_is_not_a_success(capsys, tmp_path):
+    code = cli.main(["compare", SCENARIO, "--set", "duration=0.1", "--steps", "0.001", "--fmu-dir",
+                     str(tmp_path / "no_fmus"), "--out", str(tmp_path / "cmp")])
+    err = capsys.readouterr().err.strip()
+    assert code == 1
+    assert err.startswith("evesc: error: compare: all 16 co-simulation runs failed; the first: ")
+    assert "FMU not found" in err

@@ -104,6 +104,16 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 def cmd_build(args) -> int:
     from .fmu_build import build_fmus
+    if args.dest is not None:
+        dest = Path(args.dest)
+        if not str(args.dest).strip():
+            raise UsageError("--dest: an empty path (give a directory)")
+        if dest.exists() and not dest.is_dir():
+            raise UsageError(f"--dest {args.dest}: not a directory")
+        try:
+            dest.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"--dest {args.dest}: cannot create it ({exc.strerror or exc})") from None
     paths = build_fmus(args.dest, native=args.native)
     for name, path in paths.items():
         print(f"built {name}: {path}")
@@ -148,7 +158,12 @@ def cmd_compare(args) -> int:
             steps = [float(s) for s in args.steps.split(",")]
         except ValueError:
             raise UsageError(f"--steps {args.steps!r}: expected comma-separated step sizes in seconds") from None
-    compare(scn, _out_dir(args.out), steps=steps, fmu_dir=args.fmu_dir)
+    report = compare(scn, _out_dir(args.out), steps=steps, fmu_dir=args.fmu_dir)
+    failed = [r for r in report["runs"] if r.get("error")]
+    if report["runs"] and len(failed) == len(report["runs"]):
+        print(f"evesc: error: compare: all {len(failed)} co-simulation runs failed; the first: "
+              f"{failed[0]['error']}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -205,6 +220,12 @@ def cmd_sweep(args) -> int:
                  fmu_dir=args.fmu_dir, fresh=args.fresh)
     failed = sum(1 for r in rows if r.get("error"))
     passed = sum(1 for r in rows if str(r.get("passed")).lower() == "true")
+    if args.metric:
+        columns = sorted({c for r in rows if not r.get("error") for c in r} - set(grid) - {"error", "passed"})
+        if args.metric not in columns:
+            raise UsageError(f"--metric {args.metric!r}: not a column of {out / 'runs.csv'} (the runs are kept; "
+                             f"draw the map with one of: {', '.join(columns[:12])}"
+                             f"{', ...' if len(columns) > 12 else ''})")
     figure = robustness_map(rows, grid, out, metric=args.metric)
     print(f"sweep: {len(rows)} rows in {out / 'runs.csv'}: {passed} passed, {failed} failed to run"
           + (f"; map {figure}" if figure else ""))

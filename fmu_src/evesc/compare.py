@@ -143,7 +143,8 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
             ax.set_xlabel("communication step H [ms]")
             ax.set_ylabel(metric.replace("_", " "))
             ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=7)
+            if ax.get_legend_handles_labels()[0]:   # every run of the panel may have failed
+                ax.legend(fontsize=7)
         fig.suptitle(f"{report['scenario']} ({variant} ESC): co-simulation error against H")
         fig.tight_layout()
         save_png(fig, out / f"error_vs_step_{variant}.png")
@@ -161,7 +162,8 @@ def _plots(report: dict, overlays: dict[str, Result], out: Path) -> None:
         ax.set_xlabel("wall time [s]")
         ax.set_ylabel("yaw-rate error [rad/s]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
         ax.set_title(f"accuracy per wall time ({variant} ESC)")
         fig.tight_layout()
         save_png(fig, out / f"accuracy_vs_wall_time_{variant}.png")

@@ -24,6 +24,7 @@ from .outputs import check_target, replacing, save_png
 from .scenario import Scenario, ScenarioError, parse_value
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
+SCHEDULER_TIMEOUT_S = 5
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -258,7 +259,11 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         cluster = None
         started = wallclock.perf_counter()
         if scheduler:
-            client = Client(scheduler)
+            try:
+                client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ScenarioError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                                    f"{SCHEDULER_TIMEOUT_S} s ({type(exc).__name__})") from None
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                    processes=True, dashboard_address=None)
