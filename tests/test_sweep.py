@@ -2,6 +2,8 @@
 
 import csv
 import functools
+import os
+from pathlib import Path
 
 import pytest
 
@@ -116,3 +118,43 @@ def test_a_killed_worker_loses_no_row(fmus, tmp_path):
     on_disk = read_rows(tmp_path / "out" / "runs.csv")
     assert len(rows) == len(on_disk) == 3
     assert all(r["error"] == "" for r in on_disk)          # its point was retried elsewhere
+
+
+def run_then_die_once(marker, scn, point, mode, fmu_dir):
+    """run_point; the first worker to get here then dies without cleaning up (its FMU folder stays)."""
+    import os
+    from evesc.sweep import run_point
+    row = run_point(scn, point, mode, fmu_dir)
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL)
+    except FileExistsError:
+        return row
+    os.close(fd)
+    os._exit(17)
+
+
+def test_a_sweep_removes_its_workers_temp_folders_even_of_a_killed_one(fmus, tmp_path):
+    import subprocess
+    import sys
+    import textwrap
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    script = textwrap.dedent(f"""
+        import functools, sys
+        import cloudpickle
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        import test_sweep
+        cloudpickle.register_pickle_by_value(test_sweep)
+        from evesc.scenario import Scenario
+        from evesc.sweep import parse_grid, sweep
+        scn = Scenario(name="sine_with_dwell").with_overrides({{"duration": 0.2}})
+        rows = sweep(scn, parse_grid(["road.mu=0.5,0.7,0.9"]), sys.argv[1], workers=2, fmu_dir=sys.argv[2],
+                     progress=False, runner=functools.partial(test_sweep.run_then_die_once, sys.argv[3]))
+        print(len(rows), sum(1 for r in rows if r["error"]))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script, str(tmp_path / "out"), str(fmus), str(tmp_path / "died")],
+                          capture_output=True, text=True, env={**os.environ, "TMPDIR": str(temp)}, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "died").exists()                   # a worker really died after unzipping its FMUs
+    assert proc.stdout.split() == ["3", "0"]
+    assert [p.name for p in temp.iterdir() if p.name.startswith("evesc-")] == []

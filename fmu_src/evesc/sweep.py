@@ -15,7 +15,9 @@ import io
 import itertools
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time as wallclock
 from pathlib import Path
 from typing import Any
@@ -62,6 +64,15 @@ def _cell(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     return str(value)
+
+
+def _in_scratch(runner, scratch: str | None, scn: Scenario, point: dict[str, Any], mode: str,
+                fmu_dir: str | None) -> dict[str, Any]:
+    """On a local worker: its temp folders (the unzipped FMUs) go inside the sweep's scratch folder, which
+    the sweep removes at the end, also when the worker was killed and could not remove its own."""
+    if scratch and os.path.isdir(scratch):
+        tempfile.tempdir = scratch
+    return runner(scn, point, mode, fmu_dir)
 
 
 def run_point(scn: Scenario, point: dict[str, Any], mode: str, fmu_dir: str | None) -> dict[str, Any]:
@@ -271,9 +282,11 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         if progress:
             print(f"sweep: cluster ready in {wallclock.perf_counter() - started:.1f} s "
                   f"({len(client.scheduler_info()['workers'])} workers)", file=sys.stderr)
+        scratch = None if scheduler else tempfile.mkdtemp(prefix="evesc-sweep-")
         try:
-            futures = [client.submit(runner, scn, p, mode, None if fmu_dir is None else str(fmu_dir),
-                                     pure=False, retries=2) for p in todo]
+            futures = [client.submit(_in_scratch, runner, scratch, scn, p, mode,
+                                     None if fmu_dir is None else str(fmu_dir), pure=False, retries=2)
+                       for p in todo]
             start = wallclock.perf_counter()
             for i, future in enumerate(as_completed(futures), start=1):
                 try:
@@ -296,6 +309,8 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
             client.close()
             if cluster is not None:
                 cluster.close()
+            if scratch is not None:
+                shutil.rmtree(scratch, ignore_errors=True)
     return rows
 
 
