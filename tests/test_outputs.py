@@ -124,3 +124,28 @@ def test_a_second_writer_into_one_directory_is_refused(tmp_path, capsys):
         holder.stdin.close()
         holder.wait(timeout=60)
     assert cli.main([*MONO_RUN, "--out", str(out)]) == 0   # free again once the first one is done
+
+
+def test_a_report_md_evesc_did_not_write_is_not_overwritten(tmp_path, capsys):
+    out = tmp_path / "notes"
+    out.mkdir()
+    (out / "report.md").write_text("# my own notes\n")
+    assert cli.main([*MONO_RUN, "--out", str(out)]) == 2
+    assert "report.md: not a report evesc wrote; refusing to overwrite it" in capsys.readouterr().err
+    assert (out / "report.md").read_text() == "# my own notes\n"
+    assert cli.main([*MONO_RUN, "--out", str(tmp_path / "run")]) == 0
+    assert cli.main([*MONO_RUN, "--out", str(tmp_path / "run")]) == 0   # its own report is rewritten
+
+
+def test_a_single_run_and_an_esc_comparison_never_share_a_directory(tmp_path, capsys):
+    both = tmp_path / "both"
+    assert cli.main([*MONO_RUN, "--compare-esc", "--out", str(both)]) == 0
+    assert cli.main([*MONO_RUN, "--out", str(both)]) == 2
+    assert "holds an ESC on/off comparison (esc_comparison.json" in capsys.readouterr().err
+    assert not (both / "summary.json").exists()
+    single = tmp_path / "single"
+    assert cli.main([*MONO_RUN, "--out", str(single)]) == 0
+    assert cli.main([*MONO_RUN, "--compare-esc", "--out", str(single)]) == 2
+    assert "holds a single run (summary.json, timeseries.csv)" in capsys.readouterr().err
+    assert not (single / "esc_on").exists()
+

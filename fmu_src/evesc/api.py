@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from . import criteria, native, plots, report
-from .outputs import check_target
+from .outputs import OutputError, check_target
 from .results import Result, write_csv, write_json
 from .scenario import Scenario, load
 
@@ -68,6 +68,9 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     out.mkdir(parents=True, exist_ok=True)
     for name in ("summary.json", "timeseries.csv", "report.md"):
         check_target(out / name)   # before anything is removed or written
+    if (out / "esc_comparison.json").exists():
+        raise OutputError(f"{out}: holds an ESC on/off comparison (esc_comparison.json, esc_on/, esc_off/); a "
+                          f"single run there would mix with it: choose another --out")
     stale = out / "summary.json"
     if stale.exists():
         stale.unlink()  # a half-rewritten directory must not look complete
@@ -88,6 +91,10 @@ def compare_esc(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir
     reference yaw rates), esc_comparison.json and report.md."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if (out / "summary.json").exists():
+        raise OutputError(f"{out}: holds a single run (summary.json, timeseries.csv); an ESC on/off comparison "
+                          f"there would mix with it: choose another --out")
+    check_target(out / "esc_comparison.json")
     stale = out / "esc_comparison.json"
     if stale.exists():
         stale.unlink()

@@ -110,7 +110,27 @@ def lock_output_dir(out: str | Path) -> Path:
         os.close(fd)
         raise
     _HELD_LOCKS[key] = fd
+    _check_report(out)
     return out
+
+
+# The first line of every report.md evesc writes (an HTML comment: invisible in rendered Markdown).
+REPORT_MARKER = "<!-- report.md written by evesc; the next evesc command into this folder rewrites it -->"
+# A folder holding one of these is an evesc output folder (its report.md may predate the marker).
+RESULT_FILES = ("summary.json", "timeseries.csv", "esc_comparison.json", "fmvss126.json", "compare.json",
+                "demo.json", "runs.csv")
+
+
+def _check_report(out: Path) -> None:
+    """Refuse an output folder whose report.md evesc did not write (it would be overwritten)."""
+    path = out / "report.md"
+    check_target(path)
+    if not path.exists() or any((out / name).exists() for name in RESULT_FILES):
+        return
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        first = handle.readline(len(REPORT_MARKER) + 2).rstrip("\n")
+    if first != REPORT_MARKER:
+        raise OutputError(f"{path}: not a report evesc wrote; refusing to overwrite it (choose another --out)")
 
 
 def save_png(fig, path: str | Path, dpi: int = 110) -> Path:

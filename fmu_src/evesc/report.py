@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable
 
+from .outputs import REPORT_MARKER
 from .results import atomic_write
 from .scenario import Scenario
 
@@ -110,6 +111,8 @@ def comparison_report(comparison: dict[str, Any], scn: Scenario, folder: Path) -
 
 
 def write_report(text: str, folder: Path) -> Path:
+    """report.md in `folder`, its first line REPORT_MARKER (the command line refuses to overwrite a report.md
+    without it: outputs.lock_output_dir)."""
     path = Path(folder) / "report.md"
-    atomic_write(path, lambda handle: handle.write(text))
+    atomic_write(path, lambda handle: handle.write(f"{REPORT_MARKER}\n{text}"))
     return path
