@@ -149,3 +149,30 @@ def test_a_single_run_and_an_esc_comparison_never_share_a_directory(tmp_path, ca
     assert "holds a single run (summary.json, timeseries.csv)" in capsys.readouterr().err
     assert not (single / "esc_on").exists()
 
+
+def test_sigterm_while_writing_leaves_no_part_file(tmp_path, monkeypatch):
+    import signal
+    previous = signal.getsignal(signal.SIGTERM)
+
+    class Killed:
+        def __init__(self, handle):
+            self.handle = handle
+        def write(self, data):
+            os.kill(os.getpid(), signal.SIGTERM)   # the handler cli.main installs raises SystemExit(143) here
+            return self.handle.write(data)
+        def __getattr__(self, name):
+            return getattr(self.handle, name)
+        def __enter__(self):
+            return self
+        def __exit__(self, *exc):
+            self.handle.close()
+    real_open = outputs._open
+    monkeypatch.setattr(outputs, "_open", lambda fd, binary: Killed(real_open(fd, binary)))
+    out = tmp_path / "run"
+    try:
+        with pytest.raises(SystemExit) as info:
+            cli.main([*MONO_RUN, "--out", str(out)])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert info.value.code == 143
+    assert leftovers(out) == []
