@@ -62,3 +62,36 @@ def test_the_previous_handlers_are_back_after_a_run(fmu_dir):
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     api.run(load(os.path.join(ROOT, "scenarios/sine_with_dwell.toml"), ["duration=0.01"]), fmu_dir=fmu_dir)
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_the_program_exits_130_for_a_ctrl_c_inside_an_import_and_ignores_one_after_its_work(tmp_path):
+    """As the `evesc` program (main() without arguments): numpy turns a KeyboardInterrupt inside its import
+    into ImportError("initialization failed"); the finder below does the same for evesc.api. A Ctrl-C
+    after the work (during clean-up) must not kill the process."""
+    script = textwrap.dedent("""
+        import importlib.abc, os, signal, sys
+        class Interrupting(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name == "evesc.api":
+                    try:
+                        os.kill(os.getpid(), signal.SIGINT)
+                        for _ in range(1000):
+                            pass
+                    except KeyboardInterrupt:
+                        raise ImportError("initialization failed") from None
+                return None
+        sys.meta_path.insert(0, Interrupting())
+        from evesc import cli
+        sys.argv = ["evesc", "run", "scenarios/sine_with_dwell.toml", "--mode", "mono", "--out", sys.argv[1]]
+        code = cli.main()
+        os.kill(os.getpid(), signal.SIGINT)   # the clean-up after the work
+        for _ in range(1000):
+            pass
+        print("after the work", code)
+        sys.exit(code)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script, str(tmp_path / "out")], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode == 130, proc.stderr[-2000:]
+    assert proc.stderr.strip() == "evesc: interrupted"
+    assert proc.stdout.strip() == "after the work 130"

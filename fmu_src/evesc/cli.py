@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from . import interrupts
 from .outputs import OutputError
 from .scenario import Scenario, ScenarioError, load
 
@@ -340,25 +341,42 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    from .interrupts import exit_on_sigterm
-    exit_on_sigterm()   # SIGTERM unwinds like Ctrl-C: temp folders and partial files are removed
+    """The command line. Called as the program (argv None), Ctrl-C is remembered from the first instruction,
+    so that one landing inside an import (numpy's turns it into ImportError) still exits 130, and once the
+    command has finished or given up, SIGINT and SIGTERM are ignored: the clean-up that follows (temp
+    folders, atexit) is not cut short, and the process never ends by the signal."""
+    program = argv is None
+    interrupts.interrupted = False
+    if program:
+        interrupts.remember_sigint()
+    interrupts.exit_on_sigterm()   # SIGTERM unwinds like Ctrl-C: temp folders and partial files are removed
     try:
-        return args.func(args)
-    except (ScenarioError, UsageError, OutputError) as exc:
-        if args.debug:
-            raise
-        print(f"evesc: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
+        args = parser().parse_args(argv)
+        try:
+            return args.func(args)
+        except (ScenarioError, UsageError, OutputError) as exc:
+            if args.debug:
+                raise
+            print(f"evesc: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("evesc: interrupted", file=sys.stderr)
+            return 130
+        except Exception as exc:  # one clear line for the user; the traceback with --debug
+            if interrupts.interrupted:   # a Ctrl-C inside an import surfaces as ImportError
+                print("evesc: interrupted", file=sys.stderr)
+                return 130
+            if args.debug:
+                raise
+            print(f"evesc: error: {exc.__class__.__name__}: {exc} (run with --debug for the traceback)",
+                  file=sys.stderr)
+            return 1
+    except KeyboardInterrupt:   # while parsing the arguments
         print("evesc: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # one clear line for the user; the traceback with --debug
-        if args.debug:
-            raise
-        print(f"evesc: error: {exc.__class__.__name__}: {exc} (run with --debug for the traceback)",
-              file=sys.stderr)
-        return 1
+    finally:
+        if program:
+            interrupts.ignore_from_now()
 
 
 if __name__ == "__main__":  # pragma: no cover

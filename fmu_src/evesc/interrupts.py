@@ -58,6 +58,29 @@ def deferred():
             raise SystemExit(128 + pending.signum)
 
 
+interrupted = False   # set by remember_sigint's handler
+
+
+def remember_sigint() -> None:
+    """SIGINT raises KeyboardInterrupt as by default, and sets `interrupted` (main thread only)."""
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt)
+
+
+def _interrupt(signum, frame):
+    global interrupted
+    interrupted = True
+    raise KeyboardInterrupt
+
+
+def ignore_from_now() -> None:
+    """SIGINT and SIGTERM ignored: the program has finished its work and only cleans up (main thread only)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
+
 def exit_on_sigterm() -> None:
     """SIGTERM as SystemExit(143) (main thread only): finally blocks and atexit then remove temp files."""
     if threading.current_thread() is threading.main_thread() and \
