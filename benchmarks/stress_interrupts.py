@@ -1,0 +1,124 @@
+"""Issue 12's stress check, outside the suite: interrupted co-simulation runs and the heap-corruption recipe.
+
+    .venv/bin/python benchmarks/stress_interrupts.py [--runs 200] [--loops 200] [--load 2]
+
+1. `--runs` co-simulation runs (`evesc run`, sine with dwell, 2 s), each sent SIGINT at a random instant
+   between 0.2 s and 4 s after its start: each must end with exit 0 (finished first) or 130, never by a
+   signal, and leave nothing in its own TMPDIR.
+2. `--loops` fresh interpreters (PYTHONMALLOC=debug) that build the FMUs, send a NaN input to EvVehicle
+   (fmi2Discard), terminate and free it, then run 50 instantiate / 10 doSteps / terminate / free cycles
+   through fmpy's FMU2Slave, gc.collect() between calls: each must exit 0.
+`--load N` keeps N busy-looping processes (nice 19) running meanwhile: the "under full CPU load" of the issue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RECIPE = r"""
+import gc, math, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from evesc.fmu_build import build_fmus
+path = str(build_fmus(sys.argv[1])["EvVehicle"])
+md, unzipdir = read_model_description(path), extract(path)
+def instance(name):
+    f = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=name)
+    f.instantiate(); gc.collect()
+    f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode(); gc.collect()
+    return f
+car = instance("car")
+car.setReal([v.valueReference for v in md.modelVariables if v.name == "delta"], [math.nan])
+try:
+    car.doStep(0.0, 0.001)
+    sys.exit("the NaN input was accepted")
+except FMICallException:
+    pass
+gc.collect(); car.terminate(); gc.collect(); car.freeInstance(); gc.collect()
+for i in range(50):
+    f = instance(f"c{i}")
+    for k in range(10):
+        f.doStep(k * 0.001, 0.001); gc.collect()
+    f.terminate(); gc.collect(); f.freeInstance(); gc.collect()
+"""
+
+
+def burn() -> None:
+    os.nice(19)
+    while True:
+        pass
+
+
+def interrupted_runs(n: int, fmu_dir: str, work: Path) -> list[str]:
+    problems, codes = [], {}
+    for i in range(n):
+        temp = work / f"tmp{i}"
+        temp.mkdir()
+        proc = subprocess.Popen([sys.executable, "-m", "evesc.cli", "run", "scenarios/sine_with_dwell.toml",
+                                 "--set", "duration=2", "--fmu-dir", fmu_dir, "--out", str(work / f"out{i}")],
+                                cwd=ROOT, env={**os.environ, "TMPDIR": str(temp)},
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        time.sleep(random.uniform(0.2, 4.0))
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+        codes[proc.returncode] = codes.get(proc.returncode, 0) + 1
+        left = sorted(p.name for p in temp.iterdir())
+        if proc.returncode not in (0, 130):
+            problems.append(f"run {i}: exit {proc.returncode}: {err.strip()[-300:]}")
+        if left:
+            problems.append(f"run {i}: left {left}")
+    print(f"interrupted runs: {n}, exit codes {dict(sorted(codes.items()))}", flush=True)
+    return problems
+
+
+def recipe_loops(n: int, work: Path) -> list[str]:
+    problems, codes = [], {}
+    for i in range(n):
+        proc = subprocess.run([sys.executable, "-c", RECIPE, str(work / f"fmus{i}")], capture_output=True,
+                              text=True, env={**os.environ, "PYTHONMALLOC": "debug"}, timeout=600)
+        codes[proc.returncode] = codes.get(proc.returncode, 0) + 1
+        if proc.returncode != 0:
+            problems.append(f"loop {i}: exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
+    print(f"heap recipe loops: {n}, exit codes {dict(sorted(codes.items()))}", flush=True)
+    return problems
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=200)
+    parser.add_argument("--loops", type=int, default=200)
+    parser.add_argument("--load", type=int, default=2)
+    args = parser.parse_args()
+    import multiprocessing
+    burners = [multiprocessing.Process(target=burn, daemon=True) for _ in range(args.load)]
+    for b in burners:
+        b.start()
+    try:
+        with tempfile.TemporaryDirectory(prefix="evesc-stress-") as work:
+            work = Path(work)
+            from evesc.fmu_build import build_fmus
+            fmu_dir = str(work / "fmus")
+            build_fmus(fmu_dir)
+            problems = interrupted_runs(args.runs, fmu_dir, work) + recipe_loops(args.loops, work)
+    finally:
+        for b in burners:
+            b.terminate()
+    for problem in problems:
+        print(problem)
+    print("no problem" if not problems else f"{len(problems)} problems")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
