@@ -1,5 +1,6 @@
 """An external ECU over UDP (loopback only): the same run as the in-process controller, and clear errors."""
 
+import json
 import subprocess
 import sys
 
@@ -8,7 +9,9 @@ import pytest
 
 from evesc import api
 from evesc.fmu_build import build_fmus
-from evesc.remote_ecu import OP_STEP, RemoteController, RemoteEcuError, _REQUEST, EcuServer, MAGIC
+from evesc.master import parameter_values
+from evesc.remote_ecu import (MAGIC, NO_TOKEN, OP_FREE, OP_INIT, OP_STEP, _INPUTS, _N_IN as N_IN, _REPLY, _REQUEST,
+                              EcuServer, RemoteController, RemoteEcuError)
 from evesc.scenario import Scenario
 
 
@@ -51,7 +54,81 @@ def test_an_unreachable_ecu_is_a_clear_error():
 def test_the_server_answers_errors_and_keeps_serving(fmus):
     server = EcuServer(fmu_dir=fmus)
     try:
-        assert b"STEP before INIT" in server.handle(_REQUEST.pack(MAGIC, OP_STEP, 1, 0.0, 0.001) + bytes(72))
+        assert b"STEP before INIT" in server.handle(_REQUEST.pack(MAGIC, OP_STEP, 1, NO_TOKEN, 0.0, 0.001)
+                                                    + bytes(8 * N_IN))
         assert b"malformed" in server.handle(b"junk")
+    finally:
+        server.close()
+
+
+A, B = ("127.0.0.1", 40001), ("127.0.0.1", 40002)   # two masters, by their addresses
+
+
+def init_request(seq, token=NO_TOKEN):
+    payload = json.dumps({"parameters": parameter_values(Scenario())["EscController"], "inputs": [0.0] * N_IN,
+                          "start_time": 0.0}).encode()
+    return _REQUEST.pack(MAGIC, OP_INIT, seq, token, 0.0, 0.0) + payload
+
+
+def step_request(seq, token, t, yaw_rate=0.0):
+    inputs = [0.0] * N_IN
+    inputs[1] = yaw_rate
+    return _REQUEST.pack(MAGIC, OP_STEP, seq, token, t, 0.01) + _INPUTS.pack(*inputs)
+
+
+def reply_of(data):
+    magic, op, seq, status, token = _REPLY.unpack_from(data)
+    return status, token, data[_REPLY.size:]
+
+
+class Clock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_one_master_at_a_time_each_datagram_carrying_its_session_token(fmus):
+    clock = Clock()
+    server = EcuServer(fmu_dir=fmus, idle_timeout_s=30.0, clock=clock)
+    try:
+        status, token, _ = reply_of(server.handle(init_request(1), A))
+        assert status == 0 and token != NO_TOKEN
+        status, _, body = reply_of(server.handle(init_request(1), B))            # a second master
+        assert status == 1 and body.startswith(b"busy: another master's session is open")
+        for forged in (NO_TOKEN, bytes(range(16))):                              # any local sender
+            for request in (step_request(2, forged, 0.0), _REQUEST.pack(MAGIC, OP_FREE, 2, forged, 0.0, 0.0)):
+                status, _, body = reply_of(server.handle(request, B))
+                assert status == 1 and b"not this session's token" in body
+        assert server.component is not None and server.component.steps == 0   # nothing changed
+        first = server.handle(step_request(2, token, 0.0), A)
+        assert reply_of(first)[0] == 0 and server.component.steps == 1
+        server.handle(step_request(2, NO_TOKEN, 0.0), B)                          # something comes between
+        assert server.handle(step_request(2, token, 0.0), A) == first            # the resend: same reply
+        assert server.component.steps == 1                                       # not stepped twice
+        status, _, body = reply_of(server.handle(step_request(2, token, 0.0, yaw_rate=0.5), A))
+        assert status == 1 and b"sequence number 2 reused with other content" in body
+        assert server.component.steps == 1
+        # The same master may start over; its FREE ends the session, and another master may come.
+        status, token2, _ = reply_of(server.handle(init_request(3, token), A))
+        assert status == 0 and token2 != token
+        assert reply_of(server.handle(_REQUEST.pack(MAGIC, OP_FREE, 4, token2, 0.0, 0.0), A))[0] == 0
+        status, token_b, _ = reply_of(server.handle(init_request(1), B))
+        assert status == 0
+        # A master that vanished without FREE: its session ends after idle_timeout_s without a datagram.
+        clock.now += 31.0
+        status, _, _ = reply_of(server.handle(init_request(1), A))
+        assert status == 0
+    finally:
+        server.close()
+
+
+def test_a_resent_init_keeps_its_session(fmus):
+    server = EcuServer(fmu_dir=fmus)
+    try:
+        first = server.handle(init_request(7), A)
+        assert reply_of(first)[0] == 0
+        assert server.handle(init_request(7), A) == first    # the reply was lost: the same token again
     finally:
         server.close()

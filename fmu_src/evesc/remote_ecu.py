@@ -4,29 +4,40 @@
 `evesc run --ecu udp://HOST:PORT` uses it in place of the in-process controller, as a bench ECU
 would be used. Loopback in the tests.
 
-Protocol (little-endian). A request is ``MAGIC, op (u8), seq (u32), time (f64), step (f64)`` and a
-payload: for INIT a JSON object ``{"parameters": {...}, "inputs": [...], "start_time": t}``, for STEP
-the controller's inputs as f64, for FREE nothing. The reply is ``MAGIC, op, seq, status (u8)`` and the
-outputs as f64 (status 0) or a UTF-8 error message (status 1). A request repeated with the same seq
-gets the same reply again, so the client may resend after a lost datagram without stepping twice.
+Protocol (little-endian). A request is ``MAGIC, op (u8), seq (u32), token (16 bytes), time (f64),
+step (f64)`` and a payload: for INIT a JSON object ``{"parameters": {...}, "inputs": [...],
+"start_time": t}``, for STEP the controller's inputs as f64, for FREE nothing. The reply is ``MAGIC, op,
+seq, status (u8), token`` and the outputs as f64 (status 0) or a UTF-8 error message (status 1).
+
+One master at a time: INIT opens a session and its reply carries the session's random token, which every
+later STEP and FREE must carry; a datagram without it changes nothing and gets an error. A second INIT is
+refused while a session is open (the same master may re-INIT with its token), until its FREE or
+`idle_timeout_s` without a datagram of that session. The reply cache is keyed by (token, seq, the whole
+datagram): the session's last request resent gets the same reply again, without stepping twice, whatever
+came between; its sequence number reused with other content is refused.
 """
 
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import json
+import secrets
 import socket
 import struct
+import time
 from pathlib import Path
 from urllib.parse import urlparse
 
 from . import interrupts
 from .master import FMU_IO, Component
 
-MAGIC = b"EVE1"
+MAGIC = b"EVE2"
 OP_INIT, OP_STEP, OP_FREE = 1, 2, 3
-_REQUEST = struct.Struct("<4sBIdd")
-_REPLY = struct.Struct("<4sBIB")
+_REQUEST = struct.Struct("<4sBI16sdd")
+_REPLY = struct.Struct("<4sBIB16s")
+NO_TOKEN = bytes(16)
+SESSION_IDLE_S = 30.0
 _INPUT_NAMES, _OUTPUT_NAMES = FMU_IO["EscController"]
 _N_IN, _N_OUT = len(_INPUT_NAMES), len(_OUTPUT_NAMES)
 _INPUTS = struct.Struct(f"<{_N_IN}d")
@@ -51,7 +62,8 @@ def parse_address(url: str) -> tuple[str, int]:
 class EcuServer:
     """Serves the controller FMU; one instance at a time, created anew by every INIT."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0, fmu_dir: str | Path | None = None):
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, fmu_dir: str | Path | None = None,
+                 idle_timeout_s: float = SESSION_IDLE_S, clock=time.monotonic):
         from .fmu_build import fmu_paths
         self.fmu_path = fmu_paths(fmu_dir)["EscController"]
         if not self.fmu_path.exists():
@@ -60,7 +72,11 @@ class EcuServer:
         self.sock.bind((host, port))
         self.address = self.sock.getsockname()
         self.component = None
-        self._last: tuple[tuple, bytes] | None = None  # ((client, seq), reply) of the last request, for resends
+        self.idle_timeout_s, self.clock = idle_timeout_s, clock
+        self.token: bytes | None = None      # the open session's, or None
+        self.last_seen = 0.0                 # clock() of the session's last datagram
+        self._last: tuple[int, bytes, bytes] | None = None       # (seq, digest, reply) of the session's last
+        self._init: tuple[object, int, bytes, bytes] | None = None  # (client, seq, digest, reply) of its INIT
 
     def _fresh(self, parameters: dict, inputs: list[float], start_time: float) -> tuple[float, ...]:
         self._free()
@@ -81,52 +97,83 @@ class EcuServer:
             self.component.free()
             self.component = None
 
-    def handle(self, data: bytes) -> bytes:
-        """One request -> its reply (the server loop's work, testable without a socket)."""
+    def handle(self, data: bytes, client=None) -> bytes:
+        """One request from `client` -> its reply (the server loop's work, testable without a socket)."""
         if len(data) < _REQUEST.size or data[:4] != MAGIC:
-            return _REPLY.pack(MAGIC, 0, 0, 1) + b"malformed request"
-        magic, op, seq, t, h = _REQUEST.unpack_from(data)
+            return _error(0, 0, "malformed request")
+        magic, op, seq, token, t, h = _REQUEST.unpack_from(data)
         payload = data[_REQUEST.size:]
-        try:
-            if op == OP_INIT:
+        digest = hashlib.sha256(data).digest()
+        now = self.clock()
+        if self.token is not None and now - self.last_seen > self.idle_timeout_s:
+            self._end_session()   # its master is gone without a FREE
+        if op == OP_INIT:
+            if self._init is not None and self._init[:3] == (client, seq, digest) and self.token is not None:
+                return self._init[3]   # a resent INIT: the same session, the same token
+            if self.token is not None and token != self.token:
+                return _error(op, seq, f"busy: another master's session is open (it ends with its FREE, or "
+                                       f"{self.idle_timeout_s:g} s after its last datagram)")
+            try:
                 request = json.loads(payload.decode("utf-8"))
                 outputs = self._fresh(request["parameters"], request["inputs"], float(request["start_time"]))
-            elif op == OP_STEP:
-                if self.component is None:
-                    raise RemoteEcuError("STEP before INIT")
+            except Exception as exc:
+                self._end_session()
+                return _error(op, seq, str(exc))
+            self.token, self.last_seen, self._last = secrets.token_bytes(16), now, None
+            reply = _REPLY.pack(MAGIC, op, seq, 0, self.token) + _OUTPUTS.pack(*outputs)
+            self._init = (client, seq, digest, reply)
+            return reply
+        if op not in (OP_STEP, OP_FREE):
+            return _error(op, seq, f"unknown operation {op}")
+        if self.token is None:
+            return _error(op, seq, "STEP before INIT" if op == OP_STEP else "no session is open")
+        if token != self.token:
+            return _error(op, seq, "not this session's token: another master's session is open")
+        self.last_seen = now
+        if self._last is not None and self._last[0] == seq:
+            if self._last[1] == digest:
+                return self._last[2]   # the last request resent: its reply again, no second step
+            return _error(op, seq, f"sequence number {seq} reused with other content")
+        try:
+            if op == OP_STEP:
                 comp = self.component
                 comp.in_buf[:] = _INPUTS.unpack(payload)
                 comp.push()
                 comp.step(t, h)
                 comp.pull()
                 outputs = tuple(comp.out_buf)
-            elif op == OP_FREE:
-                self._free()
-                outputs = (0.0,) * _N_OUT
             else:
-                raise RemoteEcuError(f"unknown operation {op}")
+                self._end_session()
+                outputs = (0.0,) * _N_OUT
         except Exception as exc:  # the reply carries the error; the server keeps serving
-            return _REPLY.pack(MAGIC, op, seq, 1) + str(exc).encode("utf-8")[:MAX_DATAGRAM - 16]
-        return _REPLY.pack(MAGIC, op, seq, 0) + _OUTPUTS.pack(*outputs)
+            reply = _error(op, seq, str(exc))
+        else:
+            reply = _REPLY.pack(MAGIC, op, seq, 0, token) + _OUTPUTS.pack(*outputs)
+        self._init = None
+        if op == OP_STEP:
+            self._last = (seq, digest, reply)
+        return reply
+
+    def _end_session(self) -> None:
+        self._free()
+        self.token, self._last, self._init = None, None, None
 
     def serve_forever(self, stop_after_free: bool = False) -> None:
         while True:
             data, client = self.sock.recvfrom(MAX_DATAGRAM)
-            seq = struct.unpack_from("<I", data, 5)[0] if len(data) >= 9 else -1
-            if self._last is not None and self._last[0] == (client, seq) and len(data) >= 5 \
-                    and data[4] != OP_INIT:
-                reply = self._last[1]   # a resent request: answer again, do not step again
-            else:
-                with interrupts.deferred():   # no KeyboardInterrupt inside the controller FMU's code
-                    reply = self.handle(data)
-                self._last = ((client, seq), reply)
+            with interrupts.deferred():   # no KeyboardInterrupt inside the controller FMU's code
+                reply = self.handle(data, client)
             self.sock.sendto(reply, client)
-            if stop_after_free and len(data) > 4 and data[4] == OP_FREE:
+            if stop_after_free and len(data) > 4 and data[4] == OP_FREE and _REPLY.unpack_from(reply)[3] == 0:
                 return
 
     def close(self) -> None:
         self._free()
         self.sock.close()
+
+
+def _error(op: int, seq: int, message: str) -> bytes:
+    return _REPLY.pack(MAGIC, op, seq, 1, NO_TOKEN) + message.encode("utf-8")[:MAX_DATAGRAM - 64]
 
 
 # --------------------------------------------------------------------------- client (for the master)
@@ -172,6 +219,7 @@ class RemoteController:
         self.slave = _RemoteSlave(self)
         self.steps = 0
         self._seq = 0
+        self.token = NO_TOKEN   # the session's, from the INIT reply
         self.timeout_s, self.retries = timeout_s, retries
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.settimeout(timeout_s)
@@ -218,20 +266,24 @@ class RemoteController:
 
     def _request(self, op: int, t: float, h: float, payload: bytes, retries: int | None = None):
         self._seq = (self._seq + 1) % 2 ** 32
-        datagram = _REQUEST.pack(MAGIC, op, self._seq, t, h) + payload
+        datagram = _REQUEST.pack(MAGIC, op, self._seq, self.token, t, h) + payload
         for _ in range(1 + (self.retries if retries is None else retries)):
             self.sock.sendto(datagram, (self.host, self.port))
             try:
                 while True:
                     reply, _ = self.sock.recvfrom(MAX_DATAGRAM)
-                    magic, r_op, r_seq, status = _REPLY.unpack_from(reply)
-                    if magic == MAGIC and r_seq == self._seq:
+                    if len(reply) < _REPLY.size:
+                        continue
+                    magic, r_op, r_seq, status, token = _REPLY.unpack_from(reply)
+                    if magic == MAGIC and r_seq == self._seq and r_op == op:
                         break                 # a stale reply to an earlier resend is skipped
             except socket.timeout:
                 continue
             body = reply[_REPLY.size:]
             if status != 0:
                 raise RemoteEcuError(body.decode("utf-8", "replace"))
+            if op == OP_INIT:
+                self.token = token
             return _OUTPUTS.unpack(body)
         raise RemoteEcuError(f"no answer from {self.url} after {1 + (self.retries if retries is None else retries)} "
                              f"tries of {self.timeout_s} s")
