@@ -105,3 +105,18 @@ def test_the_command_refuses_then_starts_over_with_fresh(tmp_path, capsys):
     assert cli.main([*args, "--set", "vehicle.mass=3000", "--fresh"]) == 0
     assert len(read_rows(out / "runs.csv")) == 2
     assert '"mass": 3000.0' in (out / "sweep.json").read_text()
+
+
+def test_runs_csv_or_sweep_json_that_is_not_a_regular_file_is_refused(tmp_path):
+    from evesc.outputs import OutputError
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "runs.csv").symlink_to(victim)
+    with pytest.raises(OutputError, match="runs.csv: is a symbolic link, not a regular file"):
+        RunsFile(out / "runs.csv", GRID, sweep_identity(BASE, "cosim"))
+    os.mkfifo(tmp_path / "sweep.json")
+    with pytest.raises(OutputError, match="sweep.json: is a FIFO"):
+        RunsFile(tmp_path / "runs.csv", GRID, sweep_identity(BASE, "cosim"))
+    assert victim.read_text() == "precious"
