@@ -174,7 +174,7 @@ def _start_text(value) -> str:
 
 def documentation_html(slave_class, digest: str) -> str:
     """documentation/index.html: what the model is, its assumptions, every variable."""
-    from .fmi_slave import CAUSALITIES, TYPE_NAME   # here: the slave class has loaded it (and pythonfmu)
+    from .fmi_slave import CAUSALITIES, MAX_STEP_SIZE, TYPE_NAME   # here: the slave class has loaded it
     model = slave_class.__name__
     e = html.escape
     ports = sorted(slave_class.all_ports(), key=lambda p: CAUSALITIES.index(p.causality))
@@ -208,6 +208,12 @@ and computes the outputs at the start time.</p>
 <p>A failed doStep returns fmi2Discard with an error-level log message and leaves the instance unchanged;
 an invalid parameter makes exitInitializationMode fail (pythonfmu reports fmi2Fatal) with a log message
 naming it. Every message goes through the FMI logger.</p>
+<p>Calls are checked against the FMI 2.0 co-simulation state machine (the Reference FMUs' table, plus
+fmi2Get* in the instantiated state for start values): for instance doStep or setReal after terminate,
+enterInitializationMode or setupExperiment while stepping and exitInitializationMode without
+enterInitializationMode are refused with a log message naming the call and the state. A doStep over more
+than {MAX_STEP_SIZE:g} s is refused (fmi2Discard). fmi2DeSerializeFMUstate refuses bytes that are not an evesc
+FMU state (JSON of its fields), and fmi2SetFMUstate a state of another model.</p>
 <h2>Variables</h2>
 <table>
 <tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th><th>start</th><th>description</th></tr>
