@@ -95,3 +95,25 @@ def test_the_program_exits_130_for_a_ctrl_c_inside_an_import_and_ignores_one_aft
     assert proc.returncode == 130, proc.stderr[-2000:]
     assert proc.stderr.strip() == "evesc: interrupted"
     assert proc.stdout.strip() == "after the work 130"
+
+
+def test_deferred_keeps_an_ignored_signal_ignored_and_delivers_to_the_previous_handler():
+    from evesc import interrupts
+    saved = signal.getsignal(signal.SIGINT)
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with interrupts.deferred():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        seen = []
+        signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))   # records, does not raise
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.deferred() as pending:
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):   # the handler runs between bytecodes: only a flag is set
+                    pass
+                assert seen == [] and pending.signum == signal.SIGINT
+                pending.check()          # the master's check between steps unwinds the block
+                raise AssertionError("not reached")
+        assert seen == [signal.SIGINT]   # delivered to it once the block was left; the run still stopped
+    finally:
+        signal.signal(signal.SIGINT, saved)

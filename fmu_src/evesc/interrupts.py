@@ -40,7 +40,8 @@ def deferred():
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in SIGNALS:
-            if signal.getsignal(sig) is not signal.SIG_IGN:   # an ignored signal stays ignored
+            # An ignored signal stays ignored; one handled outside Python (getsignal None) cannot be restored.
+            if signal.getsignal(sig) not in (signal.SIG_IGN, None):
                 previous[sig] = signal.signal(sig, pending)
     try:
         yield pending
