@@ -117,3 +117,25 @@ def test_deferred_keeps_an_ignored_signal_ignored_and_delivers_to_the_previous_h
         assert seen == [signal.SIGINT]   # delivered to it once the block was left; the run still stopped
     finally:
         signal.signal(signal.SIGINT, saved)
+
+
+def test_python_m_keeps_the_exit_code_of_a_handled_interrupt(tmp_path):
+    """Some interrupted imports leave CPython's _Py_UnhandledKeyboardInterrupt set although evesc handled
+    the KeyboardInterrupt; `python -m ...` then ended by SIGINT instead of exit 130 (seen in 12 of 30
+    interrupted `python -m evesc.cli run` at 0.1-0.5 s). Here the flag is set directly, at the end of the work."""
+    (tmp_path / "as_module.py").write_text(textwrap.dedent(f"""
+        import ctypes, sys
+        sys.path.insert(0, {ROOT!r})
+        from evesc import cli, interrupts
+        ignore = interrupts.ignore_from_now
+        def ignore_and_leave_the_flag_set():   # as an interrupted C-extension import leaves it, after the work
+            ignore()
+            ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 1
+        interrupts.ignore_from_now = ignore_and_leave_the_flag_set
+        sys.argv = ["evesc", "run", "no_such.toml"]
+        sys.exit(cli.main())
+    """))
+    proc = subprocess.run([sys.executable, "-m", "as_module"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2, proc.stderr   # the command's own code (a missing file), not -SIGINT
+    assert proc.stderr.strip() == "evesc: error: no_such.toml: no such scenario file"

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-from pathlib import Path
 
-from . import interrupts
-from .outputs import OutputError
-from .scenario import Scenario, ScenarioError, load
+from . import interrupts   # standard library only, like this module's own imports: main() imports the rest,
+                           # so that a Ctrl-C landing in those imports is already its to handle
+
+
+def _imports() -> None:
+    global argparse, json, Path, OutputError, Scenario, ScenarioError, load
+    import argparse
+    import json
+    from pathlib import Path
+
+    from .outputs import OutputError
+    from .scenario import Scenario, ScenarioError, load
 
 
 class UsageError(Exception):
@@ -351,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         interrupts.remember_sigint()
     interrupts.exit_on_sigterm()   # SIGTERM unwinds like Ctrl-C: temp folders and partial files are removed
     try:
+        _imports()
         args = parser().parse_args(argv)
         try:
             return args.func(args)
@@ -371,12 +378,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"evesc: error: {exc.__class__.__name__}: {exc} (run with --debug for the traceback)",
                   file=sys.stderr)
             return 1
-    except KeyboardInterrupt:   # while parsing the arguments
+    except KeyboardInterrupt:   # while importing or parsing the arguments
         print("evesc: interrupted", file=sys.stderr)
         return 130
     finally:
         if program:
             interrupts.ignore_from_now()
+            interrupts.forget_handled_interrupt()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -82,6 +82,17 @@ def ignore_from_now() -> None:
             signal.signal(sig, signal.SIG_IGN)
 
 
+def forget_handled_interrupt() -> None:
+    """Clear CPython's record of an unhandled KeyboardInterrupt (_Py_UnhandledKeyboardInterrupt, which some
+    interrupted import can leave set though the program handled it): when set, `python -m evesc.cli` exits
+    by SIGINT instead of with its own exit code. Best effort: the flag is CPython's, not an API."""
+    try:
+        import ctypes
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+    except (ImportError, ValueError, AttributeError):
+        pass
+
+
 def exit_on_sigterm() -> None:
     """SIGTERM as SystemExit(143) (main thread only): finally blocks and atexit then remove temp files."""
     if threading.current_thread() is threading.main_thread() and \
