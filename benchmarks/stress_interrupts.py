@@ -2,9 +2,9 @@
 
     .venv/bin/python benchmarks/stress_interrupts.py [--runs 200] [--loops 200] [--load 2]
 
-1. `--runs` co-simulation runs (`evesc run`, sine with dwell, 2 s), each sent SIGINT at a random instant
-   between 0.2 s and 4 s after its start: each must end with exit 0 (finished first) or 130, never by a
-   signal, and leave nothing in its own TMPDIR.
+1. `--runs` co-simulation runs (the `evesc` program beside this Python, sine with dwell, 2 s), each sent
+   SIGINT at a random instant between 0.2 s and 4 s after its start: each must end with exit 0 (finished
+   first) or 130, never by a signal, and leave nothing in its own TMPDIR.
 2. `--loops` fresh interpreters (PYTHONMALLOC=debug) that build the FMUs, send a NaN input to EvVehicle
    (fmi2Discard), terminate and free it, then run 50 instantiate / 10 doSteps / terminate / free cycles
    through fmpy's FMU2Slave, gc.collect() between calls: each must exit 0.
@@ -61,23 +61,27 @@ def burn() -> None:
 
 
 def interrupted_runs(n: int, fmu_dir: str, work: Path) -> list[str]:
-    problems, codes = [], {}
+    problems, codes, reported = [], {}, 0
     for i in range(n):
         temp = work / f"tmp{i}"
         temp.mkdir()
-        proc = subprocess.Popen([sys.executable, "-m", "evesc.cli", "run", "scenarios/sine_with_dwell.toml",
+        proc = subprocess.Popen([str(Path(sys.executable).parent / "evesc"), "run", "scenarios/sine_with_dwell.toml",
                                  "--set", "duration=2", "--fmu-dir", fmu_dir, "--out", str(work / f"out{i}")],
-                                cwd=ROOT, env={**os.environ, "TMPDIR": str(temp)},
+                                cwd=ROOT, env={**os.environ, "TMPDIR": str(temp), "PYTHONFAULTHANDLER": "1"},
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        time.sleep(random.uniform(0.2, 4.0))
+        delay = random.uniform(0.2, 4.0)
+        time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=300)
         codes[proc.returncode] = codes.get(proc.returncode, 0) + 1
         left = sorted(p.name for p in temp.iterdir())
         if proc.returncode not in (0, 130):
-            problems.append(f"run {i}: exit {proc.returncode}: {err.strip()[-300:]}")
+            problems.append(f"run {i} (SIGINT at {delay:.3f} s): exit {proc.returncode}: {err.strip()[-3000:]}")
         if left:
             problems.append(f"run {i}: left {left}")
+        while len(problems) > reported:   # as they happen, not only at the end
+            print(problems[reported], flush=True)
+            reported += 1
     print(f"interrupted runs: {n}, exit codes {dict(sorted(codes.items()))}", flush=True)
     return problems
 
@@ -89,7 +93,8 @@ def recipe_loops(n: int, work: Path) -> list[str]:
                               text=True, env={**os.environ, "PYTHONMALLOC": "debug"}, timeout=600)
         codes[proc.returncode] = codes.get(proc.returncode, 0) + 1
         if proc.returncode != 0:
-            problems.append(f"loop {i}: exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
+            problems.append(f"loop {i}: exit {proc.returncode}: {proc.stderr.strip()[-1500:]}")
+            print(problems[-1], flush=True)
     print(f"heap recipe loops: {n}, exit codes {dict(sorted(codes.items()))}", flush=True)
     return problems
 
@@ -114,9 +119,7 @@ def main() -> int:
     finally:
         for b in burners:
             b.terminate()
-    for problem in problems:
-        print(problem)
-    print("no problem" if not problems else f"{len(problems)} problems")
+    print("no problem" if not problems else f"{len(problems)} problems (above)")
     return 1 if problems else 0
 
 
