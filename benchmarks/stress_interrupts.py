@@ -68,7 +68,8 @@ def interrupted_runs(n: int, fmu_dir: str, work: Path) -> list[str]:
         proc = subprocess.Popen([str(Path(sys.executable).parent / "evesc"), "run", "scenarios/sine_with_dwell.toml",
                                  "--set", "duration=2", "--fmu-dir", fmu_dir, "--out", str(work / f"out{i}")],
                                 cwd=ROOT, env={**os.environ, "TMPDIR": str(temp), "PYTHONFAULTHANDLER": "1"},
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_default_sigint)
         delay = random.uniform(0.2, 4.0)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
@@ -83,7 +84,15 @@ def interrupted_runs(n: int, fmu_dir: str, work: Path) -> list[str]:
             print(problems[reported], flush=True)
             reported += 1
     print(f"interrupted runs: {n}, exit codes {dict(sorted(codes.items()))}", flush=True)
+    if n and not codes.get(130):
+        problems.append("no run was interrupted: is SIGINT ignored here?")
     return problems
+
+
+def _default_sigint() -> None:
+    # A process started in the background by a shell without job control inherits SIGINT ignored, and a
+    # Python started so keeps it ignored: the runs would never be interrupted.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def recipe_loops(n: int, work: Path) -> list[str]:
