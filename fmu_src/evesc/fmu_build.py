@@ -5,14 +5,26 @@ driver_fmu/) built with pythonfmu, bundling this package as resources/evesc, the
 build-time physics hash as resources/evesc_build.json and a generated
 documentation/index.html. Units, descriptions and the default experiment are
 written into modelDescription.xml by the slave base class (evesc.fmi_slave).
+
+On Linux x86-64 with a C compiler, binaries/linux64/<model>.so is then evesc's own loader (loader/fmu_loader.c):
+it loads a Python runtime globally if the host has none, then pythonfmu's wrapper, which goes beside it as
+<model>_pythonfmu.so, so that C and C++ hosts need no LD_PRELOAD. Without a compiler the wrapper stays the
+FMU's binary, as pythonfmu builds it, and a non-Python host must preload libpython.
 """
 
 from __future__ import annotations
 
 import html
 import importlib.util
+import os
+import platform
+import shlex
+import shutil
+import subprocess
 import sys
+import sysconfig
 import tempfile
+import zipfile
 from pathlib import Path
 
 from . import provenance
@@ -32,6 +44,11 @@ BUILD_OPTIONS = {
     "canGetAndSetFMUstate": True,
     "canSerializeFMUstate": True,
 }
+
+
+LOADER_DIR = PACKAGE_DIR / "loader"          # fmu_loader.c and the FMI 2.0 headers it includes
+LOADER_PLATFORM = "linux64"
+WRAPPER_SUFFIX = "_pythonfmu"                 # binaries/linux64/<model>_pythonfmu.so: pythonfmu's wrapper
 
 
 class BuildError(RuntimeError):
@@ -96,6 +113,7 @@ def build_fmus(dest: str | Path | None = None, native: bool | None = None) -> di
             tmp = Path(tmp)
             package = _package_copy(tmp / "package" / PACKAGE_DIR.name, native)
             info = provenance.write_build_info(tmp / provenance.BUILD_INFO_FILE, digest)
+            loader = compile_loader(tmp / "loader.so")
             for model, script in scripts.items():
                 slave_class = _load_slave_class(script, model)
                 docs = tmp / model / "documentation"
@@ -112,6 +130,8 @@ def build_fmus(dest: str | Path | None = None, native: bool | None = None) -> di
                     # pythonfmu imports the script under its stem; a host that later loads the FMU must
                     # import the bundled copy, not find this one in sys.modules.
                     sys.modules.pop(script.stem, None)
+                if loader is not None:
+                    install_loader(Path(path), model, loader)
                 built[model] = Path(path)
     finally:
         sys.path[:] = saved_path   # pythonfmu leaves the script folders on sys.path
@@ -124,7 +144,8 @@ def _package_copy(target: Path, native: bool | None) -> Path:
 
     from . import native_build
     shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.pyd",
-                                                                        native_build.native.BUNDLE_FOLDER))
+                                                                        native_build.native.BUNDLE_FOLDER,
+                                                                        LOADER_DIR.name))
     if native is False:
         return target
     try:
@@ -136,6 +157,82 @@ def _package_copy(target: Path, native: bool | None) -> Path:
         return target
     native_build.bundle(target)
     return target
+
+
+def c_compiler() -> list[str] | None:
+    """The C compiler the compiled physics is built with, as a command: $CC if set (and then only it),
+    else the interpreter's own (sysconfig CC), else cc; None if there is none."""
+    chosen = os.environ.get("CC")
+    for candidate in ([chosen] if chosen else [sysconfig.get_config_var("CC"), "cc"]):
+        command = shlex.split(candidate or "")
+        if command and shutil.which(command[0]):
+            return command
+    return None
+
+
+def build_libpython() -> str:
+    """The shared libpython of the interpreter running the build, absolute, or "" if it has none (a static
+    build without its shared library installed)."""
+    names = [sysconfig.get_config_var(k) or "" for k in ("INSTSONAME", "LDLIBRARY")]
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    folders = [libdir, os.path.join(libdir, sysconfig.get_config_var("MULTIARCH") or ""),
+               sysconfig.get_config_var("LIBPL") or ""]
+    for name in names:
+        if ".so" not in name:
+            continue
+        for folder in folders:
+            path = os.path.join(folder, name)
+            if folder and os.path.isfile(path):
+                return os.path.abspath(path)
+    return ""
+
+
+def compile_loader(target: Path) -> Path | None:
+    """The FMUs' loader compiled for this platform, or None (with a note on stderr) where it cannot be."""
+    why = None
+    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "amd64")):
+        why = f"the loader is built for Linux x86-64 only, this is {sys.platform} {platform.machine()}"
+    compiler = c_compiler()
+    if why is None and compiler is None:
+        why = f"no C compiler ({os.environ.get('CC') or sysconfig.get_config_var('CC') or 'cc'}) found"
+    if why is None:
+        command = [*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wall", "-Wextra",
+                   f"-I{LOADER_DIR}", f'-DEVESC_BUILD_LIBPYTHON="{build_libpython()}"',
+                   f"-DEVESC_BUILD_PYTHON_MINOR={sys.version_info.minor}",
+                   "-o", str(target), str(LOADER_DIR / "fmu_loader.c"), "-ldl", "-pthread"]
+        proc = subprocess.run(command, capture_output=True, text=True)
+        if proc.returncode == 0:
+            return target
+        why = f"{' '.join(command[:1])} failed: {(proc.stderr.strip().splitlines() or ['no output'])[-1]}"
+    print(f"note: {why}: the FMUs' binaries are pythonfmu's wrapper alone, so a host that is not a Python "
+          f"process must preload libpython (LD_PRELOAD=/path/to/libpython3.X.so.1.0)", file=sys.stderr)
+    return None
+
+
+def install_loader(fmu: Path, model: str, loader: Path) -> None:
+    """Rewrite the FMU: pythonfmu's binaries/linux64/<model>.so becomes <model>_pythonfmu.so and the loader
+    takes its name."""
+    binary = f"binaries/{LOADER_PLATFORM}/{model}.so"
+    wrapper = f"binaries/{LOADER_PLATFORM}/{model}{WRAPPER_SUFFIX}.so"
+    rewritten = fmu.with_name(fmu.name + ".tmp")
+    with zipfile.ZipFile(fmu) as old, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as new:
+        names = old.namelist()
+        if binary not in names:
+            rewritten.unlink()
+            raise BuildError(f"{model}: pythonfmu's FMU has no {binary}")
+        stamp = old.getinfo(binary).date_time
+        for item in old.infolist():
+            data = old.read(item)
+            if item.filename == binary:
+                item = zipfile.ZipInfo(wrapper, stamp)
+                item.compress_type = zipfile.ZIP_DEFLATED
+                item.external_attr = 0o755 << 16
+            new.writestr(item, data)
+        info = zipfile.ZipInfo(binary, stamp)
+        info.compress_type = zipfile.ZIP_DEFLATED
+        info.external_attr = 0o755 << 16
+        new.writestr(info, loader.read_bytes())
+    os.replace(rewritten, fmu)
 
 
 def validate_fmus(fmu_dir: str | Path | None = None) -> dict[str, list[str]]:

@@ -1,0 +1,419 @@
+/* evesc's FMU loader: binaries/linux64/<model>.so of every evesc FMU (built by `evesc build`).
+
+   pythonfmu's wrapper (beside this file as <model>_pythonfmu.so) calls the Python C API but links no
+   libpython, so a host that is not a Python process cannot load it: "undefined symbol: _Py_NoneStruct".
+   This shim exports the FMI 2.0 co-simulation functions and, at the first fmi2Instantiate (when the host's
+   logger is known), makes sure a Python runtime is loaded globally, then loads the wrapper and forwards
+   every call to it:
+
+   1. a Python already in the process (dlsym(RTLD_DEFAULT, "Py_IsInitialized")): fmpy, libcosimpy, any
+      Python host; nothing is loaded;
+   2. else the library named by the environment variable EVESC_LIBPYTHON; if it is set and fails, nothing
+      else is tried;
+   3. else the libpython of the interpreter that built the FMU (EVESC_BUILD_LIBPYTHON, recorded at build
+      time), then the usual names libpython3.X.so.1.0, the build's minor version first, then 3.14 to 3.10,
+      found by the dynamic linker (LD_LIBRARY_PATH, the ld.so cache, the system folders).
+
+   The runtime is loaded RTLD_GLOBAL (compiled extension modules loaded later need its symbols), never
+   unloaded, and initialised without Python's signal handlers (Py_InitializeEx(0): Ctrl-C stays the host's);
+   the GIL is then released, so that the wrapper's PyGILState_Ensure works from any thread. The wrapper is
+   loaded RTLD_LOCAL (every copy has the same SONAME) by its absolute path, found from this library's own.
+   On a failure the host's logger and stderr get what was tried and why (dlerror()), and fmi2Instantiate
+   returns NULL. fmi2GetVersion and fmi2GetTypesPlatform answer without Python.
+
+   Several FMUs in one process share one interpreter (the first one loaded or found).
+*/
+
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <limits.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <wchar.h>
+
+#include "fmi2Functions.h"
+
+#ifndef EVESC_BUILD_LIBPYTHON
+#define EVESC_BUILD_LIBPYTHON ""   /* the build interpreter's libpython, absolute; "" if it has none */
+#endif
+#ifndef EVESC_BUILD_PYTHON_MINOR
+#define EVESC_BUILD_PYTHON_MINOR 0 /* 11 for Python 3.11 */
+#endif
+
+#define LIBPYTHON_VARIABLE "EVESC_LIBPYTHON"
+#define OLDEST_MINOR 10            /* the FMU sources need Python 3.10 or newer */
+#define NEWEST_MINOR 14
+#define WRAPPER_SUFFIX "_pythonfmu.so"
+
+/* The functions forwarded to the wrapper, in one list: the enum of their slots and their names. */
+#define EVESC_FORWARDED(X) \
+    X(fmi2SetDebugLogging) X(fmi2Instantiate) X(fmi2FreeInstance) X(fmi2SetupExperiment) \
+    X(fmi2EnterInitializationMode) X(fmi2ExitInitializationMode) X(fmi2Terminate) X(fmi2Reset) \
+    X(fmi2GetReal) X(fmi2GetInteger) X(fmi2GetBoolean) X(fmi2GetString) \
+    X(fmi2SetReal) X(fmi2SetInteger) X(fmi2SetBoolean) X(fmi2SetString) \
+    X(fmi2GetFMUstate) X(fmi2SetFMUstate) X(fmi2FreeFMUstate) X(fmi2SerializedFMUstateSize) \
+    X(fmi2SerializeFMUstate) X(fmi2DeSerializeFMUstate) X(fmi2GetDirectionalDerivative) \
+    X(fmi2SetRealInputDerivatives) X(fmi2GetRealOutputDerivatives) X(fmi2DoStep) X(fmi2CancelStep) \
+    X(fmi2GetStatus) X(fmi2GetRealStatus) X(fmi2GetIntegerStatus) X(fmi2GetBooleanStatus) \
+    X(fmi2GetStringStatus)
+
+#define SLOT(name) SLOT_##name,
+enum { EVESC_FORWARDED(SLOT) SLOT_COUNT };
+#define NAME(name) #name,
+static const char *const forwarded_names[SLOT_COUNT] = { EVESC_FORWARDED(NAME) };
+
+static void *forwarded[SLOT_COUNT];        /* the wrapper's functions, once loaded */
+static int loaded;                         /* forwarded[] is complete */
+static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
+static char self_path[PATH_MAX];           /* this library's absolute path */
+static char self_error[PATH_MAX + 128];    /* why self_path is unknown */
+
+typedef int (*is_initialized_t)(void);
+typedef void (*initialize_ex_t)(int);
+typedef void *(*save_thread_t)(void);
+typedef const char *(*get_version_t)(void);
+typedef void (*set_python_home_t)(const wchar_t *);
+typedef wchar_t *(*decode_locale_t)(const char *, size_t *);
+
+/* The library's own path, taken when it is loaded: a relative name the host gave dlopen is resolved
+   against the working directory of that moment. */
+__attribute__((constructor)) static void find_self(void)
+{
+    Dl_info info;
+    if (!dladdr((void *)&find_self, &info) || info.dli_fname == NULL) {
+        snprintf(self_error, sizeof self_error, "dladdr() cannot name the loader library itself");
+    } else if (realpath(info.dli_fname, self_path) == NULL) {
+        self_path[0] = '\0';
+        snprintf(self_error, sizeof self_error, "cannot resolve the loader's path %s", info.dli_fname);
+    }
+}
+
+/* A growing message. */
+typedef struct { char text[8192]; size_t used; } message_t;
+
+static void say(message_t *m, const char *format, ...)
+{
+    va_list args;
+    int n;
+    if (m->used >= sizeof m->text - 1) return;
+    va_start(args, format);
+    n = vsnprintf(m->text + m->used, sizeof m->text - m->used, format, args);
+    va_end(args);
+    if (n > 0) m->used += (size_t)n < sizeof m->text - m->used ? (size_t)n : sizeof m->text - 1 - m->used;
+}
+
+static const char *last_dlerror(void)
+{
+    const char *e = dlerror();
+    return e ? e : "(no dlerror message)";
+}
+
+/* "3.11.7 (main, ...)" -> 11, or -1 if it is not a Python 3. */
+static int python_minor(const char *version)
+{
+    int major = 0, minor = -1;
+    if (version == NULL || sscanf(version, "%d.%d", &major, &minor) != 2 || major != 3) return -1;
+    return minor;
+}
+
+/* The installation a libpython belongs to: the folder above it holding lib/python3.M/os.py (a pyenv or
+   /usr/local prefix, Debian's /usr), or "" (a Python linked into the host executable, say). */
+static void find_home(void *lib, int minor, char *home, size_t size)
+{
+    Dl_info info;
+    char path[PATH_MAX], probe[PATH_MAX + 64];
+    struct stat st;
+    int up;
+    home[0] = '\0';
+    if (!dladdr(dlsym(lib, "Py_GetVersion"), &info) || !info.dli_fname || !realpath(info.dli_fname, path)) return;
+    for (up = 0; up < 4; up++) {
+        char *slash = strrchr(path, '/');
+        if (slash == NULL || slash == path) return;
+        *slash = '\0';
+        snprintf(probe, sizeof probe, "%s/lib/python3.%d/os.py", path, minor);
+        if (stat(probe, &st) == 0) {
+            snprintf(home, size, "%s", path);
+            return;
+        }
+    }
+}
+
+/* Check a runtime (a dlopen handle or RTLD_DEFAULT) is a Python 3.10+ and make sure it is initialised,
+   with the GIL released. 0 on success. */
+static int start_python(void *lib, const char *where, message_t *m)
+{
+    is_initialized_t is_initialized = (is_initialized_t)dlsym(lib, "Py_IsInitialized");
+    initialize_ex_t initialize_ex = (initialize_ex_t)dlsym(lib, "Py_InitializeEx");
+    save_thread_t save_thread = (save_thread_t)dlsym(lib, "PyEval_SaveThread");
+    get_version_t get_version = (get_version_t)dlsym(lib, "Py_GetVersion");
+    const char *version;
+    if (!is_initialized || !initialize_ex || !save_thread || !get_version) {
+        say(m, "%s is not a Python runtime (it lacks Py_IsInitialized, Py_InitializeEx, PyEval_SaveThread or "
+               "Py_GetVersion)", where);
+        return -1;
+    }
+    version = get_version();
+    if (python_minor(version) < OLDEST_MINOR) {
+        say(m, "%s is Python %.*s; the FMU needs Python 3.%d or newer", where, (int)strcspn(version, " "),
+            version, OLDEST_MINOR);
+        return -1;
+    }
+    if (!is_initialized()) {
+        /* Python finds its standard library from its program name, "python3" on PATH, which may be another
+           installation (Debian's /usr/bin/python3 beside a pyenv libpython): name the library's own, unless
+           the user chose one with PYTHONHOME. The string must outlive the interpreter. */
+        static char home[PATH_MAX];
+        static wchar_t *home_w;
+        const char *chosen = getenv("PYTHONHOME");
+        set_python_home_t set_home = (set_python_home_t)dlsym(lib, "Py_SetPythonHome");
+        decode_locale_t decode = (decode_locale_t)dlsym(lib, "Py_DecodeLocale");
+        if ((chosen == NULL || chosen[0] == '\0') && set_home && decode) {
+            find_home(lib, python_minor(version), home, sizeof home);
+            if (home[0] != '\0' && (home_w = decode(home, NULL)) != NULL) set_home(home_w);
+        }
+        initialize_ex(0);   /* no signal handlers: the host keeps its own */
+        if (!is_initialized()) {
+            say(m, "%s: Py_InitializeEx failed", where);
+            return -1;
+        }
+        (void)save_thread();   /* release the GIL; the thread state is kept for the life of the process */
+    }
+    return 0;
+}
+
+/* Load a candidate runtime: first locally, to check it without exporting its symbols, then made global and
+   permanent. NULL with the reason in m. */
+static void *open_python(const char *name, const char *label, message_t *m)
+{
+    void *lib = dlopen(name, RTLD_NOW | RTLD_LOCAL);
+    get_version_t get_version;
+    if (lib == NULL) {
+        say(m, "%s: %s", label, last_dlerror());
+        return NULL;
+    }
+    get_version = (get_version_t)dlsym(lib, "Py_GetVersion");
+    if (get_version == NULL || python_minor(get_version()) < OLDEST_MINOR) {
+        const char *version = get_version ? get_version() : "unknown: it has no Py_GetVersion";
+        say(m, "%s: %s is Python %.*s, not 3.%d or newer", label, name, (int)strcspn(version, " "), version,
+            OLDEST_MINOR);
+        dlclose(lib);
+        return NULL;
+    }
+    /* The same object again (RTLD_NOLOAD), now global and never unloaded. */
+    if (dlopen(name, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE | RTLD_NOLOAD) == NULL) {
+        say(m, "%s: %s cannot be made global: %s", label, name, last_dlerror());
+        dlclose(lib);
+        return NULL;
+    }
+    return lib;
+}
+
+static int find_python(message_t *m)
+{
+    const char *chosen = getenv(LIBPYTHON_VARIABLE);
+    char name[64], label[PATH_MAX + 64];
+    void *lib;
+    int i, minor;
+
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL)
+        return start_python(RTLD_DEFAULT, "the Python in this process", m);
+
+    if (chosen != NULL && chosen[0] != '\0') {
+        snprintf(label, sizeof label, "%s=%s", LIBPYTHON_VARIABLE, chosen);
+        lib = open_python(chosen, label, m);
+        if (lib == NULL) {
+            say(m, " (%s is set, so no other library was tried)", LIBPYTHON_VARIABLE);
+            return -1;
+        }
+        return start_python(lib, label, m);
+    }
+
+    say(m, "no Python in the process and none could be loaded; tried:");
+    if (EVESC_BUILD_LIBPYTHON[0] != '\0') {
+        say(m, "\n  ");
+        lib = open_python(EVESC_BUILD_LIBPYTHON, "the interpreter that built the FMU", m);
+        if (lib != NULL) return start_python(lib, EVESC_BUILD_LIBPYTHON, m);
+    }
+    /* the build's minor version first, then the newest to the oldest */
+    for (i = 0; i <= NEWEST_MINOR - OLDEST_MINOR + 1; i++) {
+        minor = i == 0 ? EVESC_BUILD_PYTHON_MINOR : NEWEST_MINOR + 1 - i;
+        if (minor < OLDEST_MINOR || minor > NEWEST_MINOR || (i > 0 && minor == EVESC_BUILD_PYTHON_MINOR))
+            continue;
+        snprintf(name, sizeof name, "libpython3.%d.so.1.0", minor);
+        say(m, "\n  ");
+        lib = open_python(name, name, m);
+        if (lib != NULL) return start_python(lib, name, m);
+    }
+    say(m, "\nSet %s to the path of a libpython3.X.so.1.0 (3.%d or newer) to choose one", LIBPYTHON_VARIABLE,
+        OLDEST_MINOR);
+    return -1;
+}
+
+static int load_wrapper(message_t *m)
+{
+    char path[PATH_MAX + 32];
+    size_t n;
+    void *wrapper;
+    int i;
+    if (self_path[0] == '\0') {
+        say(m, "%s", self_error);
+        return -1;
+    }
+    n = strlen(self_path);
+    if (n < 3 || strcmp(self_path + n - 3, ".so") != 0) {
+        say(m, "the loader %s is not named <model>.so", self_path);
+        return -1;
+    }
+    snprintf(path, sizeof path, "%.*s%s", (int)(n - 3), self_path, WRAPPER_SUFFIX);
+    wrapper = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
+    if (wrapper == NULL) {
+        say(m, "cannot load the pythonfmu wrapper: %s", last_dlerror());
+        return -1;
+    }
+    for (i = 0; i < SLOT_COUNT; i++) {
+        forwarded[i] = dlsym(wrapper, forwarded_names[i]);
+        if (forwarded[i] == NULL) {
+            say(m, "the pythonfmu wrapper %s has no %s", path, forwarded_names[i]);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* The message goes to the host's logger as its format string: '%' doubled. */
+static void report(const fmi2CallbackFunctions *functions, fmi2String instance, const char *model,
+                   const char *text)
+{
+    char escaped[2 * sizeof ((message_t *)0)->text + 256];
+    size_t j = 0;
+    const char *p;
+    char head[512];
+    snprintf(head, sizeof head, "%s: the FMU cannot start its Python runtime: ", model);
+    fprintf(stderr, "%s%s\n", head, text);
+    fflush(stderr);
+    if (functions == NULL || functions->logger == NULL) return;
+    for (p = head; *p && j < sizeof escaped - 2; p++) {
+        if (*p == '%') escaped[j++] = '%';
+        escaped[j++] = *p;
+    }
+    for (p = text; *p && j < sizeof escaped - 2; p++) {
+        if (*p == '%') escaped[j++] = '%';
+        escaped[j++] = *p;
+    }
+    escaped[j] = '\0';
+    functions->logger(functions->componentEnvironment, instance ? instance : "", fmi2Error,
+                      "logStatusError", escaped);
+}
+
+static const char *model_name(char *buffer, size_t size)
+{
+    const char *base = strrchr(self_path, '/');
+    size_t n;
+    base = base ? base + 1 : (self_path[0] ? self_path : "evesc FMU");
+    n = strlen(base);
+    if (n > 3 && strcmp(base + n - 3, ".so") == 0) n -= 3;
+    snprintf(buffer, size, "%.*s", (int)n, base);
+    return buffer;
+}
+
+static fmi2Status not_loaded(const char *function)
+{
+    fprintf(stderr, "evesc FMU loader: %s called without a successfully instantiated FMU\n", function);
+    return fmi2Error;
+}
+
+/* ---- the exported FMI 2.0 functions ---- */
+
+FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+FMI2_Export const char *fmi2GetVersion(void) { return fmi2Version; }
+
+FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                                          fmi2String fmuResourceLocation,
+                                          const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                                          fmi2Boolean loggingOn)
+{
+    message_t m;
+    char model[256];
+    int ok;
+    m.used = 0;
+    m.text[0] = '\0';
+    pthread_mutex_lock(&load_lock);
+    ok = loaded || (find_python(&m) == 0 && load_wrapper(&m) == 0);
+    if (ok) loaded = 1;
+    pthread_mutex_unlock(&load_lock);
+    if (!ok) {
+        report(functions, instanceName, model_name(model, sizeof model), m.text);
+        return NULL;
+    }
+    return ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
+                                                                    fmuResourceLocation, functions, visible,
+                                                                    loggingOn);
+}
+
+FMI2_Export void fmi2FreeInstance(fmi2Component c)
+{
+    if (loaded) ((fmi2FreeInstanceTYPE *)forwarded[SLOT_fmi2FreeInstance])(c);
+}
+
+/* Every other function: the wrapper's, or fmi2Error before the wrapper is loaded. */
+#define FORWARD(name, params, args) \
+    FMI2_Export fmi2Status name params \
+    { \
+        if (!loaded) return not_loaded(#name); \
+        return ((name##TYPE *)forwarded[SLOT_##name]) args; \
+    }
+
+FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[]),
+        (c, on, n, categories))
+FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start,
+                              fmi2Boolean stopDefined, fmi2Real stop),
+        (c, tolDefined, tol, start, stopDefined, stop))
+FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
+FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
+FORWARD(fmi2Terminate, (fmi2Component c), (c))
+FORWARD(fmi2Reset, (fmi2Component c), (c))
+FORWARD(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v))
+FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
+        (c, vr, n, v))
+FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
+        (c, vr, n, v))
+FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
+FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
+FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size),
+        (c, s, bytes, size))
+FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s),
+        (c, bytes, size, s))
+FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference unknown[], size_t nu,
+                                       const fmi2ValueReference known[], size_t nk, const fmi2Real dv_known[],
+                                       fmi2Real dv_unknown[]),
+        (c, unknown, nu, known, nk, dv_known, dv_unknown))
+FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                      const fmi2Integer order[], const fmi2Real value[]),
+        (c, vr, n, order, value))
+FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer order[], fmi2Real value[]),
+        (c, vr, n, order, value))
+FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
+FORWARD(fmi2CancelStep, (fmi2Component c), (c))
+FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (c, s, v))
+FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (c, s, v))
+FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (c, s, v))
+FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (c, s, v))
+FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v), (c, s, v))
