@@ -187,8 +187,11 @@ def build_libpython() -> str:
     return ""
 
 
-def compile_loader(target: Path) -> Path | None:
-    """The FMUs' loader compiled for this platform, or None (with a note on stderr) where it cannot be."""
+def compile_loader(target: Path, libpython: str | None = None, minor: int | None = None) -> Path | None:
+    """The FMUs' loader compiled for this platform, or None (with a note on stderr) where it cannot be.
+
+    libpython, minor: the runtime it tries first and the minor version it tries first by name (default:
+    this interpreter's)."""
     why = None
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "amd64")):
         why = f"the loader is built for Linux x86-64 only, this is {sys.platform} {platform.machine()}"
@@ -197,8 +200,8 @@ def compile_loader(target: Path) -> Path | None:
         why = f"no C compiler ({os.environ.get('CC') or sysconfig.get_config_var('CC') or 'cc'}) found"
     if why is None:
         command = [*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wall", "-Wextra",
-                   f"-I{LOADER_DIR}", f'-DEVESC_BUILD_LIBPYTHON="{build_libpython()}"',
-                   f"-DEVESC_BUILD_PYTHON_MINOR={sys.version_info.minor}",
+                   f"-I{LOADER_DIR}", f'-DEVESC_BUILD_LIBPYTHON="{build_libpython() if libpython is None else libpython}"',
+                   f"-DEVESC_BUILD_PYTHON_MINOR={sys.version_info.minor if minor is None else minor}",
                    "-o", str(target), str(LOADER_DIR / "fmu_loader.c"), "-ldl", "-pthread"]
         proc = subprocess.run(command, capture_output=True, text=True)
         if proc.returncode == 0:

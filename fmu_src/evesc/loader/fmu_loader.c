@@ -71,6 +71,8 @@ static int loaded;                         /* forwarded[] is complete */
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static char self_path[PATH_MAX];           /* this library's absolute path */
 static char self_error[PATH_MAX + 128];    /* why self_path is unknown */
+static char python_from[PATH_MAX + 64];    /* the runtime in use: where it came from, its version */
+static char python_version[32];
 
 typedef int (*is_initialized_t)(void);
 typedef void (*initialize_ex_t)(int);
@@ -182,6 +184,8 @@ static int start_python(void *lib, const char *where, message_t *m)
         }
         (void)save_thread();   /* release the GIL; the thread state is kept for the life of the process */
     }
+    snprintf(python_from, sizeof python_from, "%s", where);
+    snprintf(python_version, sizeof python_version, "%.*s", (int)strcspn(version, " "), version);
     return 0;
 }
 
@@ -212,7 +216,8 @@ static void *open_python(const char *name, const char *label, message_t *m)
     return lib;
 }
 
-static int find_python(message_t *m)
+/* Find and start a runtime. Candidates that failed are listed in `tried` (one "\n  name: reason" each). */
+static int find_python(message_t *m, message_t *tried)
 {
     const char *chosen = getenv(LIBPYTHON_VARIABLE);
     char name[64], label[PATH_MAX + 64];
@@ -232,10 +237,9 @@ static int find_python(message_t *m)
         return start_python(lib, label, m);
     }
 
-    say(m, "no Python in the process and none could be loaded; tried:");
     if (EVESC_BUILD_LIBPYTHON[0] != '\0') {
-        say(m, "\n  ");
-        lib = open_python(EVESC_BUILD_LIBPYTHON, "the interpreter that built the FMU", m);
+        say(tried, "\n  ");
+        lib = open_python(EVESC_BUILD_LIBPYTHON, "the interpreter that built the FMU", tried);
         if (lib != NULL) return start_python(lib, EVESC_BUILD_LIBPYTHON, m);
     }
     /* the build's minor version first, then the newest to the oldest */
@@ -244,12 +248,12 @@ static int find_python(message_t *m)
         if (minor < OLDEST_MINOR || minor > NEWEST_MINOR || (i > 0 && minor == EVESC_BUILD_PYTHON_MINOR))
             continue;
         snprintf(name, sizeof name, "libpython3.%d.so.1.0", minor);
-        say(m, "\n  ");
-        lib = open_python(name, name, m);
+        say(tried, "\n  ");
+        lib = open_python(name, name, tried);
         if (lib != NULL) return start_python(lib, name, m);
     }
-    say(m, "\nSet %s to the path of a libpython3.X.so.1.0 (3.%d or newer) to choose one", LIBPYTHON_VARIABLE,
-        OLDEST_MINOR);
+    say(m, "no Python in the process and none could be loaded; tried:%s\nSet %s to the path of a "
+           "libpython3.X.so.1.0 (3.%d or newer) to choose one", tried->text, LIBPYTHON_VARIABLE, OLDEST_MINOR);
     return -1;
 }
 
@@ -337,19 +341,23 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                                           const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                           fmi2Boolean loggingOn)
 {
-    message_t m;
+    static message_t m, tried;   /* under load_lock */
     char model[256];
     int ok;
-    m.used = 0;
-    m.text[0] = '\0';
     pthread_mutex_lock(&load_lock);
-    ok = loaded || (find_python(&m) == 0 && load_wrapper(&m) == 0);
-    if (ok) loaded = 1;
-    pthread_mutex_unlock(&load_lock);
-    if (!ok) {
-        report(functions, instanceName, model_name(model, sizeof model), m.text);
-        return NULL;
+    if (!loaded) {
+        m.used = tried.used = 0;
+        m.text[0] = tried.text[0] = '\0';
+        loaded = find_python(&m, &tried) == 0 && load_wrapper(&m) == 0;
+        if (!loaded) report(functions, instanceName, model_name(model, sizeof model), m.text);
     }
+    ok = loaded;
+    pthread_mutex_unlock(&load_lock);
+    if (!ok) return NULL;
+    if (loggingOn && functions != NULL && functions->logger != NULL)
+        functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2OK, "logAll",
+                          "Python %s from %s%s%s", python_version, python_from,
+                          tried.used ? "; not loaded before it:" : "", tried.text);
     return ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
                                                                     fmuResourceLocation, functions, visible,
                                                                     loggingOn);
