@@ -214,6 +214,8 @@ def test_without_the_build_interpreter_the_usual_names_are_tried_in_order(host, 
     assert proc.returncode == 0, proc.stderr
     loaded = proc.stderr[proc.stderr.index("Python 3.12"):]
     assert loaded.startswith("Python 3.12.1 from libpython3.12.so.1.0; not loaded before it:")
-    positions = [loaded.index(name) for name in (gone, "libpython3.13.so.1.0: ", "libpython3.14.so.1.0: ")]
+    names = (gone, "by name: libpython3.13.so.1.0: ", "by name: libpython3.14.so.1.0: ")
+    positions = [loaded.index(name) for name in names]
     assert positions == sorted(positions)
     assert f"mapped: {runtime}" in proc.stderr
+    assert not loaded.splitlines()[3].strip() == ""   # the list ends with its last failure

@@ -191,25 +191,25 @@ static int start_python(void *lib, const char *where, message_t *m)
 
 /* Load a candidate runtime: first locally, to check it without exporting its symbols, then made global and
    permanent. NULL with the reason in m. */
-static void *open_python(const char *name, const char *label, message_t *m)
+static void *open_python(const char *name, const char *label, const char *prefix, message_t *m)
 {
     void *lib = dlopen(name, RTLD_NOW | RTLD_LOCAL);
     get_version_t get_version;
     if (lib == NULL) {
-        say(m, "%s: %s", label, last_dlerror());
+        say(m, "%s%s: %s", prefix, label, last_dlerror());
         return NULL;
     }
     get_version = (get_version_t)dlsym(lib, "Py_GetVersion");
     if (get_version == NULL || python_minor(get_version()) < OLDEST_MINOR) {
         const char *version = get_version ? get_version() : "unknown: it has no Py_GetVersion";
-        say(m, "%s: %s is Python %.*s, not 3.%d or newer", label, name, (int)strcspn(version, " "), version,
+        say(m, "%s%s: %s is Python %.*s, not 3.%d or newer", prefix, label, name, (int)strcspn(version, " "), version,
             OLDEST_MINOR);
         dlclose(lib);
         return NULL;
     }
     /* The same object again (RTLD_NOLOAD), now global and never unloaded. */
     if (dlopen(name, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE | RTLD_NOLOAD) == NULL) {
-        say(m, "%s: %s cannot be made global: %s", label, name, last_dlerror());
+        say(m, "%s%s: %s cannot be made global: %s", prefix, label, name, last_dlerror());
         dlclose(lib);
         return NULL;
     }
@@ -229,7 +229,7 @@ static int find_python(message_t *m, message_t *tried)
 
     if (chosen != NULL && chosen[0] != '\0') {
         snprintf(label, sizeof label, "%s=%s", LIBPYTHON_VARIABLE, chosen);
-        lib = open_python(chosen, label, m);
+        lib = open_python(chosen, label, "", m);
         if (lib == NULL) {
             say(m, " (%s is set, so no other library was tried)", LIBPYTHON_VARIABLE);
             return -1;
@@ -238,8 +238,7 @@ static int find_python(message_t *m, message_t *tried)
     }
 
     if (EVESC_BUILD_LIBPYTHON[0] != '\0') {
-        say(tried, "\n  ");
-        lib = open_python(EVESC_BUILD_LIBPYTHON, "the interpreter that built the FMU", tried);
+        lib = open_python(EVESC_BUILD_LIBPYTHON, "the interpreter that built the FMU", "\n  ", tried);
         if (lib != NULL) return start_python(lib, EVESC_BUILD_LIBPYTHON, m);
     }
     /* the build's minor version first, then the newest to the oldest */
@@ -248,8 +247,7 @@ static int find_python(message_t *m, message_t *tried)
         if (minor < OLDEST_MINOR || minor > NEWEST_MINOR || (i > 0 && minor == EVESC_BUILD_PYTHON_MINOR))
             continue;
         snprintf(name, sizeof name, "libpython3.%d.so.1.0", minor);
-        say(tried, "\n  ");
-        lib = open_python(name, name, tried);
+        lib = open_python(name, "by name", "\n  ", tried);
         if (lib != NULL) return start_python(lib, name, m);
     }
     say(m, "no Python in the process and none could be loaded; tried:%s\nSet %s to the path of a "
