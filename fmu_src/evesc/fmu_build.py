@@ -295,7 +295,11 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:left;vertical-align:top}
 <h1>{model}</h1>
 <p>{e(slave_class.description)}.</p>
 <p>FMI 2.0 co-simulation FMU built with pythonfmu from the evesc package (bundled as
-<code>resources/evesc</code>; the host needs Python 3.11+). Units are SI; <code>1</code> is dimensionless.
+<code>resources/evesc</code>, with pythonfmu's Python side). The host needs a Python 3.10+ runtime on the
+machine: a Python host's own, else on Linux x86-64 the FMU's loader (<code>binaries/linux64/{model}.so</code>)
+loads one, from <code>EVESC_LIBPYTHON</code>, the interpreter that built the FMU or the usual
+<code>libpython3.X.so.1.0</code> names; its log names the runtime it uses. Units are SI; <code>1</code> is
+dimensionless.
 Physics sources hash (variable <code>{provenance.HASH_VARIABLE}</code>): <code>{digest}</code>.</p>
 <h2>Assumptions</h2>
 <ul>{assumptions}</ul>
