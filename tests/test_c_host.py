@@ -122,7 +122,9 @@ def test_each_fmu_alone_in_the_c_host_matches_fmpy_bit_for_bit(host, fmus, unzip
     # The loader found the interpreter that built the FMUs: nothing was preloaded.
     mapped = [line.split(" ", 1)[1] for line in proc.stderr.splitlines() if line.startswith("mapped: ")]
     libpython = [p for p in mapped if "libpython" in p]
-    assert libpython and all(os.path.samefile(p, build_libpython()) for p in libpython), proc.stderr
+    assert libpython, proc.stderr
+    if build_libpython():   # else the loader found one by name
+        assert all(os.path.samefile(p, build_libpython()) for p in libpython), proc.stderr
     names, rows = series(proc.stdout)[model]
     assert len(rows) == steps + 1
     assert rows == fmpy_alone(fmus[model], steps, h)
