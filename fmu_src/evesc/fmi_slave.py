@@ -324,7 +324,7 @@ class EvescSlave(Fmi2Slave):
         self._config = None
         self._model = None
         self._dirty = True
-        # Output start values: what exitInitializationMode gives with the default parameters at t = 0.
+        # The outputs before initialisation: what exitInitializationMode gives with the default parameters.
         self._initial_unknowns()
         if self._hosted:
             EvescSlave._hosted_instances.add(self)
@@ -333,7 +333,9 @@ class EvescSlave(Fmi2Slave):
         kwargs = {"causality": getattr(Fmi2Causality, port.causality), "description": port.description}
         if port.variability is not None:
             kwargs["variability"] = getattr(Fmi2Variability, port.variability)
-        if port.causality == OUTPUT or port.variability == "constant":
+        if port.causality == OUTPUT:
+            kwargs["initial"] = Fmi2Initial.calculated   # they follow the parameters and inputs
+        elif port.variability == "constant":
             kwargs["initial"] = Fmi2Initial.exact
         # Accessors are this class's get_*/set_* over the buffers; these keep pythonfmu from making lambdas.
         return _VARIABLE_CLASS[port.type](port.name, getter=_unused_accessor, setter=_unused_accessor, **kwargs)
@@ -345,6 +347,15 @@ class EvescSlave(Fmi2Slave):
         # an Unknown without `dependencies` is taken to depend on every input.
         for unknown in root.iterfind("ModelStructure/Outputs/Unknown"):
             unknown.set("dependencies", "")
+        # After initialisation the outputs are calculated from the parameters and the inputs (initial_unknowns):
+        # each an InitialUnknown; no `dependencies` attribute: it may depend on every known.
+        structure = root.find("ModelStructure")
+        outputs = structure.find("Outputs")
+        if outputs is not None:
+            initial = Element("InitialUnknowns")
+            for unknown in outputs.iterfind("Unknown"):
+                SubElement(initial, "Unknown", index=unknown.get("index"))
+            structure.insert(list(structure).index(outputs) + 1, initial)
         return root
 
     # -- get/set over the buffers
