@@ -6,6 +6,7 @@ against evesc's master."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -221,3 +222,47 @@ def test_without_the_build_interpreter_the_usual_names_are_tried_in_order(host, 
     assert positions == sorted(positions)
     assert f"mapped: {runtime}" in proc.stderr
     assert not loaded.splitlines()[3].strip() == ""   # the list ends with its last failure
+
+
+def _other_build(unzipped, model, tmp_path) -> Path:
+    """A copy of the unzipped FMU that says it bundles another evesc build."""
+    fmu = tmp_path / model
+    shutil.copytree(unzipped[model], fmu)
+    info = fmu / "resources" / "evesc_build.json"
+    data = json.loads(info.read_text())
+    data["physics_hash"] = "0" * 64
+    info.write_text(json.dumps(data))
+    return fmu
+
+
+def test_a_second_fmu_of_another_evesc_build_refuses_to_share_the_process(host, unzipped, tmp_path):
+    other = _other_build(unzipped, "Driver", tmp_path)
+    first_hash = json.loads((unzipped["EvVehicle"] / "resources" / "evesc_build.json").read_text())["physics_hash"]
+    proc = run_host(host, ["--stop", "0.001", str(unzipped["EvVehicle"]), str(other)])
+    assert proc.returncode == 1
+    assert "Driver: fmi2Instantiate returned NULL" in proc.stderr
+    assert f"this FMU bundles evesc build {'0' * 64}, but this process already runs evesc build {first_hash}" \
+        in proc.stderr
+    # Alone, the same FMU runs: it is the sharing that is refused.
+    assert run_host(host, ["--stop", "0.001", str(other)]).returncode == 0
+
+
+def test_an_fmu_of_another_build_refuses_a_python_host_running_its_own_evesc(unzipped, tmp_path):
+    from fmpy import read_model_description
+    from fmpy.fmi1 import calloc, free
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+    from evesc.provenance import physics_hash
+    other = _other_build(unzipped, "Driver", tmp_path)
+    md = read_model_description(str(other / "modelDescription.xml"))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(other), modelIdentifier="Driver", instanceName="Driver")
+    log = []
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, category, message: log.append(message))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate(callbacks=callbacks, loggingOn=True)
+    text = b"\n".join(log).decode()
+    assert f"bundles evesc build {'0' * 64}, but this process already runs evesc build {physics_hash()}" in text

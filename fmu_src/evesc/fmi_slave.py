@@ -43,6 +43,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import re
 import weakref
 from dataclasses import dataclass
@@ -135,6 +136,22 @@ def signal_ports(names: Iterable[str], causality: str, variability: str | None =
 HASH_PORT = Port(provenance.HASH_VARIABLE, str, LOCAL, "",
                  "sha256 of the evesc package sources this FMU was built from (compare with "
                  "evesc.provenance.physics_hash())", None, "constant")
+
+# The evesc package this process runs: the first one imported, which the interpreter keeps for every FMU loaded
+# later. Its build hash is read now, while an FMU's temporary folder holding it still exists.
+_RUNNING_FROM = os.path.dirname(os.path.abspath(__file__))
+_running_build = provenance.build_hash(os.path.dirname(_RUNNING_FROM))   # unknown: not from an FMU
+
+
+def running_build() -> str:
+    """The physics hash of the evesc package this process runs (UNKNOWN_HASH if its sources are gone)."""
+    global _running_build
+    if _running_build == provenance.UNKNOWN_HASH:
+        try:
+            _running_build = provenance.physics_hash(_RUNNING_FROM)
+        except OSError:
+            pass
+    return _running_build
 
 
 # --------------------------------------------------------------------------- units in the model description
@@ -317,7 +334,13 @@ class EvescSlave(Fmi2Slave):
         self._all_inputs = list(range(self._in_lo, self._in_hi))
         self._all_outputs = list(range(self._out_lo, self._out_hi))
         hash_index = self._ranges[str][LOCAL][0]
-        self._buffers[str][hash_index] = provenance.build_hash(self.resources)
+        self._buffers[str][hash_index] = own = provenance.build_hash(self.resources)
+        if self._hosted and own != provenance.UNKNOWN_HASH and running_build() not in (own, provenance.UNKNOWN_HASH):
+            raise SlaveError(
+                f"{type(self).__name__}: this FMU bundles evesc build {own}, but this process already runs evesc "
+                f"build {running_build()} (from {_RUNNING_FROM}): a Python interpreter keeps the first evesc it "
+                f"imports, so FMUs of two builds cannot share a process. Build them from the same sources "
+                f"(`evesc build`) or run this one in another process")
 
         self._start_time = 0.0
         self._time = 0.0
