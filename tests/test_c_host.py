@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -266,3 +267,31 @@ def test_an_fmu_of_another_build_refuses_a_python_host_running_its_own_evesc(unz
         fmu.instantiate(callbacks=callbacks, loggingOn=True)
     text = b"\n".join(log).decode()
     assert f"bundles evesc build {'0' * 64}, but this process already runs evesc build {physics_hash()}" in text
+
+
+def _minor(library: Path) -> int:
+    match = re.fullmatch(r"libpython3\.(\d+)\.so\.1\.0", library.name)
+    return int(match.group(1)) if match else -1
+
+
+def _runtimes() -> list[Path]:
+    """The shared Python runtimes of 3.10 or newer on this machine (pyenv's and the system's)."""
+    found = sorted(Path("/root/.pyenv/versions").glob("3.*/lib/libpython3.*.so.1.0"))
+    found += sorted(Path("/usr/lib/x86_64-linux-gnu").glob("libpython3.*.so.1.0"))
+    return [p for p in found if _minor(p) >= 10]
+
+
+@pytest.mark.parametrize("runtime", _runtimes(), ids=str)
+def test_the_closed_loop_is_the_same_on_every_python_runtime_here(host, unzipped, runtime):
+    """The README's table of Python versions: each runtime of 3.10 or newer on the machine runs the closed
+    loop with the same output to the last digit; only the build's minor version runs the compiled physics."""
+    loop = ["--stop", "0.5", "--maps", "--step-order", "Driver,EscController,EvVehicle",
+            *(str(unzipped[m]) for m in ("EvVehicle", "Driver", "EscController"))]
+    reference = run_host(host, loop)
+    proc = run_host(host, loop, EVESC_LIBPYTHON=str(runtime))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == reference.stdout
+    mapped = [line for line in proc.stderr.splitlines() if line.startswith("mapped: ")]
+    assert f"mapped: {runtime}" in mapped
+    compiled = any("/_native/" in line for line in mapped)
+    assert compiled == (_minor(runtime) == sys.version_info.minor)
