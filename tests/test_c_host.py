@@ -295,3 +295,13 @@ def test_the_closed_loop_is_the_same_on_every_python_runtime_here(host, unzipped
     assert f"mapped: {runtime}" in mapped
     compiled = any("/_native/" in line for line in mapped)
     assert compiled == (_minor(runtime) == sys.version_info.minor)
+
+
+def test_a_library_that_is_not_python_is_refused_naming_it(host, unzipped):
+    libm = next((p for p in (Path("/lib/x86_64-linux-gnu/libm.so.6"), Path("/usr/lib/x86_64-linux-gnu/libm.so.6"))
+                 if p.is_file()), None)
+    if libm is None:
+        pytest.skip("no libm.so.6 at the usual places")
+    proc = run_host(host, ["--stop", "0.001", str(unzipped["EscController"])], EVESC_LIBPYTHON=str(libm))
+    assert proc.returncode == 1
+    assert f"EVESC_LIBPYTHON={libm}: {libm} is not a Python runtime (it has no Py_GetVersion)" in proc.stderr

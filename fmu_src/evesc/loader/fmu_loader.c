@@ -200,10 +200,15 @@ static void *open_python(const char *name, const char *label, const char *prefix
         return NULL;
     }
     get_version = (get_version_t)dlsym(lib, "Py_GetVersion");
-    if (get_version == NULL || python_minor(get_version()) < OLDEST_MINOR) {
-        const char *version = get_version ? get_version() : "unknown: it has no Py_GetVersion";
-        say(m, "%s%s: %s is Python %.*s, not 3.%d or newer", prefix, label, name, (int)strcspn(version, " "), version,
-            OLDEST_MINOR);
+    if (get_version == NULL) {
+        say(m, "%s%s: %s is not a Python runtime (it has no Py_GetVersion)", prefix, label, name);
+        dlclose(lib);
+        return NULL;
+    }
+    if (python_minor(get_version()) < OLDEST_MINOR) {
+        const char *version = get_version();
+        say(m, "%s%s: %s is Python %.*s, not 3.%d or newer", prefix, label, name, (int)strcspn(version, " "),
+            version, OLDEST_MINOR);
         dlclose(lib);
         return NULL;
     }
