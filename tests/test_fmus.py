@@ -326,24 +326,39 @@ def _refused(instance, call, *args) -> str:
 
 
 def test_calls_out_of_the_fmi_state_machine_are_refused(fmus, unzipped):
-    """ALLOWED in fmi_slave.py, the Reference FMUs' table: each case below was accepted before."""
-    instance = Instance(fmus, unzipped, "EvVehicle")
-    slave, delta = instance.slave, instance.vr["delta"]
+    """ALLOWED in fmi_slave.py, the Reference FMUs' table: each case below was accepted before. Where the
+    refusal is fmi2Fatal (pythonfmu's status for a failed initialisation call) the instance is finished: the
+    FMU's loader refuses everything after it, so each such case gets its own instance."""
+    def refusal(prepare, call_name, *args):
+        instance = Instance(fmus, unzipped, "EvVehicle", call_name)
+        prepare(instance)
+        message = _refused(instance, getattr(instance.slave, call_name), *args)
+        instance.slave.freeInstance()
+        return message
+
+    def stepping(instance):
+        instance.initialize()
+        instance.slave.doStep(0.0, STEP)
+
     assert "fmi2ExitInitializationMode is not allowed in the instantiated state (only initialization)" in \
-        _refused(instance, slave.exitInitializationMode)
-    instance.initialize()
-    slave.doStep(0.0, STEP)
+        refusal(lambda instance: None, "exitInitializationMode")
     assert "fmi2EnterInitializationMode is not allowed in the stepping state" in \
-        _refused(instance, slave.enterInitializationMode)
-    assert "fmi2SetupExperiment is not allowed in the stepping state" in \
-        _refused(instance, slave.setupExperiment, None, 0.0)
-    slave.terminate()
+        refusal(stepping, "enterInitializationMode")
+    assert "fmi2SetupExperiment is not allowed in the stepping state" in refusal(stepping, "setupExperiment", None, 0.0)
+    def terminated(instance):
+        stepping(instance)
+        instance.slave.terminate()
+
     assert "fmi2DoStep is not allowed in the terminated state (only stepping)" in \
-        _refused(instance, slave.doStep, STEP, STEP)
-    assert "fmi2SetReal is not allowed in the terminated state" in _refused(instance, slave.setReal, [delta], [0.1])
-    assert "fmi2Terminate is not allowed in the terminated state" in _refused(instance, slave.terminate)
+        refusal(terminated, "doStep", STEP, STEP)
+    delta = next(v.valueReference for v in read_model_description(str(fmus["EvVehicle"])).modelVariables
+                 if v.name == "delta")
+    assert "fmi2SetReal is not allowed in the terminated state" in refusal(terminated, "setReal", [delta], [0.1])
+    assert "fmi2Terminate is not allowed in the terminated state" in refusal(terminated, "terminate")
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    terminated(instance)
     assert len(instance.get(["vx"])) == 1   # reading stays allowed
-    slave.freeInstance()
+    instance.slave.freeInstance()
 
 
 def test_a_step_beyond_the_documented_maximum_is_refused_at_once(fmus, unzipped):

@@ -69,14 +69,14 @@ def slave_class():
 """
 
 
-def run_host(fmu_dir, body: str) -> str:
+def run_host(fmu_dir, body: str, with_stderr: bool = False) -> str:
     script = PRELUDE + textwrap.dedent(body) + "\nprint('host survived')\n"
     env = {**os.environ, "PYTHONMALLOC": "debug", "PYTHONFAULTHANDLER": "1"}
     proc = subprocess.run([sys.executable, "-c", script, str(fmu_dir)], capture_output=True, text=True,
                           env=env, timeout=600)
     assert proc.returncode == 0, f"host ended with {proc.returncode}:\n{proc.stdout}\n{proc.stderr[-3000:]}"
     assert "host survived" in proc.stdout
-    return proc.stdout
+    return proc.stdout + proc.stderr if with_stderr else proc.stdout
 
 
 def test_a_keyboard_interrupt_inside_do_step_is_a_discard_and_the_host_survives(fmu_dir):
@@ -114,23 +114,34 @@ def test_any_exception_in_initialisation_is_fatal_and_the_host_survives(fmu_dir,
 
 
 def test_bad_state_bytes_are_refused_and_the_host_survives(fmu_dir):
+    """Bad state bytes are fmi2Fatal (pythonfmu maps every failure of its deserializer to it). The FMU's loader
+    then refuses every further call on that instance and does not forward its free; other instances go on."""
     out = run_host(fmu_dir, """
-        car, other = initialised("car"), initialised("other")
-        car.doStep(0.0, 0.001); other.doStep(0.0, 0.001)
-        for junk in (b"not json at all", b"\\xff\\xfe", b"[1, 2]", b'{"mode": "stepping"}', b"[" * 100000):
+        other = initialised("other")
+        other.doStep(0.0, 0.001)
+        for i, junk in enumerate((b"not json at all", b"\\xff\\xfe", b"[1, 2]", b'{"mode": "stepping"}',
+                                  b"[" * 100000)):
+            car = initialised(f"car{i}")
+            car.doStep(0.0, 0.001)
             print(fails(car.deSerializeFMUstate, junk))
+            print(fails(car.doStep, 0.001, 0.001))     # refused by the loader, not forwarded
+            car.freeInstance(); gc.collect()          # not forwarded either
         # A state of another model is refused when it is applied, naming why.
         driver = load("Driver")
         d = initialised("driver", driver)
+        car = initialised("car")
         foreign = car.deSerializeFMUstate(d.serializeFMUstate(d.getFMUstate()))
         print(fails(car.setFMUstate, foreign))
+        car.freeInstance(); gc.collect()
         d.terminate(); d.freeInstance(); gc.collect()
-        for f, t in ((car, 0.001), (other, 0.001)):
-            f.doStep(t, 0.001); f.terminate(); gc.collect(); f.freeInstance(); gc.collect()
+        other.doStep(0.001, 0.001); other.terminate(); gc.collect(); other.freeInstance(); gc.collect()
         cycles(20)
-    """)
+    """, with_stderr=True)
     assert out.count("fmi2DeSerializeFMUstate failed with status 4 (fatal)") == 5
     assert "fmi2SetFMUstate failed with status 4 (fatal)" in out
+    assert out.count("fmi2DoStep failed with status 4 (fatal)") == 5
+    assert out.count("fmi2DoStep refused: this instance returned fmi2Fatal before") == 5
+    assert out.count("fmi2FreeInstance not forwarded") == 6
 
 
 def test_the_nan_input_recipe_then_fifty_cycles(fmu_dir):

@@ -333,6 +333,57 @@ static fmi2Status not_loaded(const char *function)
     return fmi2Error;
 }
 
+/* Instances that returned fmi2Fatal. FMI 2.0 allows nothing but fmi2FreeInstance after it, and pythonfmu 0.7
+   has by then released objects the instance still points to (issue 12): such an instance gets no further call
+   forwarded, not even its free (its memory is left to the end of the process). */
+static pthread_mutex_t fatal_lock = PTHREAD_MUTEX_INITIALIZER;
+static fmi2Component *fatal_list;
+static size_t fatal_count, fatal_capacity;
+
+static int is_fatal(fmi2Component c)
+{
+    size_t i;
+    int found = 0;
+    pthread_mutex_lock(&fatal_lock);
+    for (i = 0; i < fatal_count && !found; i++) found = fatal_list[i] == c;
+    pthread_mutex_unlock(&fatal_lock);
+    return found;
+}
+
+static void mark_fatal(fmi2Component c)
+{
+    pthread_mutex_lock(&fatal_lock);
+    if (fatal_count == fatal_capacity) {
+        size_t capacity = fatal_capacity ? 2 * fatal_capacity : 16;
+        fmi2Component *grown = realloc(fatal_list, capacity * sizeof *grown);
+        if (grown != NULL) {
+            fatal_list = grown;
+            fatal_capacity = capacity;
+        }
+    }
+    if (fatal_count < fatal_capacity) fatal_list[fatal_count++] = c;
+    pthread_mutex_unlock(&fatal_lock);
+}
+
+static void forget_fatal(fmi2Component c)
+{
+    size_t i;
+    pthread_mutex_lock(&fatal_lock);
+    for (i = 0; i < fatal_count; i++)
+        if (fatal_list[i] == c) {
+            fatal_list[i] = fatal_list[--fatal_count];
+            break;
+        }
+    pthread_mutex_unlock(&fatal_lock);
+}
+
+static fmi2Status refused(const char *function)
+{
+    fprintf(stderr, "evesc FMU loader: %s refused: this instance returned fmi2Fatal before (FMI 2.0: only "
+                    "fmi2FreeInstance may follow)\n", function);
+    return fmi2Fatal;
+}
+
 /* ---- the exported FMI 2.0 functions ---- */
 
 FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -368,15 +419,27 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
 
 FMI2_Export void fmi2FreeInstance(fmi2Component c)
 {
-    if (loaded) ((fmi2FreeInstanceTYPE *)forwarded[SLOT_fmi2FreeInstance])(c);
+    if (!loaded) return;
+    if (is_fatal(c)) {
+        forget_fatal(c);
+        fprintf(stderr, "evesc FMU loader: fmi2FreeInstance not forwarded: the instance returned fmi2Fatal "
+                        "before; its memory is left to the end of the process\n");
+        return;
+    }
+    ((fmi2FreeInstanceTYPE *)forwarded[SLOT_fmi2FreeInstance])(c);
 }
 
-/* Every other function: the wrapper's, or fmi2Error before the wrapper is loaded. */
+/* Every other function: the wrapper's; fmi2Error before the wrapper is loaded; fmi2Fatal, not forwarded, for an
+   instance that returned fmi2Fatal before. */
 #define FORWARD(name, params, args) \
     FMI2_Export fmi2Status name params \
     { \
+        fmi2Status status; \
         if (!loaded) return not_loaded(#name); \
-        return ((name##TYPE *)forwarded[SLOT_##name]) args; \
+        if (is_fatal(c)) return refused(#name); \
+        status = ((name##TYPE *)forwarded[SLOT_##name]) args; \
+        if (status == fmi2Fatal) mark_fatal(c); \
+        return status; \
     }
 
 FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[]),
