@@ -39,7 +39,9 @@ class EscController(EvescSlave):
         "It samples at the start time and at the first communication point of each new period k * sample_time "
         "(every point if sample_time = 0), using the inputs set at that point; outputs are held in between.",
         "With enabled = false it still computes its references and commands only the driver's demand.",
-        "Parameters are fixed: changing them after initialisation is refused.",
+        "The ESC calibration (gains, bounds, thresholds, dead bands, enabled) is tunable: set between doSteps it "
+        "takes effect at the next ECU sample and is part of the FMU state; the vehicle parameters (the ECU's "
+        "model of the car) and sample_time are fixed: changing them after initialisation is refused.",
     )
     state_type = esc.EcuState
     PORTS = (

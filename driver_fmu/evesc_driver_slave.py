@@ -36,7 +36,9 @@ class Driver(EvescSlave):
         "using the inputs set at that point; outputs are held in between.",
         "maneuver = table reads table_file (CSV: time s, steering-wheel angle rad) once, at "
         "exitInitializationMode; a relative path is relative to the host's working directory.",
-        "Parameters are fixed: changing them after initialisation is refused.",
+        "The speed target, the held steer and the cruise gains are tunable: set between doSteps they take effect "
+        "at the next sample and are part of the FMU state; the other parameters are fixed: changing them after "
+        "initialisation is refused.",
     )
     state_type = driver.DriverState
     PORTS = (

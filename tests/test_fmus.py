@@ -16,7 +16,7 @@ from fmpy.validation import validate_fmu
 
 from evesc import driver, esc, vehicle
 from evesc.fmu_build import MODELS, build_fmus
-from evesc.parameters import DriverParams
+from evesc.parameters import DriverParams, EscParams
 from evesc.provenance import StaleFmuError, check_fmu_hash, physics_hash
 from evesc.signals import SIGNALS
 
@@ -251,7 +251,56 @@ def test_parameters_are_fixed_after_initialisation(fmus, unzipped):
     with pytest.raises(FMICallException):
         instance.slave.setReal([instance.vr["mass"]], [1500.0])
     assert "parameter mass is fixed" in instance.log_text()
+    assert "only the tunable calibration parameters can" in instance.log_text()
     instance.slave.freeInstance()
+
+
+def test_esc_calibration_is_tunable_between_steps(fmus, unzipped):
+    """An ESC gain set between two doSteps changes the command at the ECU's next sample, and it travels in the
+    FMU state; a fixed parameter of the same FMU is still refused, by name."""
+    wheel_speed = 22.22 / 0.28
+    sensors = {"yaw_rate": 0.3, **{f"omega_{w}": wheel_speed for w in vehicle.WHEELS}}   # far too much yaw
+    instance = Instance(fmus, unzipped, "EscController")
+    instance.initialize(inputs=sensors)
+    md = instance.md
+    variability = {v.name: v.variability for v in md.modelVariables if v.causality == "parameter"}
+    assert variability["yaw_moment_gain"] == "tunable" and variability["sample_time"] == "fixed"
+    assert variability["mass"] == "fixed"
+    # The ECU samples at the start of the doStep that begins each 10 ms period.
+    before = instance.run(11, 0.0, ["yaw_moment_cmd"])[0]    # the samples at 0 and 10 ms
+    assert before < 0.0
+    state = instance.slave.getFMUstate()
+    instance.set(yaw_moment_gain=0.5 * EscParams().yaw_moment_gain)
+    held = instance.run(9, 11 * STEP, ["yaw_moment_cmd"])[0]  # 11-20 ms: the ECU holds its last command
+    assert held == before
+    after = instance.run(1, 20 * STEP, ["yaw_moment_cmd"])[0]  # the sample at 20 ms uses the new gain
+    assert after == pytest.approx(0.5 * before, rel=1e-9)
+    # The FMU state carries the calibration: restoring it brings the old gain back.
+    instance.slave.setFMUstate(state)
+    assert instance.get(["yaw_moment_gain"])[0] == EscParams().yaw_moment_gain
+    assert instance.run(10, 11 * STEP, ["yaw_moment_cmd"])[0] == pytest.approx(before, rel=1e-9)
+    instance.slave.freeFMUstate(state)
+    instance.free()
+
+
+def test_a_bad_tunable_value_is_refused_and_nothing_changes(fmus, unzipped):
+    instance = Instance(fmus, unzipped, "EscController")
+    instance.initialize()
+    instance.run(1, 0.0, ["yaw_moment_cmd"])
+    with pytest.raises(FMICallException):
+        instance.set(dead_band=-1.0)
+    assert "invalid parameter dead_band" in instance.log_text()
+    instance.slave.freeInstance()
+
+
+def test_driver_speed_target_is_tunable(fmus, unzipped):
+    instance = Instance(fmus, unzipped, "Driver")
+    instance.initialize(string={"maneuver": "constant", "speed_control": "cruise"}, inputs={"vx": 20.0})
+    demand = instance.run(1, 0.0, ["drive_torque_demand"])[0]
+    instance.set(speed=30.0)
+    faster = instance.run(1, STEP, ["drive_torque_demand"])[0]   # the next 1 ms sample
+    assert faster > demand
+    instance.free()
 
 
 def test_outputs_follow_inputs_in_initialization_mode(fmus, unzipped):

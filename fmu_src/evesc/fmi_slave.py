@@ -115,7 +115,8 @@ class Port:
 
 
 def parameter_ports(fields: Iterable[dataclasses.Field]) -> tuple[Port, ...]:
-    """Fixed parameters from parameter-record fields: type, unit, description and allowed range."""
+    """Parameters from parameter-record fields: type, unit, description and allowed range; tunable where the
+    field says so (`tunable` metadata: calibration an engineer changes between steps), else fixed."""
     ports = []
     for f in fields:
         meta = f.metadata
@@ -123,7 +124,7 @@ def parameter_ports(fields: Iterable[dataclasses.Field]) -> tuple[Port, ...]:
         has_range = meta["choices"] is not None or meta["lo"] is not None or meta["hi"] is not None
         description = f"{meta['doc']}; allowed: {describe_range(meta)}" if has_range else meta["doc"]
         ports.append(Port(f.name, kind, PARAMETER, meta["unit"] if kind is float else "", description,
-                          f.default, "fixed", meta.get("gap")))
+                          f.default, "tunable" if meta.get("tunable") else "fixed", meta.get("gap")))
     return tuple(ports)
 
 
@@ -308,19 +309,23 @@ class EvescSlave(Fmi2Slave):
         self._buffers: dict[type, list] = {}
         self._offsets: dict[type, int] = {}
         self._ranges: dict[type, dict[str, tuple[int, int]]] = {}
+        self._tunable: dict[type, frozenset[int]] = {}   # buffer indices of the tunable parameters
         vr = 0
         for kind in _TYPES:
             self._offsets[kind] = vr
-            buffer, ranges = [], {}
+            buffer, ranges, tunable = [], {}, set()
             for causality in CAUSALITIES:
                 group = [p for p in ports if p.type is kind and p.causality == causality]
                 ranges[causality] = (len(buffer), len(buffer) + len(group))
                 for port in group:
                     self.register_variable(self._variable(port), nested=False)
+                    if port.causality == PARAMETER and port.variability == "tunable":
+                        tunable.add(len(buffer))
                     buffer.append(port.start if port.start is not None else kind())
                 vr += len(group)
             self._buffers[kind] = buffer
             self._ranges[kind] = ranges
+            self._tunable[kind] = frozenset(tunable)
         self._real = self._buffers[float]   # Reals come first: their value reference is their index
         self._parameter_ports = [p for p in ports if p.causality == PARAMETER]
         self._input_names = [p.name for p in ports if p.causality == INPUT]
@@ -402,15 +407,8 @@ class EvescSlave(Fmi2Slave):
                 self._real[self._in_lo:self._in_hi] = values
                 self._dirty = True
                 return
-            # Parameters only before exitInitializationMode, inputs always.
-            lo = self._in_lo if self._mode is STEPPING else 0
-            hi = self._in_hi
-            buffer = self._real
-            for vr, value in zip(vrs, values):
-                if not lo <= vr < hi:
-                    raise SlaveError(self._not_settable(vr))
-                buffer[vr] = value
-            self._dirty = True
+            # Parameters before exitInitializationMode, then the tunable ones; inputs always.
+            self._set(float, vrs, values)
         except BaseException as exc:
             raise self._fail("fmi2SetReal", exc) from None
 
@@ -428,12 +426,26 @@ class EvescSlave(Fmi2Slave):
     def _set(self, kind, vrs, values):
         buffer, offset = self._buffers[kind], self._offsets[kind]
         ranges = self._ranges[kind]
-        lo = ranges[INPUT][0] if self._mode is STEPPING else 0
+        stepping = self._mode is STEPPING
+        lo = ranges[INPUT][0] if stepping else 0
         hi = ranges[INPUT][1]
-        for vr, value in zip(vrs, values):
-            if not lo <= vr - offset < hi:
-                raise SlaveError(self._not_settable(vr))
-            buffer[vr - offset] = value
+        tunable = self._tunable[kind] if stepping else frozenset()
+        retuned: dict[int, Any] = {}   # tunable parameters set while stepping: their values before
+        try:
+            for vr, value in zip(vrs, values):
+                index = vr - offset
+                if index in tunable:
+                    retuned.setdefault(index, buffer[index])
+                elif not lo <= index < hi:
+                    raise SlaveError(self._not_settable(vr))
+                buffer[index] = value
+            if retuned:
+                # New records at once, checked as at initialisation: the ECU's or driver's next sample uses them.
+                self._config = self._configure()
+        except BaseException:
+            for index, before in retuned.items():   # nothing half-set: the records and buffers as they were
+                buffer[index] = before
+            raise
         self._dirty = True
 
     @_fmi_call
@@ -468,7 +480,8 @@ class EvescSlave(Fmi2Slave):
         if var is None:
             return f"no variable has value reference {vr}"
         if var.causality == Fmi2Causality.parameter:
-            return f"parameter {var.name} is fixed: it cannot be set after exitInitializationMode"
+            return (f"parameter {var.name} is fixed: it cannot be set after exitInitializationMode (only the "
+                    f"tunable calibration parameters can)")
         return f"{var.causality.name} {var.name} cannot be set"
 
     def parameter_values(self) -> dict[str, Any]:

@@ -361,65 +361,69 @@ class RoadParams(Record):
 class EscParams(Record):
     """ESC upper controller (reference model and control law) and lower controller (allocation)."""
 
-    enabled: bool = param(True, "", "Intervene (true) or only compute the references and pass the demand through")
+    enabled: bool = param(True, "", "Intervene (true) or only compute the references and pass the demand through",
+                          tunable=True)
     sample_time: float = param(0.01, "s", "ECU period; 0 = evaluated continuously (every communication point)",
                                lo=0.0, hi=0.1)
     mu_estimate: float = param(0.8, "1", "Road friction the ECU assumes for its bounds (scenarios default it "
-                               "to the road's peak friction: a perfect friction estimator)", lo=0.05, hi=2.0)
+                               "to the road's peak friction: a perfect friction estimator)", lo=0.05, hi=2.0,
+                               tunable=True)
     yaw_rate_bound_factor: float = param(
         1.0, "1", "Desired yaw rate bounded by this times mu g / Vx (eq. 9), for understeer and oversteer alike",
         lo=0.0, lo_open=True, hi=2.0,
         gap="The paper (after Rajamani) bounds at 0.85 mu g / Vx, a margin for a reference to steer by; as the "
             "reference that detects understeer and oversteer it makes a car turning at 0.85-1.0 mu g read as "
             "oversteer and hides limit understeer, so the default is what the road gives, 1.0 (0.85 is one --set "
-            "away).")
+            "away).", tunable=True)
     sideslip_bound_factor: float = param(0.02, "s2/m", "Sideslip bound atan(factor mu g) (eq. 10)",
-                                         lo=0.0, lo_open=True, hi=1.0)
+                                         lo=0.0, lo_open=True, hi=1.0, tunable=True)
     yaw_moment_gain: float = param(20000.0, "N.m.s/rad", "Corrective yaw moment per rad/s of sliding variable",
-                                   lo=0.0, gap="Tuned on the sine with dwell.")
+                                   lo=0.0, gap="Tuned on the sine with dwell.", tunable=True)
     sideslip_weight: float = param(3.0, "1/s", "Weight xi of the sideslip excess in s = e_r + xi e_beta",
-                                   lo=0.0)
+                                   lo=0.0, tunable=True)
     dead_band: float = param(0.03, "rad/s", "No intervention while the car yaws less than this more than the "
-                             "reference (oversteer side; silent in normal driving)", lo=0.0)
+                             "reference (oversteer side; silent in normal driving)", lo=0.0, tunable=True)
     understeer_dead_band: float = param(
         0.02, "rad/s", "No intervention while the car yaws less than this less than the reference (understeer "
         "side)", lo=0.0,
         gap="At the limit the car yaws (0.9-0.97) mu g / Vx against the bound of mu g / Vx: 0.02 rad/s lets the "
-            "ECU see limit understeer at 80 km/h from mu 0.5 up, and keeps it silent below about 0.8 mu g.")
+            "ECU see limit understeer at 80 km/h from mu 0.5 up, and keeps it silent below about 0.8 mu g.",
+        tunable=True)
     understeer_torque_band: float = param(
         0.02, "rad/s", "How far the driver's yaw-rate wish (eq. 9 unbounded) may exceed the road's bound, near the "
         "limit, before the ECU has taken all the drive torque away (linearly from zero excess); 0 = never",
         lo=0.0, gap="Production ESCs cut engine torque on understeer (van Zanten 2000); 0.02 rad/s is a tenth of "
-                    "the bound at 80 km/h on a wet road.")
+                    "the bound at 80 km/h on a wet road.", tunable=True)
     understeer_min_lateral_acceleration: float = param(
         0.6, "1", "Understeer is acted on only from this lateral acceleration on, as a share of mu g (below it the "
         "car lags the steer with grip to spare)", lo=0.0, hi=1.0,
         gap="Dugoff's tyre leaves its linear range at half its friction; 0.6 keeps the ECU silent in the ISO 7401 "
-            "step steer (4 m/s^2 on dry asphalt, 0.51 mu g) and lets it act at the limit.")
-    min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0)
-    yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0)
+            "step steer (4 m/s^2 on dry asphalt, 0.51 mu g) and lets it act at the limit.", tunable=True)
+    min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0, tunable=True)
+    yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0, tunable=True)
     sideslip_preview_time: float = param(
         0.3, "s", "The sideslip term acts on the estimate this far ahead, beta + T d(beta)/dt (phase-plane "
         "control: a growing drift is met before it passes the bound); 0 = on beta alone", lo=0.0, hi=2.0,
         gap="Phase-plane (beta, d beta/dt) stability control, after Inagaki et al., AVEC 1994; 0.3 s keeps the "
-            "sideslip of the ramp into a turn on snow and ice within the eq. 10 bound.")
+            "sideslip of the ramp into a turn on snow and ice within the eq. 10 bound.", tunable=True)
     sideslip_model_time: float = param(
         0.5, "s", "Sideslip observer: time constant with which the kinematic integral is pulled towards the "
         "single-track model's sideslip where the tyres are linear", lo=0.0, lo_open=True,
         gap="Blended kinematic/model-based observer (Piyabongkarn et al. 2009); replaces a leak to zero that "
-            "forgot steady drift.")
+            "forgot steady drift.", tunable=True)
     sideslip_model_weight_min: float = param(
         0.0, "1", "Sideslip observer: weight of the model from 0.8 mu g on (1 up to 0.5 mu g, linear between)",
         lo=0.0, hi=1.0, gap="0: at the limit the observer integrates the kinematics alone, which the plant's "
                             "ideal sensors allow (0.01 already lets the steady drift on snow be underestimated "
-                            "by 10 %); with sensor offsets a small weight keeps the integral from drifting.")
+                            "by 10 %); with sensor offsets a small weight keeps the integral from drifting.",
+        tunable=True)
     drive_front_share: float = param(
         0.55, "1", "Share of the driver's drive torque demand on the front motors", lo=0.0, hi=1.0,
         gap="The static front load share (l_r / L = 0.54, rounded): each axle then uses the same share of its grip "
             "in traction, as the torque split of four-wheel-drive cars is set for traction (e.g. electric AWD "
-            "with equal front and rear motors run near 50/50).")
+            "with equal front and rear motors run near 50/50).", tunable=True)
     brake_front_share: float = param(0.6, "1", "Share of the driver's brake demand on the front axle",
-                                     lo=0.0, hi=1.0)
+                                     lo=0.0, hi=1.0, tunable=True)
 
 
 MANEUVERS = ("constant", "step_steer", "ramp_steer", "slowly_increasing_steer", "sine_with_dwell",
@@ -432,10 +436,10 @@ class DriverParams(Record):
     """Steering robot and speed control: the standard manoeuvres."""
 
     maneuver: str = param("sine_with_dwell", "", "Steering manoeuvre", choices=MANEUVERS)
-    speed: float = param(22.22, "m/s", "Initial speed, and the cruise target", lo=0.0, hi=70.0)
+    speed: float = param(22.22, "m/s", "Initial speed, and the cruise target", lo=0.0, hi=70.0, tunable=True)
     speed_control: str = param("coast", "", "coast: no drive torque; cruise: hold `speed`; throttle: demand "
                                "drive_torque_max from start_time on (full throttle)", choices=SPEED_CONTROLS)
-    steer: float = param(0.0, "rad", "Road-wheel angle held by 'constant'", lo=-0.7, hi=0.7)
+    steer: float = param(0.0, "rad", "Road-wheel angle held by 'constant'", lo=-0.7, hi=0.7, tunable=True)
     amplitude: float = param(3.5, "rad", "Steering-wheel amplitude (sine_with_dwell, step_steer, ramp_steer "
                              "end value)", lo=0.0, hi=12.0)
     direction: float = param(1.0, "1", "Direction of the first steer: 1 = left, -1 = right", choices=(1.0, -1.0))
@@ -457,8 +461,8 @@ class DriverParams(Record):
     steering_wheel_max: float = param(8.0, "rad", "Largest steering-wheel angle the robot commands", lo=0.0,
                                       lo_open=True)
     cruise_gain: float = param(800.0, "N.m.s/m", "Proportional gain of the cruise control (total wheel torque)",
-                               lo=0.0)
-    cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0)
+                               lo=0.0, tunable=True)
+    cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0, tunable=True)
     drive_torque_max: float = param(3600.0, "N.m", "Largest total drive torque the driver demands", lo=0.0)
     brake_torque: float = param(0.0, "N.m", "Total friction brake torque the driver demands from brake_start_time "
                                 "on, throttle released (0 = no braking)", lo=0.0)
