@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from evesc import api, cli, criteria, driver, fmvss126
+from evesc.esc import steady_yaw_rate
 from evesc.fmu_build import build_fmus
 from evesc.parameters import DriverParams
 from evesc.results import Result
@@ -135,7 +136,7 @@ def test_paper_understeer_the_car_understeers_and_the_esc_slows_it_onto_a_tighte
     assert np.all(off["front"] > off["rear"])                 # understeer all through the steady turn
     assert off["max_beta"] <= off["bound"]                    # no drift
     scn, res = runs[False]
-    wish = criteria.linear_bicycle_yaw_rate(float(res["vx"][-1]), float(res["delta"][-1]), scn)
+    wish = steady_yaw_rate(float(res["delta"][-1]), float(res["vx"][-1]), scn.vehicle)
     assert res["yaw_rate"][-1] < 0.5 * wish                   # it runs wide of the driver's desired yaw rate
     assert on["speed"] < 0.9 * off["speed"]                   # the ECU slows the car ...
     assert on["radius"] <= 0.97 * off["radius"], (on["radius"], off["radius"])   # ... onto a tighter path

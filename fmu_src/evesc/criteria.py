@@ -26,7 +26,8 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from .driver import completion_of_steer, lane_change_gates
-from .esc import sideslip_bound, understeer_gradient
+from .body import axle_loads, wheel_loads
+from .esc import sideslip_bound, steady_yaw_rate, understeer_gradient
 from .tyre import cornering_stiffness
 from .results import Result
 from .road import aero_drag, rolling_resistance
@@ -166,16 +167,10 @@ BICYCLE_TOLERANCE = 0.02      # relative yaw-rate error against the linear bicyc
 COAST_DOWN_TOLERANCE = 0.02   # relative deceleration error against drag and rolling resistance
 
 
-def linear_bicycle_yaw_rate(vx: float, delta: float, scn: Scenario) -> float:
-    """Rajamani's steady-state yaw rate Vx delta / (L + K_v Vx^2) of the plant's own parameters (rad/s)."""
-    length = scn.vehicle.body.wheelbase
-    return vx * delta / (length + understeer_gradient(scn.vehicle) * vx * vx)
-
-
 def steady_state_bicycle(result: Result, scn: Scenario) -> dict[str, dict]:
     """Constant steer: the final yaw rate against the linear bicycle model at the final speed."""
     vx, delta, r = result["vx"][-1], result["delta"][-1], result["yaw_rate"][-1]
-    expected = linear_bicycle_yaw_rate(vx, delta, scn)
+    expected = steady_yaw_rate(delta, vx, scn.vehicle)   # Rajamani's, of the plant's own parameters
     error = abs(r - expected) / abs(expected)
     return {"bicycle_yaw_rate_error": {"value": float(error), "limit": BICYCLE_TOLERANCE,
                                        "pass": bool(error <= BICYCLE_TOLERANCE),
@@ -320,19 +315,19 @@ UNDERSTEER_TOLERANCE = 0.10          # relative, against the analytic K_v
 
 def linear_tyre_steer_excess(ay: np.ndarray, vehicle) -> np.ndarray:
     """delta - L/R = alpha_f - alpha_r (rad) of a car with linear, load-sensitive tyres in a steady turn at ay:
-    each axle carries m ay l_other / L with the sum of its two tyres' cornering stiffnesses at the static
-    loads shifted by the lateral transfer (split by the roll-stiffness share). Its slope at ay -> 0 is
+    each axle carries m ay l_other / L with the sum of its two tyres' cornering stiffnesses at the plant's
+    wheel loads for that lateral transfer (body.wheel_loads). Its slope at ay -> 0 is
     K_v = m (l_r C_r - l_f C_f) / (2 C_f C_r L); the transfer makes it grow with ay, as on a real car."""
-    b = vehicle.body
-    front, rear = b.mass * b.gravity * b.lr / b.wheelbase, b.mass * b.gravity * b.lf / b.wheelbase
-    transfer = b.mass * np.abs(ay) * b.cg_height / b.track_width
-    d_front = b.roll_stiffness_front_share * transfer
-    d_rear = transfer - d_front
-    fz0, tyre = vehicle.nominal_load, vehicle.tyre
-    stiffness = np.vectorize(lambda fz: cornering_stiffness(fz, fz0, tyre))
-    c_front = stiffness(0.5 * front + d_front) + stiffness(np.maximum(0.5 * front - d_front, 0.0))
-    c_rear = stiffness(0.5 * rear + d_rear) + stiffness(np.maximum(0.5 * rear - d_rear, 0.0))
-    return b.mass * np.abs(ay) / b.wheelbase * (b.lr / c_front - b.lf / c_rear)
+    b, fz0, tyre = vehicle.body, vehicle.nominal_load, vehicle.tyre
+    front, rear = axle_loads(b, 0.0, 0.0, 0.0)
+
+    def excess(lateral: float) -> float:
+        fl, fr, rl, rr = wheel_loads(b, front, rear, lateral)
+        c_front = cornering_stiffness(fl, fz0, tyre) + cornering_stiffness(fr, fz0, tyre)
+        c_rear = cornering_stiffness(rl, fz0, tyre) + cornering_stiffness(rr, fz0, tyre)
+        return b.mass * lateral / b.wheelbase * (b.lr / c_front - b.lf / c_rear)
+
+    return np.array([excess(float(a)) for a in np.abs(ay)])
 
 
 def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:

@@ -30,6 +30,7 @@ import numpy as np
 
 from . import api, criteria, plots, report
 from .driver import completion_of_steer
+from .esc import steady_yaw_rate
 from .results import Result, write_json
 from .scenario import Scenario
 
@@ -60,7 +61,7 @@ def slowly_increasing_steer(base: Scenario, direction: float) -> Scenario:
     """The 13.5 deg/s ramp at constant speed (cruise), long enough to pass 0.5 g with margin."""
     vx = max(base.driver.speed, 1.0)
     # Twice the linear bicycle's steering-wheel angle at 0.5 g: the tyres soften before the end.
-    ay_per_rad = vx * criteria.linear_bicycle_yaw_rate(vx, 1.0, base)   # steady ay per rad of road-wheel angle
+    ay_per_rad = vx * steady_yaw_rate(1.0, vx, base.vehicle)   # steady ay per rad of road-wheel angle
     swa_linear = base.driver.steering_ratio * SIS_END_LATERAL_ACCELERATION * base.vehicle.body.gravity / ay_per_rad
     ramp_time = min(SIS_MAX_RAMP_TIME, 2.0 * swa_linear / SIS_RAMP_RATE)
     return base.with_overrides({"driver.maneuver": "slowly_increasing_steer", "driver.speed_control": "cruise",
