@@ -196,6 +196,11 @@ def understeer_error(yaw_rate: float, yaw_rate_ref: float) -> float:
     return max(0.0, abs(yaw_rate_ref) - abs(yaw_rate))
 
 
+def _near_the_limit(ay: float, vehicle: VehicleParams, esc: EscParams) -> bool:
+    """|ay| at least understeer_min_lateral_acceleration mu g: only there is yawing too little understeer."""
+    return abs(ay) >= esc.understeer_min_lateral_acceleration * esc.mu_estimate * vehicle.body.gravity
+
+
 def drive_torque_factor(yaw_rate_wish: float, yaw_rate_ref: float, ay: float, vehicle: VehicleParams,
                         esc: EscParams) -> float:
     """Share of the driver's drive torque the ECU lets through. Where the driver asks for more yaw than the road
@@ -205,7 +210,7 @@ def drive_torque_factor(yaw_rate_wish: float, yaw_rate_ref: float, ay: float, ve
     car slows and can turn in. Steady signals: no on/off chatter, no burst of torque while the turn lasts."""
     if not esc.enabled or esc.understeer_torque_band <= 0.0:
         return 1.0
-    if abs(ay) < esc.understeer_min_lateral_acceleration * esc.mu_estimate * vehicle.body.gravity:
+    if not _near_the_limit(ay, vehicle, esc):
         return 1.0
     excess = abs(yaw_rate_wish) - abs(yaw_rate_ref)
     return max(0.0, min(1.0, 1.0 - excess / esc.understeer_torque_band))
@@ -272,8 +277,7 @@ def control_reference(yaw_rate_ref: float, yaw_rate: float, ay: float, vehicle: 
     """The yaw-rate reference the control law acts on: the desired one, except that below
     understeer_min_lateral_acceleration times mu g a car yawing less than it is not understeering (its tyres
     have grip to spare: it lags the steer, as in a step steer), so there the reference is the yaw rate itself."""
-    limit = esc.understeer_min_lateral_acceleration * esc.mu_estimate * vehicle.body.gravity
-    if abs(ay) < limit and understeer_error(yaw_rate, yaw_rate_ref) > 0.0:
+    if not _near_the_limit(ay, vehicle, esc) and understeer_error(yaw_rate, yaw_rate_ref) > 0.0:
         return yaw_rate
     return yaw_rate_ref
 
@@ -292,8 +296,7 @@ def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams) -
     moment = corrective_yaw_moment(yaw_rate, r_control, beta_ahead, vx_est, vehicle, esc) if esc.enabled else 0.0
     if drive_demand > 0.0 and vx_est >= _REFERENCE_MIN_SPEED:
         drive_demand *= drive_torque_factor(steady_yaw_rate(delta, vx_est, vehicle), r_ref, ay, vehicle, esc)
-    drive = drive_demand
-    motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive, brake_demand, vehicle, esc)
+    motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive_demand, brake_demand, vehicle, esc)
     outputs = (*motors, *brakes, r_ref, beta_ref, moment, 1.0 if moment != 0.0 else 0.0, beta_est, vx_est)
     return outputs, beta_rate
 
