@@ -61,8 +61,8 @@ def _forward(v: float, v_lat: float, w: float, u: float, fz: float, mu_p: float,
 
 def _tyre(v_long: float, v_lat: float, rw: float, u: float, fz: float, mu_p: float, mu_s: float):
     """Forces and deflection rate; reversing the mirror image, the two images blended within 0.05 m/s of rest."""
-    if fz <= 0.0:
-        return 0.0, 0.0, rw - v_long
+    if fz <= 0.0:   # lifted: no force, the deflection relaxes
+        return 0.0, 0.0, -max(abs(v_long), abs(rw)) * u / P.tyre.relaxation_length
     k = min(1.0, max(0.0, 0.5 + 0.5 * (v_long + rw) / 0.05))
     fx_f, fy_f, du_f = _forward(v_long, v_lat, rw, u, fz, mu_p, mu_s)
     fx_b, fy_b, du_b = _forward(-v_long, v_lat, -rw, -u, fz, mu_p, mu_s)

@@ -16,7 +16,7 @@ from hypothesis import example, given, settings, strategies as st
 
 from evesc.parameters import SURFACES, ParameterError, TyreParams, VehicleParams
 from evesc.tyre import (cornering_stiffness, dugoff_forces, friction, friction_load_factor, slip_angle,
-                        slip_angle_tan, slip_ratio, slip_stiffness, tyre_forces)
+                        slip_angle_tan, slip_ratio, slip_stiffness, transient_tyre_forces, tyre_forces)
 
 TYRE = TyreParams()
 FZ0 = VehicleParams().nominal_load          # N, m g / 4: the load at which the parameters hold exactly
@@ -523,3 +523,14 @@ def test_unloaded_wheel_gives_no_force():
     assert forces(20.0, 1.0, 25.0, fz=0.0) == (0.0, 0.0)
     assert forces(20.0, 1.0, 25.0, fz=-100.0) == (0.0, 0.0)
     assert dugoff_forces(0.1, 0.1, -10.0, MU, C_SIGMA, C_ALPHA) == (0.0, 0.0)
+
+
+def test_lifted_tyre_carries_nothing_and_its_deflection_relaxes():
+    """Off the ground there is no slip to feed the deflection: it decays with the rolling speed over the
+    relaxation length, so a wheel spinning in the air lands undeflected (not wound up by its spin)."""
+    tyre = TYRE
+    for v, rw, u in ((20.0, 35.0, 0.05), (-5.0, -8.0, -0.02), (10.0, 10.0, 0.0)):
+        fx, fy, rate = transient_tyre_forces(v, 0.3, rw, u, 0.0, FZ0, MU, MU_SLIDING, tyre)
+        assert (fx, fy) == (0.0, 0.0)
+        assert rate == pytest.approx(-max(abs(v), abs(rw)) / tyre.relaxation_length * u, rel=1e-12, abs=0.0)
+        assert rate * u <= 0.0

@@ -182,7 +182,8 @@ def transient_tyre_forces(v_long: float, v_lat: float, contact_speed: float, def
     images are blended over +-DIRECTION_BLEND_SPEED: a car rocking on its tyres at rest sees no jump.
     """
     if fz <= 0.0:
-        return 0.0, 0.0, contact_speed - v_long
+        # A lifted tyre carries no force, and its deflection relaxes as on the road (no slip to feed it).
+        return 0.0, 0.0, -max(abs(v_long), abs(contact_speed)) / tyre.relaxation_length * deflection
     mean = v_long + contact_speed
     weight = 0.5 + 0.5 * mean / DIRECTION_BLEND_SPEED       # of the forward image
     if weight >= 1.0:
