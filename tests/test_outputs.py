@@ -69,12 +69,14 @@ def test_a_symlinked_result_file_is_refused_not_followed(tmp_path, capsys):
     assert leftovers(out) == []
 
 
-def test_a_full_disk_names_the_file_and_leaves_no_temp(tmp_path, monkeypatch, capsys):
-    class Full:
+def _wrap_output_files(monkeypatch, before_write):
+    """Every file the output writer opens calls before_write(data) ahead of each write (to inject a fault)."""
+    class Wrapped:
         def __init__(self, handle):
             self.handle = handle
         def write(self, data):
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            before_write(data)
+            return self.handle.write(data)
         def __getattr__(self, name):
             return getattr(self.handle, name)
         def __enter__(self):
@@ -82,7 +84,13 @@ def test_a_full_disk_names_the_file_and_leaves_no_temp(tmp_path, monkeypatch, ca
         def __exit__(self, *exc):
             self.handle.close()
     real_open = outputs._open
-    monkeypatch.setattr(outputs, "_open", lambda fd, binary: Full(real_open(fd, binary)))
+    monkeypatch.setattr(outputs, "_open", lambda fd, binary: Wrapped(real_open(fd, binary)))
+
+
+def test_a_full_disk_names_the_file_and_leaves_no_temp(tmp_path, monkeypatch, capsys):
+    def full(data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    _wrap_output_files(monkeypatch, full)
     out = tmp_path / "run"
     assert cli.main([*MONO_RUN, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
@@ -154,20 +162,9 @@ def test_sigterm_while_writing_leaves_no_part_file(tmp_path, monkeypatch):
     import signal
     previous = signal.getsignal(signal.SIGTERM)
 
-    class Killed:
-        def __init__(self, handle):
-            self.handle = handle
-        def write(self, data):
-            os.kill(os.getpid(), signal.SIGTERM)   # the handler cli.main installs raises SystemExit(143) here
-            return self.handle.write(data)
-        def __getattr__(self, name):
-            return getattr(self.handle, name)
-        def __enter__(self):
-            return self
-        def __exit__(self, *exc):
-            self.handle.close()
-    real_open = outputs._open
-    monkeypatch.setattr(outputs, "_open", lambda fd, binary: Killed(real_open(fd, binary)))
+    def killed(data):
+        os.kill(os.getpid(), signal.SIGTERM)   # the handler cli.main installs raises SystemExit(143) here
+    _wrap_output_files(monkeypatch, killed)
     out = tmp_path / "run"
     try:
         with pytest.raises(SystemExit) as info:
