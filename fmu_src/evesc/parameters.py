@@ -80,7 +80,7 @@ def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
 
 
 class Record:
-    """Mixin: range checks at construction (see _check_at_construction), flat name/value access."""
+    """Mixin: range checks at construction (see checked), flat name/value access."""
 
     def _check_relations(self) -> None:
         """Checks that involve more than one field (overridden where needed)."""
@@ -93,14 +93,12 @@ class Record:
     def as_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
 
-    @classmethod
-    def field_table(cls) -> list[dataclasses.Field]:
-        return list(dataclasses.fields(cls))  # type: ignore[arg-type]
 
-
-def _check_at_construction(cls: Any) -> None:
+def checked(cls: Any) -> Any:
     """Wrap the dataclass __init__ of a Record so every given value is checked (and an int for a float field
-    converted) before it is stored, then the relations between fields.
+    converted) before it is stored, then the relations between fields. Called right below each record
+    class: as a class decorator it would make mypyc compile the class as a non-extension class, which
+    cannot inherit Record.
 
     Checking before, not in __post_init__: where these records are compiled (evesc.native), their typed
     slots would refuse a wrong type, or silently turn True into 1.0, before a post-init check saw it.
@@ -125,6 +123,7 @@ def _check_at_construction(cls: Any) -> None:
         self._check_relations()
 
     cls.__init__ = __init__
+    return cls
 
 
 # --------------------------------------------------------------------------- plant
@@ -165,6 +164,9 @@ class BodyParams(Record):
     @property
     def wheelbase(self) -> float:
         return self.lf + self.lr
+
+
+checked(BodyParams)
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,6 +219,9 @@ class TyreParams(Record):
         lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
 
 
+checked(TyreParams)
+
+
 @dataclass(frozen=True, slots=True)
 class WheelParams(Record):
     """Wheel spin dynamics (paper Table 3)."""
@@ -224,6 +229,9 @@ class WheelParams(Record):
     wheel_radius: float = param(0.28, "m", "Effective rolling radius r_eff", lo=0.0, lo_open=True)
     wheel_inertia: float = param(1.85, "kg.m2", "Spin inertia of one wheel with its motor rotor J_w",
                                  lo=0.0, lo_open=True)
+
+
+checked(WheelParams)
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,6 +248,9 @@ class MotorParams(Record):
                                     lo=0.0, hi=1.0, lo_open=True, gap="Typical permanent-magnet motor.")
 
 
+checked(MotorParams)
+
+
 @dataclass(frozen=True, slots=True)
 class BrakeParams(Record):
     """Friction brakes at each wheel. The paper gives no brake data."""
@@ -252,6 +263,9 @@ class BrakeParams(Record):
         0.1, "m/s", "Contact speed below which a brake sticks: it holds the wheel with whatever torque that takes, "
         "up to its own (Karnopp's static friction)", lo=0.0, lo_open=True,
         gap="The stick band of Karnopp's friction model (Karnopp 1985, J. Dyn. Sys. Meas. Control 107).")
+
+
+checked(BrakeParams)
 
 
 @dataclass(frozen=True, slots=True)
@@ -355,6 +369,9 @@ class RoadParams(Record):
                                  f"{self.mu_sliding} exceeds the peak friction mu = {self.mu}")
 
 
+checked(RoadParams)
+
+
 # --------------------------------------------------------------------------- controller and driver
 
 @dataclass(frozen=True, slots=True)
@@ -426,6 +443,9 @@ class EscParams(Record):
                                      lo=0.0, hi=1.0, tunable=True)
 
 
+checked(EscParams)
+
+
 MANEUVERS = ("constant", "step_steer", "ramp_steer", "slowly_increasing_steer", "sine_with_dwell",
              "double_lane_change", "lane_keeping", "table")
 SPEED_CONTROLS = ("coast", "cruise", "throttle")
@@ -472,6 +492,9 @@ class DriverParams(Record):
                                gap="A steering robot commands at about 1 kHz.")
 
 
+checked(DriverParams)
+
+
 @dataclass(frozen=True, slots=True)
 class CosimParams(Record):
     """Co-simulation master settings (also the output grid of the monolithic run)."""
@@ -488,6 +511,9 @@ class CosimParams(Record):
                             lo=1e-9, hi=0.1)
 
 
+checked(CosimParams)
+
+
 @dataclass(frozen=True, slots=True)
 class SolverParams(Record):
     """Integration of the continuous plant (the FMU's own solver and the monolithic solve_ivp)."""
@@ -502,6 +528,4 @@ class SolverParams(Record):
                                "reference always steps to every communication point")
 
 
-for _record in (BodyParams, TyreParams, WheelParams, MotorParams, BrakeParams, RoadParams, EscParams, DriverParams,
-                CosimParams, SolverParams):
-    _check_at_construction(_record)
+checked(SolverParams)
