@@ -20,7 +20,8 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("physics", frozenset({"parameters", "schedule", "tyre", "body", "motor", "brake", "road", "integrator",
                            "vehicle", "esc", "driver", "signals"})),
     ("fmi", frozenset({"fmi_slave", "fmu_build", "provenance", "native_build"})),
-    ("cosim", frozenset({"scenario", "results", "master", "monolithic", "remote_ecu", "ssp"})),
+    ("cosim", frozenset({"scenario", "results", "system", "component", "master", "monolithic", "remote_ecu",
+                         "ssp"})),
     ("analysis", frozenset({"criteria", "plots", "report"})),
     ("api", frozenset({"api"})),
     ("procedures", frozenset({"compare", "fmvss126", "sweep", "demo"})),
@@ -29,7 +30,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
 
 # Cycles known today, each to be removed by the step of the redesign (issue 14) that names it; an entry
 # that is no longer a cycle fails the test, so this list can only shrink.
-KNOWN_CYCLES: frozenset[frozenset[str]] = frozenset({frozenset({"master", "remote_ecu"})})
+KNOWN_CYCLES: frozenset[frozenset[str]] = frozenset()
 
 
 def module_names() -> list[str]:

@@ -19,7 +19,7 @@ import pytest
 
 from evesc import api
 from evesc.fmu_build import LOADER_DIR, WRAPPER_SUFFIX, build_fmus, build_libpython, c_compiler
-from evesc.master import parameter_values
+from evesc.system import parameter_values
 
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
 SCENARIO = Path(__file__).parents[1] / "scenarios" / "sine_with_dwell.toml"

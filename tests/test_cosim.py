@@ -7,7 +7,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from evesc import api, master, provenance
+from evesc import api, master, provenance, system
 from evesc.fmu_build import build_fmus
 from evesc.scenario import Scenario
 
@@ -137,11 +137,11 @@ def test_dense_output_stays_within_the_solver_tolerance_of_the_monolithic_run(fm
 
 
 def test_sampled_blocks_step_once_per_whole_period():
-    assert master.decimation(0.01, 0.001) == 10       # the ECU at H = 1 ms
-    assert master.decimation(0.001, 0.001) == 1
-    assert master.decimation(0.01, 0.003) == 1        # not a whole number of steps: every step
-    assert master.decimation(0.001, 0.005) == 1       # faster than H: every step
-    assert master.decimation(0.0, 0.001) == 1         # continuous
+    assert system.decimation(0.01, 0.001) == 10       # the ECU at H = 1 ms
+    assert system.decimation(0.001, 0.001) == 1
+    assert system.decimation(0.01, 0.003) == 1        # not a whole number of steps: every step
+    assert system.decimation(0.001, 0.005) == 1       # faster than H: every step
+    assert system.decimation(0.0, 0.001) == 1         # continuous
 
 
 def test_multirate_stepping_counts_its_doSteps(fmu_dir):

@@ -18,7 +18,7 @@ from fmpy.ssp.ssd import read_ssd
 
 from evesc import api
 from evesc.fmu_build import build_fmus
-from evesc.master import FMU_NAMES, parameter_values
+from evesc.system import FMU_NAMES, parameter_values
 from evesc.provenance import StaleFmuError
 from evesc.ssp import export_ssp, read_experiment, read_parameter_bindings, run_with_libcosim
 

@@ -5,7 +5,7 @@ import os
 import sys
 from pathlib import Path
 
-from evesc import api, master
+from evesc import api, component
 from evesc.fmu_build import build_fmus
 from evesc.scenario import load
 
@@ -67,12 +67,12 @@ def test_the_table_maneuver_opens_only_its_file(tmp_path, monkeypatch):
 def test_fmus_are_loaded_only_from_the_given_directory(tmp_path, monkeypatch):
     built = build_fmus(tmp_path)
     seen = []
-    real = master.unzipped
+    real = component.unzipped
 
     def watching(path):
         seen.append(Path(path).resolve())
         return real(path)
-    monkeypatch.setattr(master, "unzipped", watching)
+    monkeypatch.setattr(component, "unzipped", watching)
     api.run(load(Path(__file__).parents[1] / "scenarios" / "sine_with_dwell.toml").with_overrides(
         {"duration": 0.05}), mode="cosim", fmu_dir=tmp_path)
     assert sorted(seen) == sorted(p.resolve() for p in built.values())

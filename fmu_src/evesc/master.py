@@ -16,207 +16,22 @@ preallocated ctypes arrays (fmi.md: the floor cost of a pythonfmu FMU).
 
 from __future__ import annotations
 
-import atexit
-import shutil
 import struct
-import tempfile
 import time as wallclock
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference)
-from fmpy.fmi1 import calloc, free
 
-from . import driver as driver_model, esc as esc_model, interrupts, vehicle
+from . import interrupts
+from .component import Component, CosimError
 from .fmu_build import fmu_paths
 from .results import Result
 from .scenario import Scenario
-from .schedule import GRID_TOLERANCE, next_sample_time
+from .schedule import next_sample_time
 from .signals import COLUMNS
+from .system import CONNECTIONS, FMU_NAMES, BY_NAME, decimation, parameter_values
 
-# Every FMU's (inputs, outputs), for the master's exchange buffers, the SSP connectors and the remote ECU,
-# in Gauss-Seidel order after the vehicle's outputs (also the order of the recorded columns).
-FMU_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "EvVehicle": (vehicle.INPUT_NAMES, vehicle.SIGNAL_NAMES),
-    "Driver": (driver_model.INPUT_NAMES, driver_model.OUTPUT_NAMES),
-    "EscController": (esc_model.INPUT_NAMES, esc_model.OUTPUT_NAMES),
-}
-FMU_NAMES = tuple(FMU_IO)
-_FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
 _SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step
-
-
-class CosimError(RuntimeError):
-    """An FMU returned an error; the message carries its log."""
-
-
-@dataclass(frozen=True)
-class Connection:
-    """output `name` of FMU `source` feeds the input of the same name of FMU `target`."""
-
-    source: str
-    target: str
-    name: str
-    source_index: int   # position in the source's output buffer
-    target_index: int   # position in the target's input buffer
-
-
-def parameter_values(scn: Scenario) -> dict[str, dict[str, object]]:
-    """Every FMU parameter the scenario sets, by FMU and variable name."""
-    plant = scn.vehicle.as_flat()
-    return {
-        "EvVehicle": {**plant, **scn.road.as_dict(), **scn.solver.as_dict(), "initial_speed": scn.driver.speed},
-        "EscController": {**plant, **scn.esc.as_dict()},
-        "Driver": scn.driver.as_dict(),
-    }
-
-
-_UNZIPPED: dict[tuple, tuple[str, object]] = {}
-
-
-def unzipped(path: Path) -> tuple[str, object]:
-    """The FMU extracted once per process (a sweep worker runs many scenarios), with its model description.
-
-    Keyed by path, size and modification time, so a rebuilt FMU is extracted anew.
-    """
-    stat = path.stat()
-    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
-    if key not in _UNZIPPED:
-        root = tempfile.mkdtemp(prefix=f"evesc-{path.stem}-")
-        atexit.register(shutil.rmtree, root, True)
-        _UNZIPPED[key] = (extract(str(path), unzipdir=root), read_model_description(str(path)))
-    return _UNZIPPED[key]
-
-
-class Component:
-    """One FMU instance with its value references and preallocated exchange buffers.
-
-    `steps` counts the doSteps made (the run reports the total as fmu_steps).
-    """
-
-    def __init__(self, name: str, path: Path, inputs, outputs):
-        self.name = name
-        self.path = path
-        self.unzipdir, self.md = unzipped(path)
-        self.variables = {v.name: v for v in self.md.modelVariables}
-        missing = [n for n in (*inputs, *outputs) if n not in self.variables]
-        if missing:
-            raise CosimError(f"{path}: missing variables {missing}; rebuild the FMUs with `evesc build`")
-        self.input_names, self.output_names = tuple(inputs), tuple(outputs)
-        self.in_vr = (fmi2ValueReference * len(inputs))(*(self.variables[n].valueReference for n in inputs))
-        self.out_vr = (fmi2ValueReference * len(outputs))(*(self.variables[n].valueReference for n in outputs))
-        self.in_buf = (fmi2Real * len(inputs))()
-        self.out_buf = (fmi2Real * len(outputs))()
-        self.log: list[str] = []
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self._set_real = self._do_step = self._get_real = None
-        self._component = None   # the fmi2Component, once instantiated
-        self.steps = 0
-        self._pushed = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
-
-    def instantiate(self) -> None:
-        def logger(env, instance, status, category, message):
-            text = message.decode("utf-8", "replace") if message else ""
-            self.log.append(f"[{category.decode() if category else ''}] {text}")
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.slave.instantiate(callbacks=self._callbacks, loggingOn=True)
-        functions = self.slave._functions  # the raw ctypes functions, without fmpy's per-call wrapping
-        self._set_real = functions["fmi2SetReal"]
-        self._get_real = functions["fmi2GetReal"]
-        self._do_step = functions["fmi2DoStep"]
-        self._component = self.slave.component
-
-    def set_parameters(self, values: dict[str, object]) -> None:
-        for name, value in values.items():
-            var = self.variables.get(name)
-            if var is None:
-                raise CosimError(f"{self.name}: no parameter {name!r}; rebuild the FMUs with `evesc build`")
-            self.call(f"setting {name}", self._set_typed, var, value)
-
-    def _set_typed(self, var, value):
-        vr = [var.valueReference]
-        if var.type == "Real":
-            self.slave.setReal(vr, [float(value)])
-        elif var.type == "Boolean":
-            self.slave.setBoolean(vr, [bool(value)])
-        elif var.type == "Integer":
-            self.slave.setInteger(vr, [int(value)])
-        elif var.type == "String":
-            self.slave.setString(vr, [str(value)])
-        else:  # pragma: no cover
-            raise CosimError(f"{self.name}.{var.name}: unsupported type {var.type}")
-
-    def call(self, what: str, function, *args):
-        """A wrapped fmpy call; an FMI error becomes a CosimError with this FMU's log."""
-        try:
-            return function(*args)
-        except Exception as exc:
-            raise self.error(f"{what} failed ({exc})") from None
-
-    def error(self, what: str) -> CosimError:
-        log = "\n    ".join(self.log[-20:]) or "(the FMU logged nothing)"
-        return CosimError(f"{self.name}: {what}\n  FMU log:\n    {log}")
-
-    # The lean path: raw calls on preallocated arrays.
-    def push(self) -> None:
-        values = bytes(self.in_buf)
-        if values == self._pushed:
-            return   # an FMU keeps its inputs until they are set again (FMI 2.0)
-        if self._set_real(self._component, self.in_vr, len(self.in_vr), self.in_buf) > _FMI_WARNING:
-            raise self.error("fmi2SetReal returned an error")
-        self._pushed = values
-
-    def forget_inputs(self) -> None:
-        """The FMU's inputs may differ from the last ones set (its state was restored): set them next time."""
-        self._pushed = None
-
-    def step(self, t: float, h: float) -> None:
-        self.steps += 1
-        if self._do_step(self._component, t, h, 1) > _FMI_WARNING:
-            raise self.error(f"fmi2DoStep at t = {t:.6g} s returned an error")
-
-    def pull(self) -> None:
-        if self._get_real(self._component, self.out_vr, len(self.out_vr), self.out_buf) > _FMI_WARNING:
-            raise self.error("fmi2GetReal returned an error")
-
-    def free(self) -> None:
-        """Terminate and free the instance; nothing to do if it was never instantiated (or is freed already)."""
-        if self._component is None:
-            return
-        self._component = None
-        try:
-            self.slave.terminate()
-        except Exception:
-            pass
-        try:
-            self.slave.freeInstance()
-        except Exception:
-            pass
-
-
-def derive_connections(components: dict[str, Component]) -> list[Connection]:
-    """Connect every input to the unique output of the same name."""
-    producers = {}
-    for comp in components.values():
-        for j, name in enumerate(comp.output_names):
-            if name in producers:
-                raise CosimError(f"output {name!r} is produced by both {producers[name][0]} and {comp.name}")
-            producers[name] = (comp.name, j)
-    connections = []
-    for comp in components.values():
-        for i, name in enumerate(comp.input_names):
-            if name not in producers:
-                raise CosimError(f"input {comp.name}.{name} has no producer")
-            source, j = producers[name]
-            connections.append(Connection(source, comp.name, name, j, i))
-    return connections
 
 
 class Extrapolator:
@@ -411,19 +226,6 @@ def _adaptive_loop(scn, comps, communicate, recorder, vehicle_inputs, v_out, pen
             "step_size_max": max(steps_taken) if steps_taken else None}
 
 
-def decimation(period: float, step: float) -> int:
-    """Communication steps per period of a sampled block, when that is a whole number; else 1.
-
-    A block that samples only at the instants k * period and holds its outputs in between (the ECU, the
-    steering robot) then needs a doStep only at those instants, over its whole period: multirate stepping,
-    with the same results as stepping it at every point (where it would only hold).
-    """
-    if period <= 0.0:
-        return 1
-    every = round(period / step)
-    return every if every >= 1 and abs(every * step - period) <= GRID_TOLERANCE * period else 1
-
-
 def _route(connections, components, target: str, values_by_source: dict[str, object]) -> None:
     buf = components[target].in_buf
     for c in connections:
@@ -473,8 +275,8 @@ def _simulate(scn, fmu_dir, debug, realtime, realtime_factor, check_hash, ecu, p
                 from .remote_ecu import RemoteController
                 comps[name] = RemoteController(ecu)
             else:
-                comps[name] = Component(name, paths[name], *FMU_IO[name])
-        connections = derive_connections(comps)
+                comps[name] = Component(name, paths[name], BY_NAME[name].inputs, BY_NAME[name].outputs)
+        connections = CONNECTIONS
         if debug:
             for c in connections:
                 print(f"  {c.source}.{c.name} -> {c.target}.{c.name}")

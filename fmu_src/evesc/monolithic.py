@@ -30,20 +30,16 @@ from .results import Result
 from .scenario import Scenario
 from .schedule import sample_due
 from .signals import COLUMNS
+from .system import feeding
 
 _N_PLANT = len(vehicle.STATE_NAMES)
-# The blocks are wired by name, as the master connects the FMUs: every input takes the output (or, for the
-# continuous driver, the plant state) of the same name.
-_SIG = {name: i for i, name in enumerate(vehicle.SIGNAL_NAMES)}
-_DRIVER_OUT = {name: i for i, name in enumerate(driver_model.OUTPUT_NAMES)}
-_ECU_OUT = {name: i for i, name in enumerate(esc_model.OUTPUT_NAMES)}
-_DRIVER_SENSORS = tuple(_SIG[n] for n in driver_model.INPUT_NAMES)
+# The blocks are wired by the system table, as the master connects the FMUs; the continuous driver reads
+# the plant's states of its inputs' names instead of the sampled signals.
+_DRIVER_SENSORS = tuple(c.source_index for c in feeding("Driver"))
 _DRIVER_STATES = tuple(vehicle.STATE_NAMES.index(n) for n in driver_model.INPUT_NAMES)
 # (from the driver?, index into the driver's outputs or else the plant's signals / the ECU's outputs)
-_ECU_SOURCES = tuple((n in _DRIVER_OUT, _DRIVER_OUT[n] if n in _DRIVER_OUT else _SIG[n])
-                     for n in esc_model.INPUT_NAMES)
-_PLANT_SOURCES = tuple((n in _DRIVER_OUT, _DRIVER_OUT[n] if n in _DRIVER_OUT else _ECU_OUT[n])
-                       for n in vehicle.INPUT_NAMES)
+_ECU_SOURCES = tuple((c.source == "Driver", c.source_index) for c in feeding("EscController"))
+_PLANT_SOURCES = tuple((c.source == "Driver", c.source_index) for c in feeding("EvVehicle"))
 _NO_COMMANDS = (0.0,) * len(esc_model.OUTPUT_NAMES)
 
 

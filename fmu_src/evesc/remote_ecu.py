@@ -30,7 +30,8 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 from . import interrupts
-from .master import FMU_IO, Component
+from .component import Component
+from .system import BY_NAME
 
 MAGIC = b"EVE2"
 OP_INIT, OP_STEP, OP_FREE = 1, 2, 3
@@ -38,7 +39,7 @@ _REQUEST = struct.Struct("<4sBI16sdd")
 _REPLY = struct.Struct("<4sBIB16s")
 NO_TOKEN = bytes(16)
 SESSION_IDLE_S = 30.0
-_INPUT_NAMES, _OUTPUT_NAMES = FMU_IO["EscController"]
+_INPUT_NAMES, _OUTPUT_NAMES = BY_NAME["EscController"].inputs, BY_NAME["EscController"].outputs
 _N_IN, _N_OUT = len(_INPUT_NAMES), len(_OUTPUT_NAMES)
 _INPUTS = struct.Struct(f"<{_N_IN}d")
 _OUTPUTS = struct.Struct(f"<{_N_OUT}d")

@@ -18,7 +18,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from .fmu_build import fmu_paths
-from .master import FMU_IO, FMU_NAMES, parameter_values
+from .system import CONNECTIONS, FMUS, parameter_values
 from .outputs import check_target, replacing
 from .scenario import Scenario
 
@@ -51,9 +51,8 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
     system = ET.SubElement(root, _q("ssd", "System"), {"name": scn.name, "description": scn.description[:200]})
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     params = parameter_values(scn)
-    producers = {}
-    for name in FMU_NAMES:
-        inputs, outputs = FMU_IO[name]
+    for fmu in FMUS:
+        name, inputs, outputs = fmu.name, fmu.inputs, fmu.outputs
         comp = ET.SubElement(elements, _q("ssd", "Component"),
                              {"name": name, "type": "application/x-fmu-sharedlibrary",
                               "source": f"resources/{name}.fmu"})
@@ -62,8 +61,6 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
             for var in names:
                 c = ET.SubElement(connectors, _q("ssd", "Connector"), {"name": var, "kind": kind})
                 ET.SubElement(c, _q("ssc", "Real"))
-                if kind == "output":
-                    producers[var] = name
         bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
         binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
         values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
@@ -74,11 +71,10 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
             tag, attrs = _value_element(value)
             ET.SubElement(p, _q("ssv", tag), attrs)
     connections = ET.SubElement(system, _q("ssd", "Connections"))
-    for name in FMU_NAMES:
-        for var in FMU_IO[name][0]:
-            ET.SubElement(connections, _q("ssd", "Connection"),
-                          {"startElement": producers[var], "startConnector": var,
-                           "endElement": name, "endConnector": var})
+    for c in CONNECTIONS:
+        ET.SubElement(connections, _q("ssd", "Connection"),
+                      {"startElement": c.source, "startConnector": c.name, "endElement": c.target,
+                       "endConnector": c.name})
     experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
                                {"startTime": "0.0", "stopTime": repr(float(scn.duration))})
     annotations = ET.SubElement(experiment, _q("ssd", "Annotations"))

@@ -2,7 +2,7 @@
 
 A local cluster of worker processes by default (the FMUs share one interpreter
 per process, so threads would not run in parallel), or an existing cluster.
-Each worker extracts the FMUs once (``master.unzipped``) and runs many points.
+Each worker extracts the FMUs once (``component.unzipped``) and runs many points.
 ``runs.csv`` grows as results arrive, one row per grid point; a failing run is a
 row with its error, never the end of the sweep; running the same sweep into the
 same directory again skips the points already done.

@@ -1,0 +1,163 @@
+"""One FMU instance under evesc's master: fmpy's FMU2Slave for the set-up calls, and raw ctypes calls on
+preallocated buffers for the three calls of every communication step.
+
+fmpy wraps each FMI call in Python (argument checks, logging, status handling): right for set-up, several
+microseconds too many on the hot path. The three calls made at every step (fmi2SetReal, fmi2DoStep,
+fmi2GetReal) are bound here once with their FMI 2.0 C signatures, on the library fmpy loaded (fmi.md: the
+floor cost of a pythonfmu FMU).
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import shutil
+import tempfile
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference)
+
+_FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
+
+# fmi2Status f(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]) and
+# fmi2Status fmi2DoStep(fmi2Component, fmi2Real currentCommunicationPoint, fmi2Real step, fmi2Boolean).
+_REAL_ACCESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
+                                ctypes.c_size_t, ctypes.POINTER(fmi2Real))
+_DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, fmi2Real, fmi2Real, ctypes.c_int)
+
+
+def raw_functions(library: ctypes.CDLL):
+    """fmi2SetReal, fmi2GetReal and fmi2DoStep of a loaded FMU library, as plain ctypes functions."""
+    return (_REAL_ACCESS(("fmi2SetReal", library)), _REAL_ACCESS(("fmi2GetReal", library)),
+            _DO_STEP(("fmi2DoStep", library)))
+
+
+class CosimError(RuntimeError):
+    """An FMU returned an error; the message carries its log."""
+
+
+_UNZIPPED: dict[tuple, tuple[str, object]] = {}
+
+
+def unzipped(path: Path) -> tuple[str, object]:
+    """The FMU extracted once per process (a sweep worker runs many scenarios), with its model description.
+
+    Keyed by path, size and modification time, so a rebuilt FMU is extracted anew.
+    """
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _UNZIPPED:
+        root = tempfile.mkdtemp(prefix=f"evesc-{path.stem}-")
+        atexit.register(shutil.rmtree, root, True)
+        _UNZIPPED[key] = (extract(str(path), unzipdir=root), read_model_description(str(path)))
+    return _UNZIPPED[key]
+
+
+class Component:
+    """One FMU instance with its value references and preallocated exchange buffers.
+
+    `steps` counts the doSteps made (the run reports the total as fmu_steps).
+    """
+
+    def __init__(self, name: str, path: Path, inputs, outputs):
+        self.name = name
+        self.path = path
+        self.unzipdir, self.md = unzipped(path)
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        missing = [n for n in (*inputs, *outputs) if n not in self.variables]
+        if missing:
+            raise CosimError(f"{path}: missing variables {missing}; rebuild the FMUs with `evesc build`")
+        self.input_names, self.output_names = tuple(inputs), tuple(outputs)
+        self.in_vr = (fmi2ValueReference * len(inputs))(*(self.variables[n].valueReference for n in inputs))
+        self.out_vr = (fmi2ValueReference * len(outputs))(*(self.variables[n].valueReference for n in outputs))
+        self.in_buf = (fmi2Real * len(inputs))()
+        self.out_buf = (fmi2Real * len(outputs))()
+        self.log: list[str] = []
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self._set_real = self._do_step = self._get_real = None
+        self._component = None   # the fmi2Component, once instantiated
+        self.steps = 0
+        self._pushed = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
+
+    def instantiate(self) -> None:
+        def logger(env, instance, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.log.append(f"[{category.decode() if category else ''}] {text}")
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self._set_real, self._get_real, self._do_step = raw_functions(self.slave.dll)
+        self._component = self.slave.component
+
+    def set_parameters(self, values: dict[str, object]) -> None:
+        for name, value in values.items():
+            var = self.variables.get(name)
+            if var is None:
+                raise CosimError(f"{self.name}: no parameter {name!r}; rebuild the FMUs with `evesc build`")
+            self.call(f"setting {name}", self._set_typed, var, value)
+
+    def _set_typed(self, var, value):
+        vr = [var.valueReference]
+        if var.type == "Real":
+            self.slave.setReal(vr, [float(value)])
+        elif var.type == "Boolean":
+            self.slave.setBoolean(vr, [bool(value)])
+        elif var.type == "Integer":
+            self.slave.setInteger(vr, [int(value)])
+        elif var.type == "String":
+            self.slave.setString(vr, [str(value)])
+        else:  # pragma: no cover
+            raise CosimError(f"{self.name}.{var.name}: unsupported type {var.type}")
+
+    def call(self, what: str, function, *args):
+        """A wrapped fmpy call; an FMI error becomes a CosimError with this FMU's log."""
+        try:
+            return function(*args)
+        except Exception as exc:
+            raise self.error(f"{what} failed ({exc})") from None
+
+    def error(self, what: str) -> CosimError:
+        log = "\n    ".join(self.log[-20:]) or "(the FMU logged nothing)"
+        return CosimError(f"{self.name}: {what}\n  FMU log:\n    {log}")
+
+    # The lean path: raw calls on preallocated arrays.
+    def push(self) -> None:
+        values = bytes(self.in_buf)
+        if values == self._pushed:
+            return   # an FMU keeps its inputs until they are set again (FMI 2.0)
+        if self._set_real(self._component, self.in_vr, len(self.in_vr), self.in_buf) > _FMI_WARNING:
+            raise self.error("fmi2SetReal returned an error")
+        self._pushed = values
+
+    def forget_inputs(self) -> None:
+        """The FMU's inputs may differ from the last ones set (its state was restored): set them next time."""
+        self._pushed = None
+
+    def step(self, t: float, h: float) -> None:
+        self.steps += 1
+        if self._do_step(self._component, t, h, 1) > _FMI_WARNING:
+            raise self.error(f"fmi2DoStep at t = {t:.6g} s returned an error")
+
+    def pull(self) -> None:
+        if self._get_real(self._component, self.out_vr, len(self.out_vr), self.out_buf) > _FMI_WARNING:
+            raise self.error("fmi2GetReal returned an error")
+
+    def free(self) -> None:
+        """Terminate and free the instance; nothing to do if it was never instantiated (or is freed already)."""
+        if self._component is None:
+            return
+        self._component = None
+        try:
+            self.slave.terminate()
+        except Exception:
+            pass
+        try:
+            self.slave.freeInstance()
+        except Exception:
+            pass
