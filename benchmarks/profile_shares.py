@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
-LOOP = "simulate.<locals>.gauss_seidel"
+LOOP = "run_fixed"   # the fixed-step loop of evesc.master, whose frames hold the coupling's calls
 
 
 def part(frames: list[str]) -> str:
@@ -26,7 +26,7 @@ def part(frames: list[str]) -> str:
         return "slave base bookkeeping (doStep checks, get/set, outputs)"
     if any(f"Component.{call}" in last for call in ("pull", "step", "push")):
         return "FMI calls (ctypes and pythonfmu's C++ wrapper)"
-    if "master.py" in last or "<lambda>" in last:
+    if any(name in last for name in ("master.py", "coupling.py", "observers.py", "extrapolation.py")):
         return "master loop (routing, recorder, checks)"
     return "other: " + last
 

@@ -20,8 +20,8 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("physics", frozenset({"parameters", "schedule", "tyre", "body", "motor", "brake", "road", "integrator",
                            "vehicle", "esc", "driver", "signals"})),
     ("fmi", frozenset({"fmi_slave", "fmu_build", "provenance", "native_build"})),
-    ("cosim", frozenset({"scenario", "results", "system", "component", "master", "monolithic", "remote_ecu",
-                         "ssp"})),
+    ("cosim", frozenset({"scenario", "results", "system", "component", "extrapolation", "coupling", "observers",
+                         "master", "monolithic", "remote_ecu", "ssp"})),
     ("analysis", frozenset({"criteria", "plots", "report"})),
     ("api", frozenset({"api"})),
     ("procedures", frozenset({"compare", "fmvss126", "sweep", "demo"})),
@@ -145,3 +145,41 @@ def test_no_import_cycle():
 def test_the_cycle_finder_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def code_lines(node: ast.AST, source: str) -> int:
+    """Lines of a function or class that hold code: no blank lines, comments or docstrings."""
+    lines = source.splitlines()[node.lineno - 1:node.end_lineno]
+    docstrings = set()
+    for inner in ast.walk(node):
+        body = getattr(inner, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr) \
+                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str):
+            docstrings.update(range(body[0].lineno, body[0].end_lineno + 1))
+    return sum(1 for number, line in enumerate(lines, node.lineno)
+               if line.strip() and not line.strip().startswith("#") and number not in docstrings)
+
+
+def definitions(module: str) -> tuple[dict[str, ast.AST], str]:
+    source = PACKAGE.joinpath(*module.split(".")).with_suffix(".py").read_text()
+    tree = ast.parse(source)
+    return {node.name: node for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))}, source
+
+
+# The master reads like the FMI sequence, each coupling is one screen (issue 14).
+MAX_LINES = 40
+
+
+def test_simulate_and_each_coupling_fit_in_forty_lines():
+    found = {}
+    for module, names in (("master", ("simulate",)), ("coupling", ("GaussSeidel", "Jacobi", "AdaptiveStep"))):
+        defs, source = definitions(module)
+        for name in names:
+            found[f"{module}.{name}"] = code_lines(defs[name], source)
+    too_long = {name: count for name, count in found.items() if count > MAX_LINES}
+    assert not too_long, f"more than {MAX_LINES} lines of code: {too_long}"
+
+
+def test_the_line_count_skips_docstrings_and_comments():
+    source = 'def f():\n    """doc\n    more"""\n    # why\n\n    return 1\n'
+    assert code_lines(ast.parse(source).body[0], source) == 2

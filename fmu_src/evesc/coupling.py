@@ -1,0 +1,195 @@
+"""Co-simulation algorithms: how the three FMUs exchange values and advance, as strategies of the master.
+
+Every coupling has the same three calls:
+- ``initialize()``: the consistent initial exchange, in Gauss-Seidel order (the plant, the driver, the
+  controller, each leaving initialisation once its inputs are set);
+- ``communicate(t, h)``: the exchange at communication point t, after which every output buffer describes t
+  (what an observer records);
+- ``do_step(t, h)``: advance the system from t to t + h.
+
+The sampled blocks (the steering robot, the ECU) step once per period (multirate: ``decimation`` steps of
+the plant), sampling their inputs at its start. The plant's inputs are extrapolated to the middle of the
+step they are held over (extrapolation.py); order 0 copies the latest samples straight across.
+"""
+
+from __future__ import annotations
+
+from .component import Component, CosimError
+from .extrapolation import Extrapolator
+from .schedule import next_sample_time
+from .system import PLANT, feeding
+
+
+class _Coupling:
+    """The wiring and the initial exchange both couplings share."""
+
+    def __init__(self, comps: dict[str, Component], extrapolation: int, every: dict[str, int], step: float):
+        self.plant, self.driver, self.ecu = comps[PLANT], comps["Driver"], comps["EscController"]
+        outputs = {name: comp.out_buf for name, comp in comps.items()}
+        # (source output buffer, its index, the target's input index) of every input of each FMU
+        self.wiring = {name: [(outputs[c.source], c.source_index, c.target_index) for c in feeding(name)]
+                       for name in comps}
+        self.plant_inputs = Extrapolator(extrapolation)
+        self.hold = extrapolation == 0
+        self.driver_every, self.ecu_every, self.step = every["Driver"], every["EscController"], step
+
+    def initialize(self) -> None:
+        self.plant.call("fmi2ExitInitializationMode", self.plant.slave.exitInitializationMode)
+        self.plant.pull()
+        for block in (self.driver, self.ecu):
+            self.route(block)
+            block.push()
+            block.call("fmi2ExitInitializationMode", block.slave.exitInitializationMode)
+            block.pull()
+        # Samples of the plant's inputs, time-stamped with the instant they were computed for.
+        self.plant_inputs.push(0.0, self.sampled_plant_inputs())
+
+    def route(self, target: Component) -> None:
+        buf = target.in_buf
+        for source, j, i in self.wiring[target.name]:
+            buf[i] = source[j]
+
+    def due(self, every: int, t: float) -> bool:
+        return every == 1 or round(t / self.step) % every == 0
+
+    def sampled_plant_inputs(self) -> list[float]:
+        return [source[j] for source, j, _ in self.wiring[PLANT]]
+
+    def set_plant_inputs(self, values: list[float]) -> None:
+        buf = self.plant.in_buf
+        for (_, _, i), value in zip(self.wiring[PLANT], values):
+            buf[i] = value
+
+
+class GaussSeidel(_Coupling):
+    """The driver, then the controller, sample the plant's outputs at t; the plant then steps with them."""
+
+    def communicate(self, t: float, h: float) -> None:
+        for block, every in ((self.driver, self.driver_every), (self.ecu, self.ecu_every)):
+            if self.due(every, t):
+                self.route(block)
+                block.push()
+                block.step(t, h * every)
+                block.pull()
+
+    def do_step(self, t: float, h: float) -> None:
+        if self.hold:
+            self.route(self.plant)
+        else:
+            if t != 0.0:   # at t = 0 the samples were taken at initialisation
+                self.plant_inputs.push(t, self.sampled_plant_inputs())
+            self.set_plant_inputs(self.plant_inputs.at(t + 0.5 * h))
+        self.plant.push()
+        self.plant.step(t, h)
+        self.plant.pull()
+
+
+class Jacobi(_Coupling):
+    """Every FMU steps from what the others said at the previous communication point."""
+
+    def communicate(self, t: float, h: float) -> None:
+        pass   # the blocks' outputs of the last step stand for t
+
+    def do_step(self, t: float, h: float) -> None:
+        held = None if self.hold else self.plant_inputs.at(t + 0.5 * h)
+        if self.hold:
+            self.route(self.plant)   # the driver's and the controller's outputs at t, not yet stepped
+        due = [(block, every) for block, every in ((self.driver, self.driver_every), (self.ecu, self.ecu_every))
+               if self.due(every, t)]
+        for block, _ in due:
+            self.route(block)
+            block.push()
+        if held is not None:
+            self.set_plant_inputs(held)
+        self.plant.push()
+        for block, every in due:
+            block.step(t, h * every)
+        self.plant.step(t, h)
+        for block, _ in due:
+            block.pull()
+        self.plant.pull()
+        if t != 0.0 and not self.hold:   # sampled at t from the outputs at t
+            self.plant_inputs.push(t, self.sampled_plant_inputs())
+
+
+# Plant outputs whose step-doubling difference the adaptive step controls.
+ERROR_SIGNALS = ("vx", "vy", "yaw_rate", "x", "y", "psi")
+
+
+class SavedStates:
+    """Every FMU's state (fmi2GetFMUstate) and the extrapolation history, to roll a trial step back."""
+
+    def __init__(self, coupling: GaussSeidel, comps: dict[str, Component]):
+        self.coupling, self.comps = coupling, comps
+        self.states = {name: comp.call("fmi2GetFMUstate", comp.slave.getFMUstate) for name, comp in comps.items()}
+        self.history = coupling.plant_inputs.save()
+
+    def restore(self) -> None:
+        for name, comp in self.comps.items():
+            comp.call("fmi2SetFMUstate", comp.slave.setFMUstate, self.states[name])
+            comp.pull()  # the master's copy of the outputs goes back with the FMU
+            comp.forget_inputs()
+        self.coupling.plant_inputs.restore(self.history)
+
+    def release(self) -> None:
+        for name, comp in self.comps.items():
+            comp.slave.freeFMUstate(self.states[name])
+
+
+def coupling_error(coarse: list[float], fine: list[float], step: float, tolerance: float) -> float:
+    """The step-doubling difference in units of the tolerance, per unit step (per second of simulated time):
+    held inputs make the local error go as H^2, and what adds up over the run is the local error over the
+    step, so this controls the global error."""
+    return max(abs(a - b) / (tolerance * (1.0 + abs(b)) * step) for a, b in zip(coarse, fine))
+
+
+class AdaptiveStep:
+    """Step doubling with rollback (as PyFMI's master does) over a Gauss-Seidel coupling: one step of H
+    against two of H/2 from the same saved FMU states; the difference estimates the coupling error of the
+    half steps, which are kept when it is within the tolerance. A step never crosses the next sample
+    instant of a sampled block, so the ECU and the steering robot sample on their own grids."""
+
+    def __init__(self, coupling: GaussSeidel, comps: dict[str, Component], cosim, sample_periods, recorder):
+        self.coupling, self.comps, self.cfg, self.recorder = coupling, comps, cosim, recorder
+        self.periods = [p for p in sample_periods if p > 0.0]
+        self.watched = [coupling.plant.output_names.index(n) for n in ERROR_SIGNALS]
+        self.h = min(cosim.step, cosim.max_step)
+        self.rejected = 0
+        self.steps_taken: list[float] = []   # the accepted steps
+
+    def do_step(self, t: float, end: float) -> float:
+        """One attempt from t: the step kept (its rows recorded), or 0.0 when it was rejected."""
+        step = min(self.h, self.cfg.max_step, end - t)
+        for period in self.periods:
+            step = min(step, next_sample_time(t, period) - t)
+        saved = SavedStates(self.coupling, self.comps)
+        coarse = self.trial(t, [step], [])
+        saved.restore()
+        rows: list[bytes] = []
+        fine = self.trial(t, [0.5 * step, 0.5 * step], rows)
+        error = coupling_error(coarse, fine, step, self.cfg.tolerance)
+        factor = 2.0 if error == 0.0 else min(2.0, max(0.2, 0.9 / error))
+        if error > 1.0:
+            saved.restore()
+        saved.release()
+        # A kept step clipped by a sample instant says little about the next one.
+        self.h = step * factor if error > 1.0 or step >= 0.999 * self.h else self.h
+        if error > 1.0:
+            self.rejected += 1
+            if self.h < self.cfg.min_step:
+                raise CosimError(f"the adaptive step fell below min_step = {self.cfg.min_step} s at t = {t:.6g} s "
+                                 f"(error {error:.3g} times the tolerance)")
+            return 0.0
+        self.recorder.rows.extend(rows)
+        self.steps_taken.append(step)
+        return step
+
+    def trial(self, t: float, steps: list[float], rows: list[bytes]) -> list[float]:
+        """The steps from t, each after the exchange at its start (recorded into `rows`): the watched outputs."""
+        for step in steps:
+            self.coupling.communicate(t, step)
+            rows.append(self.recorder.snapshot(t))
+            self.coupling.do_step(t, step)
+            t += step
+        v_out = self.coupling.plant.out_buf
+        return [v_out[i] for i in self.watched]

@@ -1,0 +1,90 @@
+"""Observers of a co-simulation: called at every communication point, after the FMUs have exchanged their
+values there (libcosim's observer: the stepping does not know what watches it).
+
+``observe(k, t)``: point k at time t. The recorder keeps the row; the real-time pacer holds the step that
+ended at point k to the wall clock.
+"""
+
+from __future__ import annotations
+
+import struct
+import time as wallclock
+
+import numpy as np
+
+from .results import Result
+from .signals import COLUMNS
+
+_TIME = struct.Struct("d")
+_SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step
+
+
+class Recorder:
+    """Rows of (time, plant outputs, driver outputs, controller outputs), the columns of the monolithic run.
+
+    A row is kept as the raw bytes of the exchange buffers (one copy, no float objects, nothing for the
+    garbage collector to traverse) and decoded once, at the end.
+    """
+
+    def __init__(self, output_buffers):
+        self.buffers = list(output_buffers)   # in the order of the columns: plant, driver, controller
+        self.width = 1 + sum(len(b) for b in self.buffers)
+        self.rows: list[bytes] = []
+
+    def snapshot(self, t: float) -> bytes:
+        v, d, c = self.buffers
+        return b"".join((_TIME.pack(t), v, d, c))
+
+    def observe(self, k: int, t: float) -> None:
+        self.rows.append(self.snapshot(t))
+
+    def result(self, wall_time_s: float, extra: dict) -> Result:
+        data = np.frombuffer(bytearray(b"".join(self.rows)), dtype=float).reshape(len(self.rows), self.width)
+        return Result(columns=COLUMNS, data=data, mode="cosim", wall_time_s=wall_time_s, extra=extra)
+
+
+class RealtimePacer:
+    """Holds every communication step to the wall clock, as a hardware-in-the-loop bench needs.
+
+    Step k ends at start + k * H / factor; a step whose computation ends after that instant is an overrun
+    (the pacer then does not sleep, and later steps try to catch up to the same schedule).
+    """
+
+    def __init__(self, wall_step: float, factor: float):
+        if not factor > 0:
+            raise ValueError(f"realtime factor must be positive, got {factor}")
+        self.wall_step, self.factor = wall_step, factor
+        self.start = self.last = wallclock.perf_counter()
+        self.step_times: list[float] = []
+        self.overruns = 0
+        self.max_lateness = 0.0
+
+    def observe(self, k: int, t: float) -> None:
+        if k:
+            self.wait(k)
+
+    def wait(self, k: int) -> None:
+        now = wallclock.perf_counter()
+        self.step_times.append(now - self.last)
+        deadline = self.start + k * self.wall_step
+        delay = deadline - now
+        if delay > 0:
+            # The OS sleeps coarsely: sleep most of the way, then spin to the deadline.
+            if delay > _SPIN_WINDOW:
+                wallclock.sleep(delay - _SPIN_WINDOW)
+            while wallclock.perf_counter() < deadline:
+                pass
+        else:
+            self.overruns += 1
+            self.max_lateness = max(self.max_lateness, -delay)
+        self.last = wallclock.perf_counter()
+
+    def report(self) -> dict:
+        times = np.asarray(self.step_times)
+        elapsed = self.last - self.start
+        return {"factor": self.factor, "wall_time_s": elapsed,
+                "simulated_s": len(times) * self.wall_step * self.factor,
+                "overruns": self.overruns, "max_lateness_s": self.max_lateness,
+                "step_time_s": {"mean": float(times.mean()), "p50": float(np.percentile(times, 50)),
+                                "p95": float(np.percentile(times, 95)), "p99": float(np.percentile(times, 99)),
+                                "max": float(times.max())} if len(times) else {}}
