@@ -212,6 +212,27 @@ def test_fmu_state_round_trips_exactly(fmus, unzipped, model, parameters, inputs
         instance.free()
 
 
+def test_a_restored_state_interpolates_inside_the_step_it_saved(fmus, unzipped):
+    """With dense output the saved state holds the interpolant of a step that ran past the communication
+    point; a shorter step after restoring it (the adaptive master's retry) ends inside that step."""
+    instance = Instance(fmus, unzipped, "EvVehicle")
+    try:
+        instance.initialize(boolean={"dense_output": True}, inputs={"motor_torque_cmd_fl": 20.0})
+        names = [v.name for v in instance.md.modelVariables if v.causality == "output"]
+        instance.run(7, 0.0, names)
+        saved = instance.slave.getFMUstate()
+        results = []
+        for state in (None, saved, instance.slave.deSerializeFMUstate(instance.slave.serializeFMUstate(saved))):
+            if state is not None:
+                instance.slave.setFMUstate(state)
+            instance.slave.doStep(7 * STEP, STEP / 4)
+            results.append(instance.get(names))
+        instance.slave.freeFMUstate(saved)
+        assert results[0] == results[1] == results[2]   # bitwise
+    finally:
+        instance.free()
+
+
 def test_nan_input_is_refused_and_the_host_survives(fmus, unzipped):
     instance = Instance(fmus, unzipped, "EvVehicle")
     instance.initialize()

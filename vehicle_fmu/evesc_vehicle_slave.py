@@ -80,7 +80,11 @@ class EvVehicle(EvescSlave):
     @classmethod
     def decode_state(cls, data):
         model = Integration(*data)
-        return model if model.dense is None else model._replace(dense=integrator.Interpolant(*model.dense))
+        if model.dense is None:
+            return model
+        t0, h, y0, q = model.dense
+        # q as the tuple Interpolant declares: the compiled interpolate refuses the list a JSON state holds.
+        return model._replace(dense=integrator.Interpolant(t0, h, y0, tuple(q)))
 
     def start(self, config, time, inputs):
         y = vehicle.initial_state(config.initial_speed, config.vehicle)
