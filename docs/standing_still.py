@@ -19,8 +19,9 @@ def position(p: VehicleParams, road: RoadParams, brake_per_wheel: float, times: 
     held = [0.0] * 5 + [brake_per_wheel] * 4            # no steer, no motor torque, the brake command
     y, t, h, out = vehicle.initial_state(0.0, p), 0.0, 0.0, []
     for t_end in times:
-        y, h, _ = integrator.advance(lambda _t, s: vehicle.derivatives(s, held, p, road), t, y, t_end, h,
-                                     1e-8, 1e-8, 0.01)
+        run = integrator.run_to(lambda _t, s: vehicle.derivatives(s, held, p, road),
+                                integrator.SolverState(y, h, None, t), t_end, integrator.StepControl(1e-8, 1e-8, 0.01))
+        y, h = run.state.y, run.state.h
         t = t_end
         out.append(y[vehicle.STATE_NAMES.index("x")])
     return out

@@ -1,4 +1,4 @@
-"""A bare plant run for the physics tests: vehicle.derivatives integrated by integrator.advance.
+"""A bare plant run for the physics tests: vehicle.derivatives integrated by integrator.run_to.
 
 The inputs are sampled at the start of each output step and held over it (zero-order hold, as a
 co-simulation master would hold them), so the right-hand side is smooth inside every call to advance.
@@ -79,11 +79,13 @@ def simulate_plant(p: VehicleParams, road: RoadParams,
             return vehicle.derivatives(s, held, p, road)
         return f
 
+    control = integrator.StepControl(rtol, atol, max_step)
     u = list(fn(t, y))
     times, states, sigs = [t], [list(y)], [vehicle.signals(y, u, p, road)]
     for k in range(1, n_steps + 1):
         t_end = k * output_step
-        y, h, _ = integrator.advance(rhs(u), t, y, t_end, h, rtol, atol, max_step)
+        run = integrator.run_to(rhs(u), integrator.SolverState(y, h, None, t), t_end, control)
+        y, h = run.state.y, run.state.h
         t = t_end
         if not all(math.isfinite(v) for v in y):
             raise FloatingPointError(f"non-finite state at t = {t:.4f} s: {y}")

@@ -371,8 +371,8 @@ def vehicle_slave():
 def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch):
     from evesc import integrator
 
-    def underflow(*args):
-        raise integrator.IntegrationError("step size underflow at t = 0.0005 s")
+    def underflow(f, state, t, *rest):
+        raise integrator.IntegrationError("step size underflow at t = 0.0005 s", t, state.y)
     monkeypatch.setattr(integrator, "integrate", underflow)
     assert vehicle_slave.do_step(0.0, STEP) is False
     message = vehicle_slave.log_queue[-1].msg
@@ -382,8 +382,10 @@ def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch)
 
 def test_non_finite_state_names_the_state(vehicle_slave, monkeypatch):
     from evesc import integrator
-    monkeypatch.setattr(integrator, "integrate",
-                        lambda f, t, y, t_end, *rest: integrator.Step([math.inf] + y[1:], 0.001, 7, y, None))
+    def diverged(f, state, t, t_end, *rest):
+        y = [math.inf] + state.y[1:]
+        return integrator.Run(integrator.SolverState(y, 0.001, state.y, t_end), y, None, 7)
+    monkeypatch.setattr(integrator, "integrate", diverged)
     assert vehicle_slave.do_step(0.0, STEP) is False
     assert "state vx = inf at t = 0.001 s is not finite" in vehicle_slave.log_queue[-1].msg
 

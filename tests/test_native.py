@@ -52,9 +52,11 @@ PROBE = textwrap.dedent("""
     # A second of integration: the solver and the plant together.
     plant = V.Plant([0.05] + [300.0] * 4 + [0.0] * 4, p, roads[0])
     y, h = V.initial_state(25.0, p), 0.0
+    control = integrator.StepControl(1e-7, 1e-7, 0.01)
     for i in range(1000):
-        step = integrator.integrate(plant.derivatives, i * 1e-3, y, (i + 1) * 1e-3, h, 1e-7, 1e-7, 0.01)
-        y, h = step.y, step.h
+        run = integrator.run_to(plant.derivatives, integrator.SolverState(y, h, None, i * 1e-3), (i + 1) * 1e-3,
+                                control)
+        y, h = run.state.y, run.state.h
     rows.append(repr(y))
     print(json.dumps({"code": evesc.native.describe(), "vehicle": V.__file__, "rows": rows}))
 """)

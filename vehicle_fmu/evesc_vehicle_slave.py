@@ -24,21 +24,14 @@ class Config(NamedTuple):
     road: RoadParams
     solver: SolverParams
     initial_speed: float
+    step_control: integrator.StepControl   # the solver's tolerances and largest step
 
 
 class Integration(NamedTuple):
-    """The plant's state (STATE_NAMES order) at time t, the integrator's next step size (0: not chosen yet),
-    d(state)/dt there with the inputs it was evaluated for (the next step's first stage while the inputs
-    stay the same), and with solver.dense_output the interpolant of the step that ended at t.
-
-    Without dense output t is always the communication point just reached; with it, t may be later (the
-    last step ran past the point, which is then inside `dense`)."""
-    y: list
-    h: float
-    dydt: list | None = None
+    """Where the plant's integration stands (its state in STATE_NAMES order, evesc.integrator.SolverState),
+    and the inputs its derivative there was evaluated for: the right-hand side stays the same while they do."""
+    solver: integrator.SolverState
     inputs: list | None = None
-    t: float = 0.0
-    dense: integrator.Interpolant | None = None
 
 
 class EvVehicle(EvescSlave):
@@ -72,58 +65,40 @@ class EvVehicle(EvescSlave):
         speed = values["initial_speed"]
         if not speed >= 0.0 or speed == float("inf"):
             raise SlaveError(f"invalid parameter initial_speed: {speed!r} m/s; allowed: 0 <= value, finite")
+        solver = SolverParams(**{n: values[n] for n in SOLVER_FIELDS})
         return Config(VehicleParams.from_flat({n: values[n] for n in VEHICLE_FIELDS}),
-                      RoadParams(**{n: values[n] for n in ROAD_FIELDS}),
-                      SolverParams(**{n: values[n] for n in SOLVER_FIELDS}),
-                      speed)
+                      RoadParams(**{n: values[n] for n in ROAD_FIELDS}), solver, speed,
+                      integrator.StepControl(solver.rtol, solver.atol, solver.max_step))
 
     @classmethod
     def decode_state(cls, data):
-        model = Integration(*data)
-        if model.dense is None:
-            return model
-        t0, h, y0, q = model.dense
-        # q as the tuple Interpolant declares: the compiled interpolate refuses the list a JSON state holds.
-        return model._replace(dense=integrator.Interpolant(t0, h, y0, tuple(q)))
+        (y, h, dydt, t, dense), inputs = data
+        if dense is not None:
+            # q as the tuple Interpolant declares: the compiled interpolate refuses the list a JSON state holds.
+            t0, step, y0, q = dense
+            dense = integrator.Interpolant(t0, step, y0, tuple(q))
+        return Integration(integrator.SolverState(y, h, dydt, t, dense), inputs)
 
     def start(self, config, time, inputs):
         y = vehicle.initial_state(config.initial_speed, config.vehicle)
-        return Integration(y, 0.0, t=time), vehicle.signals(y, inputs, config.vehicle, config.road)
+        return Integration(integrator.SolverState(y, 0.0, t=time)), self._signals(config, y, inputs)
 
     def step(self, config, model, time, step_size, inputs):
-        p, road, solver = config.vehicle, config.road, config.solver
-        plant = vehicle.Plant(inputs, p, road)
-        rhs, rhs_and_outputs = plant.derivatives, plant.derivatives_and_signals
-        t_end = time + step_size
-        same_inputs = model.inputs == inputs
-        if solver.dense_output and same_inputs and (model.dense is not None or model.dydt is not None):
-            # Unchanged inputs: the trajectory goes on from where the integrator is, with its own step sizes;
-            # the communication point falls inside the step that covers it.
-            if t_end > model.t:
-                model, _ = _integrate(rhs, None, model.t, model.y, t_end, model.h, model.dydt, solver, inputs,
-                                      past_end=True)
-            y = model.y if t_end == model.t else integrator.interpolate(model.dense, t_end)
-            return model, vehicle.signals(y, inputs, p, road)
-        # From the state at `time` (inside the last step if that ran past it), exactly to t_end.
-        if model.t == time or model.dense is None:
-            y, dydt = model.y, (model.dydt if same_inputs else None)   # first same as last
-        else:
-            y, dydt = integrator.interpolate(model.dense, time), None
-        model, outputs = _integrate(rhs, rhs_and_outputs, time, y, t_end, model.h, dydt, solver, inputs)
-        return model, outputs if outputs is not None else vehicle.signals(model.y, inputs, p, road)
+        plant = vehicle.Plant(inputs, config.vehicle, config.road)
+        try:
+            run = integrator.integrate(plant.derivatives, model.solver, time, time + step_size, config.step_control,
+                                       config.solver.dense_output, model.inputs == inputs,
+                                       plant.derivatives_and_signals)
+        except integrator.IntegrationError as exc:
+            culprit = integrator.limiting_state(vehicle.STATE_NAMES, exc.y, plant.derivatives(exc.t, exc.y),
+                                                config.step_control.rtol, config.step_control.atol)
+            raise SlaveError(f"{exc}; fastest-changing state at t = {exc.t!r} s: {culprit}") from None
+        bad = first_non_finite(run.state.y, vehicle.STATE_NAMES)
+        if bad:
+            raise SlaveError(f"state {bad} at t = {run.state.t!r} s is not finite")
+        outputs = run.output if run.output is not None else self._signals(config, run.y_end, inputs)
+        return Integration(run.state, inputs), outputs
 
-
-def _integrate(rhs, rhs_and_outputs, time, y, t_end, h, dydt, solver, inputs, past_end=False):
-    """One call of the integrator as an Integration record, with the outputs evaluated at its end (or None)."""
-    try:
-        result = integrator.integrate(rhs, time, y, t_end, h, solver.rtol, solver.atol, solver.max_step,
-                                      dydt, rhs_and_outputs, past_end)
-    except integrator.IntegrationError as exc:
-        culprit = integrator.limiting_state(vehicle.STATE_NAMES, y, rhs(time, y), solver.rtol, solver.atol)
-        raise SlaveError(f"{exc}; fastest-changing state at t = {time!r} s: {culprit}") from None
-    t = t_end if result.t is None else result.t
-    bad = first_non_finite(result.y, vehicle.STATE_NAMES)
-    if bad:
-        raise SlaveError(f"state {bad} at t = {t!r} s is not finite")
-    return Integration(result.y, result.h, result.dydt, inputs, t, result.dense), result.output
-
+    @staticmethod
+    def _signals(config, y, inputs):
+        return vehicle.signals(y, inputs, config.vehicle, config.road)

@@ -2,9 +2,13 @@
 
 The same method and step-size control as scipy's ``RK45`` (Hairer, Norsett and
 Wanner's DOPRI5), so the vehicle FMU and the monolithic solve_ivp run solve the
-same equations with the same kind of solver. The kernel is pure: it takes and
-returns (y, h), plus the derivative at the end of the step (``Step.dydt``), so the
-caller's whole integrator state is those values.
+same equations with the same kind of solver. In three layers, as in scipy's
+``_ivp/rk.py``:
+
+- ``dopri5_step``: the kernel, one step of a given size (no step control);
+- ``error_norm``, ``step_factor``, ``dense_output``: what the stages give the controller and the interpolant;
+- ``run_to``, ``run_past`` and ``integrate``: the stepper, which owns the step-size control, first same as
+  last and dense output. Its whole state between calls is a ``SolverState`` value.
 """
 
 from __future__ import annotations
@@ -63,10 +67,37 @@ SAFETY: Final = 0.9        # Multiply the optimal step by this to stay on the ac
 MIN_FACTOR: Final = 0.2    # Minimum allowed decrease in a step size.
 MAX_FACTOR: Final = 10.0   # Maximum allowed increase in a step size.
 ERROR_EXPONENT: Final = -1 / 5
+# A step that ends this close to the end time (relative to it, at least 1) ends on it.
+END_TOLERANCE: Final = 1e-12
+# A step size below this (relative to the time, at least 1) is beyond what floating point resolves.
+MIN_STEP_RELATIVE: Final = 1e-12
 
 
 class IntegrationError(Exception):
-    """The step size fell below what floating point can resolve (a diverging or stiff system)."""
+    """The step size fell below what floating point can resolve (a diverging or stiff system); ``t`` and
+    ``y`` are where the failing run of steps started."""
+
+    def __init__(self, message: str, t: float, y: list[float]) -> None:
+        super().__init__(message)
+        self.t = t
+        self.y = y
+
+
+class StepControl(NamedTuple):
+    """The step-size controller's tolerances and its largest step."""
+
+    rtol: float
+    atol: float
+    max_step: float   # s
+
+
+class Stages(NamedTuple):
+    """One Dormand-Prince step from (t, y) over h, as ``dopri5_step`` returns it."""
+
+    y_new: list[float]
+    f_new: list[float]    # f(t + h, y_new): the seventh stage, and the next step's first (first same as last)
+    k: tuple[list[float], list[float], list[float], list[float], list[float], list[float]]   # stages k1..k6
+    output: Any           # what f_end returned beside f_new; None without f_end
 
 
 class Interpolant(NamedTuple):
@@ -79,6 +110,96 @@ class Interpolant(NamedTuple):
     q: tuple[list[float], list[float], list[float], list[float]]
 
 
+class SolverState(NamedTuple):
+    """Where an integration stands: the state y at time t, the step size the controller proposes next (0: not
+    chosen yet), f(t, y) if known (the next step's first stage while f stays the same: first same as last),
+    and after a run past a requested time the interpolant of the step that ended at t (dense output)."""
+
+    y: list[float]
+    h: float
+    dydt: list[float] | None = None
+    t: float = 0.0
+    dense: Interpolant | None = None
+
+
+class Run(NamedTuple):
+    """What a run of steps returns."""
+
+    state: SolverState    # where the integration stands after it: at t_end, or later after run_past
+    y_end: list[float]    # the state at t_end
+    output: Any           # what f_end returned beside the derivative at (t_end, y_end); None without it
+    evaluations: int      # calls of the right-hand side
+
+
+# --------------------------------------------------------------------------- the kernel
+
+def dopri5_step(f: Derivative, t: float, y: list[float], k1: list[float], h: float,
+                f_end: DerivativeAndOutput | None = None) -> Stages:
+    """One DOPRI5 step of size h from (t, y), k1 = f(t, y); no step control (scipy's ``rk_step``).
+
+    f_end(t, y) -> (dy/dt, output), if given, evaluates the seventh stage at (t + h, y_new) in place of f and
+    returns something more about that state (the plant's output signals): no extra evaluation for them.
+    The stages are written out (no loops over coefficient lists); each state component is summed in the
+    same order as the tableau, term by term.
+    """
+    n = len(y)
+    a = h * A21
+    k2 = f(t + C2 * h, [y[i] + a * k1[i] for i in range(n)])
+    a, b = h * A31, h * A32
+    k3 = f(t + C3 * h, [y[i] + a * k1[i] + b * k2[i] for i in range(n)])
+    a, b, c = h * A41, h * A42, h * A43
+    k4 = f(t + C4 * h, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] for i in range(n)])
+    a, b, c, d = h * A51, h * A52, h * A53, h * A54
+    k5 = f(t + C5 * h, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] + d * k4[i] for i in range(n)])
+    a, b, c, d, e = h * A61, h * A62, h * A63, h * A64, h * A65
+    k6 = f(t + h, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] + d * k4[i] + e * k5[i] for i in range(n)])
+    a, c, d, e, g = h * B1, h * B3, h * B4, h * B5, h * B6
+    y_new = [y[i] + a * k1[i] + c * k3[i] + d * k4[i] + e * k5[i] + g * k6[i] for i in range(n)]
+    if f_end is not None:
+        k7, output = f_end(t + h, y_new)
+    else:
+        k7, output = f(t + h, y_new), None
+    return Stages(y_new, k7, (k1, k2, k3, k4, k5, k6), output)
+
+
+def error_norm(stages: Stages, h: float, y: list[float], rtol: float, atol: float) -> float:
+    """RMS of the step's error estimate (5th minus embedded 4th order) over atol + rtol max(|y|, |y_new|);
+    infinite where it is not finite. At most 1: the step is accepted."""
+    k1, _, k3, k4, k5, k6 = stages.k
+    k7, y_new = stages.f_new, stages.y_new
+    n = len(y)
+    err_sq = 0.0
+    for i in range(n):
+        e = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i])
+        m0, m1 = abs(y[i]), abs(y_new[i])
+        err_sq += (e / (atol + rtol * (m0 if m0 >= m1 else m1))) ** 2
+    err = math.sqrt(err_sq / n)
+    return err if math.isfinite(err) else math.inf
+
+
+def step_factor(err: float) -> float:
+    """What the next step size is, relative to a step of error norm `err`: within [MIN_FACTOR, MAX_FACTOR]."""
+    if err == 0.0:
+        return MAX_FACTOR
+    if not math.isfinite(err):
+        return MIN_FACTOR
+    return min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** ERROR_EXPONENT))
+
+
+def dense_output(t: float, h: float, y: list[float], stages: Stages) -> Interpolant:
+    """The interpolant of the step of size h from (t, y) that `stages` made."""
+    k1, _, k3, k4, k5, k6 = stages.k
+    k7 = stages.f_new
+    return Interpolant(t, h, y, (
+        k1,
+        [P1[0] * d1 + P3[0] * d3 + P4[0] * d4 + P5[0] * d5 + P6[0] * d6 + P7[0] * d7
+         for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
+        [P1[1] * d1 + P3[1] * d3 + P4[1] * d4 + P5[1] * d5 + P6[1] * d6 + P7[1] * d7
+         for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
+        [P1[2] * d1 + P3[2] * d3 + P4[2] * d4 + P5[2] * d5 + P6[2] * d6 + P7[2] * d7
+         for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)]))
+
+
 def interpolate(dense: Interpolant, t: float) -> list[float]:
     """The state at time t inside the step `dense` was made from."""
     x = (t - dense.t0) / dense.h
@@ -87,105 +208,121 @@ def interpolate(dense: Interpolant, t: float) -> list[float]:
     return [y0 + hx * (a + x * (b + x * (c + x * d))) for y0, a, b, c, d in zip(dense.y0, q1, q2, q3, q4)]
 
 
-class Step(NamedTuple):
-    """What ``integrate`` returns: everything the caller needs for the next call."""
+# --------------------------------------------------------------------------- the stepper
 
-    y: list[float]        # the state at t_end (past_end: at t)
-    h: float              # the step size the controller proposes next
-    evaluations: int      # calls of the right-hand side
-    dydt: list[float]     # f(t_end, y): the next call's first stage, as long as f stays the same
-    output: Any           # what f_end returned beside the derivative at (t_end, y); None without f_end
-    t: float | None = None             # the time y is at: t_end, or later with past_end
-    dense: Interpolant | None = None   # past_end: the last step's interpolant, which covers t_end
+def _state_at(state: SolverState, t: float) -> list[float]:
+    """y(t): state.y at state.t, else interpolated inside the step state.dense holds."""
+    dense = state.dense
+    return state.y if t == state.t or dense is None else interpolate(dense, t)
 
 
-def integrate(f: Derivative, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,
-              max_step: float, dydt: list[float] | None = None, f_end: DerivativeAndOutput | None = None,
-              past_end: bool = False) -> Step:
-    """Integrate dy/dt = f(t, y) from t to t_end.
+def _trial(f: Derivative, t: float, y: list[float], k1: list[float], h: float, control: StepControl,
+           f_end: DerivativeAndOutput | None) -> tuple[Stages | None, float]:
+    """A step of size h and its error norm; (None, inf) where a trial state is too far off for the model's
+    math (the step is rejected as if its error were infinite)."""
+    try:
+        stages = dopri5_step(f, t, y, k1, h, f_end)
+    except (ValueError, OverflowError, ZeroDivisionError):
+        return None, math.inf
+    return stages, error_norm(stages, h, y, control.rtol, control.atol)
 
-    dydt: f(t, y) if the caller has it (the previous call's ``Step.dydt`` with the same f): DOPRI5's first
-    stage is the last stage of the step before ("first same as last"), so a run of calls with an unchanged
-    right-hand side costs six evaluations per step, not seven.
-    f_end(t, y) -> (dy/dt, output): evaluates the last stage of the final step, which is the derivative at
-    (t_end, y(t_end)), and returns something more about that state (the plant's output signals), so the
-    caller needs no extra evaluation at t_end.
-    past_end: the steps keep the size the controller chooses instead of being shortened to end on t_end;
-    the last one ends at or after t_end, and ``Step.dense`` interpolates inside it (f_end is not used).
 
-    The stages are written out (no loops over coefficient lists); each state component is summed in the
-    same order as the tableau, term by term.
-    """
-    n = len(y)
-    evaluations = 0
-    dense = None
-    if dydt is None:
-        k1 = f(t, y)
-        evaluations += 1
-    else:
-        k1 = dydt
+def _retry_size(h: float, err: float, t: float, start: SolverState) -> float:
+    """The size to retry a rejected step of size h at t with; IntegrationError once it underflows."""
+    h = h * step_factor(err)
+    if h < MIN_STEP_RELATIVE * max(1.0, abs(t)):
+        raise IntegrationError(f"step size underflow at t = {t:.6g} s", start.t, start.y)
+    return h
+
+
+def _ends(t: float, h: float, t_end: float) -> bool:
+    """Whether a step of size h from t reaches t_end (to END_TOLERANCE)."""
+    return t + h >= t_end - END_TOLERANCE * max(1.0, abs(t_end))
+
+
+def _first_stage(f: Derivative, start: SolverState) -> tuple[list[float], int]:
+    """f at the start and the evaluations that took: none where the state already has it."""
+    if start.dydt is None:
+        return f(start.t, start.y), 1
+    return start.dydt, 0
+
+
+def _first_size(start: SolverState, t_end: float, max_step: float) -> float:
+    """The step size to begin with: the controller's, or at the very start the whole way (at most max_step)."""
+    return min(max_step, t_end - start.t) if start.h <= 0.0 else start.h
+
+
+def run_to(f: Derivative, start: SolverState, t_end: float, control: StepControl,
+           f_end: DerivativeAndOutput | None = None) -> Run:
+    """Steps from `start` to exactly t_end, the last one shortened to end there. f_end(t, y) -> (dy/dt, output)
+    evaluates the last stage of the final step, which is the derivative at (t_end, y(t_end)), and returns
+    something more about that state (``Run.output``), so the caller needs no extra evaluation at t_end."""
+    t, y, max_step = start.t, start.y, control.max_step
+    k1, evaluations = _first_stage(f, start)
+    h = _first_size(start, t_end, max_step)
     output = None
-    if h <= 0.0:
-        h = min(max_step, t_end - t)
     while t < t_end:
         h = min(h, max_step)
-        last = t + h >= t_end - 1e-12 * max(1.0, abs(t_end))
-        step = t_end - t if last and not past_end else h
-        try:
-            a = step * A21
-            k2 = f(t + C2 * step, [y[i] + a * k1[i] for i in range(n)])
-            a, b = step * A31, step * A32
-            k3 = f(t + C3 * step, [y[i] + a * k1[i] + b * k2[i] for i in range(n)])
-            a, b, c = step * A41, step * A42, step * A43
-            k4 = f(t + C4 * step, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] for i in range(n)])
-            a, b, c, d = step * A51, step * A52, step * A53, step * A54
-            k5 = f(t + C5 * step, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] + d * k4[i] for i in range(n)])
-            a, b, c, d, e = step * A61, step * A62, step * A63, step * A64, step * A65
-            k6 = f(t + step, [y[i] + a * k1[i] + b * k2[i] + c * k3[i] + d * k4[i] + e * k5[i] for i in range(n)])
-            a, c, d, e, g = step * B1, step * B3, step * B4, step * B5, step * B6
-            y_new = [y[i] + a * k1[i] + c * k3[i] + d * k4[i] + e * k5[i] + g * k6[i] for i in range(n)]
-            if last and f_end is not None and not past_end:
-                k7, step_output = f_end(t + step, y_new)
-            else:
-                k7, step_output = f(t + step, y_new), None
-        except (ValueError, OverflowError, ZeroDivisionError):
-            # A trial state too far off for the model's math: treat it as an infinite error.
-            evaluations += 6
-            h = step * MIN_FACTOR
-            if h < 1e-12 * max(1.0, abs(t)):
-                raise IntegrationError(f"step size underflow at t = {t:.6g} s") from None
-            continue
+        last = _ends(t, h, t_end)
+        step = t_end - t if last else h
+        stages, err = _trial(f, t, y, k1, step, control, f_end if last else None)
         evaluations += 6
-        err_sq = 0.0
-        for i in range(n):
-            e = step * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i])
-            m0, m1 = abs(y[i]), abs(y_new[i])
-            err_sq += (e / (atol + rtol * (m0 if m0 >= m1 else m1))) ** 2
-        err = math.sqrt(err_sq / n)
-        if not math.isfinite(err):
-            err = math.inf
-        if err <= 1.0:
-            if past_end and last:
-                dense = Interpolant(t, step, y, (
-                    k1,
-                    [P1[0] * d1 + P3[0] * d3 + P4[0] * d4 + P5[0] * d5 + P6[0] * d6 + P7[0] * d7
-                     for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
-                    [P1[1] * d1 + P3[1] * d3 + P4[1] * d4 + P5[1] * d5 + P6[1] * d6 + P7[1] * d7
-                     for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
-                    [P1[2] * d1 + P3[2] * d3 + P4[2] * d4 + P5[2] * d5 + P6[2] * d6 + P7[2] * d7
-                     for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)]))
-            t = t_end if last and not past_end else t + step
-            y, k1, output = y_new, k7, step_output  # first same as last
-            factor = MAX_FACTOR if err == 0.0 else min(MAX_FACTOR, SAFETY * err ** ERROR_EXPONENT)
+        if stages is not None and err <= 1.0:
+            t = t_end if last else t + step
+            y, k1, output = stages.y_new, stages.f_new, stages.output   # first same as last
             if not (last and step < h):
                 # A clipped final step says little about the next one: keep the controller's h.
-                h = step * factor
+                h = step * step_factor(err)
         else:
-            factor = max(MIN_FACTOR, SAFETY * err ** ERROR_EXPONENT) if math.isfinite(err) else MIN_FACTOR
-            h = step * factor
-            if h < 1e-12 * max(1.0, abs(t)):
-                raise IntegrationError(f"step size underflow at t = {t:.6g} s")
-    return Step(y, h, evaluations, k1, output, t, dense)
+            h = _retry_size(step, err, t, start)
+    return Run(SolverState(y, h, k1, t), y, output, evaluations)
+
+
+def run_past(f: Derivative, start: SolverState, t_end: float, control: StepControl) -> Run:
+    """Steps from `start` with the sizes the controller chooses, not shortened to end on t_end: the last one
+    ends at or after t_end, and ``Run.state.dense`` interpolates inside it (``Run.y_end`` is y(t_end))."""
+    t, y, max_step = start.t, start.y, control.max_step
+    k1, evaluations = _first_stage(f, start)
+    h = _first_size(start, t_end, max_step)
+    dense = start.dense
+    while t < t_end:
+        h = min(h, max_step)
+        last = _ends(t, h, t_end)
+        stages, err = _trial(f, t, y, k1, h, control, None)
+        evaluations += 6
+        if stages is not None and err <= 1.0:
+            if last:
+                dense = dense_output(t, h, y, stages)
+            t = t + h
+            y, k1 = stages.y_new, stages.f_new   # first same as last
+            h = h * step_factor(err)
+        else:
+            h = _retry_size(h, err, t, start)
+    state = SolverState(y, h, k1, t, dense)
+    return Run(state, _state_at(state, t_end), None, evaluations)
+
+
+def integrate(f: Derivative, state: SolverState, t: float, t_end: float, control: StepControl,
+              dense_output: bool = False, same_f: bool = True, f_end: DerivativeAndOutput | None = None) -> Run:
+    """Integrate dy/dt = f(t, y) over one communication step, from t (state.t, or before it inside state.dense
+    after a run past t) to t_end.
+
+    same_f: f is the right-hand side state.dydt was evaluated with (a caller holding inputs over a step knows):
+    DOPRI5's first stage is then the last stage of the step before ("first same as last"), so a run of
+    calls with an unchanged right-hand side costs six evaluations per step, not seven.
+    dense_output: while f stays the same, the steps go on from where the solver is, with their own sizes, and
+    y(t_end) is interpolated inside the step that covers it; otherwise (and at the first call, or once f
+    changed) the run starts at t and ends exactly on t_end, where f_end gives the outputs (``run_to``).
+    """
+    if dense_output and same_f and (state.dense is not None or state.dydt is not None):
+        if t_end > state.t:
+            return run_past(f, state, t_end, control)
+        return Run(state, _state_at(state, t_end), None, 0)
+    if state.t == t or state.dense is None:
+        start = SolverState(state.y, state.h, state.dydt if same_f else None, t)
+    else:   # after a run past t: from the state interpolated at t
+        start = SolverState(_state_at(state, t), state.h, None, t)
+    return run_to(f, start, t_end, control, f_end)
 
 
 def limiting_state(names: Sequence[str], y: Sequence[float], dydt: Sequence[float] | None, rtol: float,
@@ -203,10 +340,3 @@ def limiting_state(names: Sequence[str], y: Sequence[float], dydt: Sequence[floa
     ratios = [abs(d) / (atol + rtol * abs(v)) for v, d in zip(y, dydt)]
     i = max(range(len(ratios)), key=ratios.__getitem__)
     return f"{names[i]} = {y[i]!r}, d/dt = {dydt[i]!r}"
-
-
-def advance(f, t: float, y: list[float], t_end: float, h: float, rtol: float, atol: float,
-            max_step: float) -> tuple[list[float], float, int]:
-    """Integrate dy/dt = f(t, y) from t to t_end; returns (y(t_end), next step size, evaluations)."""
-    result = integrate(f, t, y, t_end, h, rtol, atol, max_step)
-    return result.y, result.h, result.evaluations
