@@ -11,7 +11,8 @@ import dataclasses
 from typing import NamedTuple
 
 from evesc import esc, schedule
-from evesc.fmi_slave import INPUT, OUTPUT, EvescSlave, parameter_ports, signal_ports
+from evesc.fmi_slave import EvescSlave
+from evesc.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
 from evesc.parameters import EscParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())

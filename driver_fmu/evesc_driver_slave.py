@@ -11,7 +11,8 @@ import dataclasses
 from typing import NamedTuple
 
 from evesc import driver, schedule
-from evesc.fmi_slave import INPUT, OUTPUT, EvescSlave, SlaveError, parameter_ports, signal_ports
+from evesc.fmi_slave import EvescSlave, SlaveError
+from evesc.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
 from evesc.parameters import DriverParams
 
 

@@ -19,7 +19,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("base", frozenset({"__init__", "native", "interrupts", "outputs"})),
     ("physics", frozenset({"parameters", "schedule", "tyre", "body", "motor", "brake", "road", "integrator",
                            "vehicle", "esc", "driver", "signals"})),
-    ("fmi", frozenset({"fmi_slave", "fmu_build", "provenance", "native_build"})),
+    ("fmi", frozenset({"fmi_slave", "model_description", "fmu_build", "provenance", "native_build"})),
     ("cosim", frozenset({"scenario", "results", "system", "component", "extrapolation", "coupling", "observers",
                          "master", "monolithic", "remote_ecu", "ssp"})),
     ("analysis", frozenset({"criteria", "plots", "report"})),

@@ -2,16 +2,17 @@
 
 Thin: the variables come from the parameter records and signals.SIGNALS, the
 equations from evesc.vehicle, the solver from evesc.integrator (the plumbing is
-evesc.fmi_slave). Outputs are not direct feedthrough: they change only at
-exitInitializationMode and at the end of each doStep.
+evesc.fmi_slave and evesc.model_description). Outputs are not direct
+feedthrough: they change only at exitInitializationMode and at the end of each
+doStep.
 """
 
 import dataclasses
 from typing import NamedTuple
 
 from evesc import integrator, vehicle
-from evesc.fmi_slave import INPUT, OUTPUT, PARAMETER, EvescSlave, Port, SlaveError, first_non_finite, \
-    parameter_ports, signal_ports
+from evesc.fmi_slave import EvescSlave, SlaveError, first_non_finite
+from evesc.model_description import INPUT, OUTPUT, PARAMETER, Port, parameter_ports, signal_ports
 from evesc.parameters import RoadParams, SolverParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())

@@ -8,10 +8,11 @@ parameter records' metadata and ``signals.SIGNALS``) and implements three hooks:
 - ``step(config, model_state, time, step_size, inputs) -> (model_state, outputs | None)``:
   one communication step, inputs held; ``None`` holds the previous outputs.
 
-This module does the rest: value references over one flat buffer per type (the
-per-variable lambdas of pythonfmu are slow, fmi.md), the initialization-mode
-protocol, statuses and log messages, the complete FMU state, units in the model
-description and the build-time physics hash.
+This module is the run-time: value references over one flat buffer per type (the
+per-variable lambdas of pythonfmu are slow, fmi.md), the life cycle with its
+allowed-state table, statuses and log messages, the complete FMU state and the
+build-time physics hash. What the model description says of the variables (ports,
+units, the XML) is evesc.model_description.
 
 How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper,
 src/pythonfmu/PySlaveInstance.cpp): ``do_step`` returning False is fmi2Discard; any
@@ -39,32 +40,24 @@ from __future__ import annotations
 
 import copy
 import ctypes
-import dataclasses
 import functools
 import json
 import math
 import os
-import re
 import weakref
-from dataclasses import dataclass
-from typing import Any, Iterable
-from xml.etree.ElementTree import Element, SubElement
+from typing import Any
 
-from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
 from . import __version__, provenance
 # Every physics module a slave uses, imported with the first FMU a host loads: later FMUs share this `evesc`
 # from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
 from . import driver, esc, integrator, schedule, vehicle  # noqa: F401
-from .parameters import ParameterError, describe_range
-from .signals import SIGNALS
+from .model_description import CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port, \
+    complete_xml, scalar_variable
+from .parameters import ParameterError
 
-PARAMETER, INPUT, OUTPUT, LOCAL = "parameter", "input", "output", "local"
-_TYPES = (float, bool, str)   # value references are laid out Real first, then Boolean, then String
-CAUSALITIES = (PARAMETER, INPUT, OUTPUT, LOCAL)
-_VARIABLE_CLASS = {float: Real, bool: Boolean, str: String}
-TYPE_NAME = {float: "Real", bool: "Boolean", str: "String"}
 
 # Life cycle of an instance (FMI 2.0 co-simulation state machine, the part pythonfmu reaches).
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization", "stepping", "terminated"
@@ -96,48 +89,6 @@ class SlaveError(Exception):
     """A failure the slave reports to the master with a message (bad input, solver failure, bad file)."""
 
 
-@dataclass(frozen=True)
-class Port:
-    """One FMU variable: name, Python type (float, bool, str), causality, unit, description, start value."""
-
-    name: str
-    type: type
-    causality: str
-    unit: str = ""
-    description: str = ""
-    start: Any = None            # outputs: computed at instantiation from the default parameters
-    variability: str | None = None
-    note: str | None = None      # a documented modelling choice (the parameter's "gap")
-
-    def __post_init__(self):
-        if self.type not in _TYPES or self.causality not in CAUSALITIES:
-            raise ValueError(f"port {self.name}: unsupported type {self.type} or causality {self.causality}")
-
-
-def parameter_ports(fields: Iterable[dataclasses.Field]) -> tuple[Port, ...]:
-    """Parameters from parameter-record fields: type, unit, description and allowed range; tunable where the
-    field says so (`tunable` metadata: calibration an engineer changes between steps), else fixed."""
-    ports = []
-    for f in fields:
-        meta = f.metadata
-        kind = type(f.default)
-        has_range = meta["choices"] is not None or meta["lo"] is not None or meta["hi"] is not None
-        description = f"{meta['doc']}; allowed: {describe_range(meta)}" if has_range else meta["doc"]
-        ports.append(Port(f.name, kind, PARAMETER, meta["unit"] if kind is float else "", description,
-                          f.default, "tunable" if meta.get("tunable") else "fixed", meta.get("gap")))
-    return tuple(ports)
-
-
-def signal_ports(names: Iterable[str], causality: str, variability: str | None = None) -> tuple[Port, ...]:
-    """Real inputs (start 0) or outputs, with the unit and description of signals.SIGNALS."""
-    start = 0.0 if causality == INPUT else None
-    return tuple(Port(n, float, causality, SIGNALS[n][0], SIGNALS[n][1], start, variability) for n in names)
-
-
-HASH_PORT = Port(provenance.HASH_VARIABLE, str, LOCAL, "",
-                 "sha256 of the evesc package sources this FMU was built from (compare with "
-                 "evesc.provenance.physics_hash())", None, "constant")
-
 # The evesc package this process runs: the first one imported, which the interpreter keeps for every FMU loaded
 # later. Its build hash is read now, while an FMU's temporary folder holding it still exists.
 _RUNNING_FROM = os.path.dirname(os.path.abspath(__file__))
@@ -153,47 +104,6 @@ def running_build() -> str:
         except OSError:
             pass
     return _running_build
-
-
-# --------------------------------------------------------------------------- units in the model description
-
-# SI base-unit exponents (FMI 2.0 BaseUnit attributes) of the unit symbols the parameter records and signals use.
-_SYMBOLS: dict[str, dict[str, int]] = {
-    "1": {}, "kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "rad": {"rad": 1},
-    "N": {"kg": 1, "m": 1, "s": -2}, "W": {"kg": 1, "m": 2, "s": -3}, "Hz": {"s": -1},
-}
-_TOKEN = re.compile(r"([A-Za-z]+|1)(\d*)")
-
-
-def base_unit_exponents(unit: str) -> dict[str, int]:
-    """'N.m.s/rad' -> {'kg': 1, 'm': 2, 's': -1, 'rad': -1}: products with '.', one '/', integer powers."""
-    exponents: dict[str, int] = {}
-    numerator, _, denominator = unit.partition("/")
-    for sign, part in ((1, numerator), (-1, denominator)):
-        for token in filter(None, part.split(".")):
-            match = _TOKEN.fullmatch(token)
-            if match is None or match.group(1) not in _SYMBOLS:
-                raise ValueError(f"unit {unit!r}: unknown symbol {token!r}")
-            power = int(match.group(2) or 1)
-            for base, e in _SYMBOLS[match.group(1)].items():
-                exponents[base] = exponents.get(base, 0) + sign * power * e
-    return {base: e for base, e in exponents.items() if e}
-
-
-def add_units(root: Element, units: dict[str, str]) -> None:
-    """Add <UnitDefinitions> and unit="..." on the Real variables named in `units` (name -> unit)."""
-    unit_definitions = Element("UnitDefinitions")
-    for unit in sorted(set(units.values())):
-        node = SubElement(unit_definitions, "Unit", name=unit)
-        SubElement(node, "BaseUnit", {k: str(v) for k, v in base_unit_exponents(unit).items()})
-    # Schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment, ...
-    position = next(i for i, child in enumerate(root) if child.tag == "CoSimulation") + 1
-    root.insert(position, unit_definitions)
-    for variable in root.find("ModelVariables"):
-        real = variable.find("Real")
-        unit = units.get(variable.get("name"))
-        if real is not None and unit:
-            real.set("unit", unit)
 
 
 # --------------------------------------------------------------------------- the slave base class
@@ -311,14 +221,14 @@ class EvescSlave(Fmi2Slave):
         self._ranges: dict[type, dict[str, tuple[int, int]]] = {}
         self._tunable: dict[type, frozenset[int]] = {}   # buffer indices of the tunable parameters
         vr = 0
-        for kind in _TYPES:
+        for kind in TYPES:
             self._offsets[kind] = vr
             buffer, ranges, tunable = [], {}, set()
             for causality in CAUSALITIES:
                 group = [p for p in ports if p.type is kind and p.causality == causality]
                 ranges[causality] = (len(buffer), len(buffer) + len(group))
                 for port in group:
-                    self.register_variable(self._variable(port), nested=False)
+                    self.register_variable(scalar_variable(port), nested=False)
                     if port.causality == PARAMETER and port.variability == "tunable":
                         tunable.add(len(buffer))
                     buffer.append(port.start if port.start is not None else kind())
@@ -357,34 +267,8 @@ class EvescSlave(Fmi2Slave):
         if self._hosted:
             EvescSlave._hosted_instances.add(self)
 
-    def _variable(self, port: Port):
-        kwargs = {"causality": getattr(Fmi2Causality, port.causality), "description": port.description}
-        if port.variability is not None:
-            kwargs["variability"] = getattr(Fmi2Variability, port.variability)
-        if port.causality == OUTPUT:
-            kwargs["initial"] = Fmi2Initial.calculated   # they follow the parameters and inputs
-        elif port.variability == "constant":
-            kwargs["initial"] = Fmi2Initial.exact
-        # Accessors are this class's get_*/set_* over the buffers; these keep pythonfmu from making lambdas.
-        return _VARIABLE_CLASS[port.type](port.name, getter=_unused_accessor, setter=_unused_accessor, **kwargs)
-
     def to_xml(self, model_options=dict()):
-        root = super().to_xml(model_options)
-        add_units(root, {p.name: p.unit for p in self.all_ports() if p.type is float and p.unit})
-        # No output is direct feedthrough (they change only at exitInitializationMode and doStep): say so, since
-        # an Unknown without `dependencies` is taken to depend on every input.
-        for unknown in root.iterfind("ModelStructure/Outputs/Unknown"):
-            unknown.set("dependencies", "")
-        # After initialisation the outputs are calculated from the parameters and the inputs (initial_unknowns):
-        # each an InitialUnknown; no `dependencies` attribute: it may depend on every known.
-        structure = root.find("ModelStructure")
-        outputs = structure.find("Outputs")
-        if outputs is not None:
-            initial = Element("InitialUnknowns")
-            for unknown in outputs.iterfind("Unknown"):
-                SubElement(initial, "Unknown", index=unknown.get("index"))
-            structure.insert(list(structure).index(outputs) + 1, initial)
-        return root
+        return complete_xml(super().to_xml(model_options), self.all_ports())
 
     # -- get/set over the buffers
     def get_real(self, vrs):
@@ -487,7 +371,7 @@ class EvescSlave(Fmi2Slave):
     def parameter_values(self) -> dict[str, Any]:
         """Every parameter by name, as set now."""
         values = {}
-        by_kind = {kind: iter(range(*self._ranges[kind][PARAMETER])) for kind in _TYPES}
+        by_kind = {kind: iter(range(*self._ranges[kind][PARAMETER])) for kind in TYPES}
         for port in self._parameter_ports:
             values[port.name] = self._buffers[port.type][next(by_kind[port.type])]
         return values
@@ -604,7 +488,7 @@ class EvescSlave(Fmi2Slave):
     def _get_fmu_state(self):
         return {
             "mode": self._mode, "start_time": self._start_time, "time": self._time, "dirty": self._dirty,
-            "buffers": [list(self._buffers[kind]) for kind in _TYPES],
+            "buffers": [list(self._buffers[kind]) for kind in TYPES],
             "model": _plain(self._model),
         }
 
@@ -612,7 +496,7 @@ class EvescSlave(Fmi2Slave):
     def _set_fmu_state(self, state):
         model = self._check_state(state)
         parameters_before = self.parameter_values()
-        for kind, values in zip(_TYPES, state["buffers"]):
+        for kind, values in zip(TYPES, state["buffers"]):
             self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
         self._mode = _MODES[state["mode"]]   # the canonical object: modes are compared with `is`
         self._start_time, self._time, self._dirty = state["start_time"], state["time"], state["dirty"]
@@ -627,10 +511,10 @@ class EvescSlave(Fmi2Slave):
         if not (isinstance(state, dict) and set(state) == _STATE_KEYS):
             raise SlaveError("not an evesc FMU state")
         buffers = state["buffers"]
-        if not (isinstance(buffers, list) and len(buffers) == len(_TYPES)
+        if not (isinstance(buffers, list) and len(buffers) == len(TYPES)
                 and all(isinstance(values, list) and len(values) == len(self._buffers[kind])
                         and all(type(v) is kind or (kind is float and type(v) is int) for v in values)
-                        for kind, values in zip(_TYPES, buffers))):
+                        for kind, values in zip(TYPES, buffers))):
             raise SlaveError(f"the FMU state belongs to another model than {type(self).__name__}")
         if not isinstance(state["mode"], str) or state["mode"] not in _MODES or type(state["dirty"]) is not bool \
                 or not all(
@@ -670,6 +554,3 @@ def _plain(obj):
         return [_plain(item) for item in obj]
     return copy.copy(obj)
 
-
-def _unused_accessor(*args):
-    raise RuntimeError("evesc slaves read and write variables through get_*/set_* over their buffers")
