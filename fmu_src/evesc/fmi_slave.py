@@ -45,6 +45,7 @@ import json
 import math
 import os
 import weakref
+from enum import Enum
 from typing import Any
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave
@@ -59,17 +60,25 @@ from .model_description import CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PAR
 from .parameters import ParameterError
 
 
-# Life cycle of an instance (FMI 2.0 co-simulation state machine, the part pythonfmu reaches).
-INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization", "stepping", "terminated"
-_MODES = {mode: mode for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
-_EVERY_STATE = frozenset(_MODES)
+class Mode(Enum):
+    """Life cycle of an instance (FMI 2.0 co-simulation state machine, the part pythonfmu reaches)."""
+
+    INSTANTIATED = "instantiated"
+    INITIALIZATION = "initialization"
+    STEPPING = "stepping"
+    TERMINATED = "terminated"
+
+
+INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = Mode
+_EVERY_STATE = frozenset(Mode)
 _SETTABLE = frozenset((INSTANTIATED, INITIALIZATION, STEPPING))
+_MODE_NAMES = frozenset(mode.value for mode in Mode)   # as an FMU state stores them
 
 # The states in which each FMI call is allowed, as the Reference FMUs check them (their MASK_fmi2* table),
 # checked in one place (EvescSlave._enter). One deliberate widening: fmi2Get* also in the instantiated state,
 # where it returns the start values (a host reads the constant physics_hash before initialising).
 # fmi2DoStep is refused beyond MAX_STEP_SIZE.
-ALLOWED: dict[str, frozenset] = {
+ALLOWED: dict[str, frozenset[Mode]] = {
     "fmi2SetupExperiment": frozenset((INSTANTIATED,)),
     "fmi2EnterInitializationMode": frozenset((INSTANTIATED,)),
     "fmi2ExitInitializationMode": frozenset((INITIALIZATION,)),
@@ -461,8 +470,8 @@ class EvescSlave(Fmi2Slave):
     def _enter(self, call: str) -> None:
         """Refuse `call` unless the FMI state machine allows it in this instance's state (ALLOWED)."""
         if self._mode not in ALLOWED[call]:
-            allowed = " or ".join(sorted(ALLOWED[call]))
-            raise SlaveError(f"{call} is not allowed in the {self._mode} state (only {allowed})")
+            allowed = " or ".join(sorted(mode.value for mode in ALLOWED[call]))
+            raise SlaveError(f"{call} is not allowed in the {self._mode.value} state (only {allowed})")
 
     def _fail(self, call: str, exc: BaseException) -> SlaveError:
         """Log the failure of an entry point and return the SlaveError to raise into pythonfmu in its place,
@@ -487,7 +496,7 @@ class EvescSlave(Fmi2Slave):
     @_fmi_call
     def _get_fmu_state(self):
         return {
-            "mode": self._mode, "start_time": self._start_time, "time": self._time, "dirty": self._dirty,
+            "mode": self._mode.value, "start_time": self._start_time, "time": self._time, "dirty": self._dirty,
             "buffers": [list(self._buffers[kind]) for kind in TYPES],
             "model": _plain(self._model),
         }
@@ -498,7 +507,7 @@ class EvescSlave(Fmi2Slave):
         parameters_before = self.parameter_values()
         for kind, values in zip(TYPES, state["buffers"]):
             self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
-        self._mode = _MODES[state["mode"]]   # the canonical object: modes are compared with `is`
+        self._mode = Mode(state["mode"])
         self._start_time, self._time, self._dirty = state["start_time"], state["time"], state["dirty"]
         self._model = model
         # The records follow from the (fixed) parameters; rebuild them only if those differ.
@@ -516,7 +525,7 @@ class EvescSlave(Fmi2Slave):
                         and all(type(v) is kind or (kind is float and type(v) is int) for v in values)
                         for kind, values in zip(TYPES, buffers))):
             raise SlaveError(f"the FMU state belongs to another model than {type(self).__name__}")
-        if not isinstance(state["mode"], str) or state["mode"] not in _MODES or type(state["dirty"]) is not bool \
+        if not isinstance(state["mode"], str) or state["mode"] not in _MODE_NAMES or type(state["dirty"]) is not bool \
                 or not all(
                     type(state[key]) in (int, float) and math.isfinite(state[key]) for key in ("start_time", "time")):
             raise SlaveError("the FMU state is damaged (mode, times)")
