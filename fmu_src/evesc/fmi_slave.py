@@ -10,9 +10,10 @@ parameter records' metadata and ``signals.SIGNALS``) and implements three hooks:
 
 This module is the run-time: value references over one flat buffer per type (the
 per-variable lambdas of pythonfmu are slow, fmi.md), the life cycle with its
-allowed-state table, statuses and log messages, the complete FMU state and the
-build-time physics hash. What the model description says of the variables (ports,
-units, the XML) is evesc.model_description.
+allowed-state table, statuses and log messages, getting and setting the complete
+FMU state (its format and bytes: evesc.fmu_state) and the build-time physics
+hash. What the model description says of the variables (ports, units, the XML)
+is evesc.model_description.
 
 How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper,
 src/pythonfmu/PySlaveInstance.cpp): ``do_step`` returning False is fmi2Discard; any
@@ -38,10 +39,8 @@ Only the slaves import this module: the physics never imports pythonfmu.
 
 from __future__ import annotations
 
-import copy
 import ctypes
 import functools
-import json
 import math
 import os
 import weakref
@@ -51,7 +50,7 @@ from typing import Any
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
-from . import __version__, provenance
+from . import __version__, fmu_state, provenance
 # Every physics module a slave uses, imported with the first FMU a host loads: later FMUs share this `evesc`
 # from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
 from . import driver, esc, integrator, schedule, vehicle  # noqa: F401
@@ -164,7 +163,7 @@ def _class_fmi_call(function: str):
 
 
 def _reason(exc: BaseException) -> str:
-    if isinstance(exc, SlaveError):
+    if isinstance(exc, (SlaveError, fmu_state.FmuStateError)):
         return str(exc)
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted (KeyboardInterrupt)"
@@ -492,14 +491,11 @@ class EvescSlave(Fmi2Slave):
             for obj in (self, type(self), self.log_queue):
                 ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
-    # -- FMU state: everything that determines the future, JSON-ready (canSerializeFMUstate)
+    # -- FMU state: everything that determines the future, JSON-ready (evesc.fmu_state)
     @_fmi_call
     def _get_fmu_state(self):
-        return {
-            "mode": self._mode.value, "start_time": self._start_time, "time": self._time, "dirty": self._dirty,
-            "buffers": [list(self._buffers[kind]) for kind in TYPES],
-            "model": _plain(self._model),
-        }
+        return fmu_state.capture(self._mode.value, self._start_time, self._time, self._dirty,
+                                 [self._buffers[kind] for kind in TYPES], self._model)
 
     @_fmi_call
     def _set_fmu_state(self, state):
@@ -517,49 +513,19 @@ class EvescSlave(Fmi2Slave):
     def _check_state(self, state):
         """The decoded model state of `state`; refuses anything but an FMU state of this model (before any of
         it is applied)."""
-        if not (isinstance(state, dict) and set(state) == _STATE_KEYS):
-            raise SlaveError("not an evesc FMU state")
-        buffers = state["buffers"]
-        if not (isinstance(buffers, list) and len(buffers) == len(TYPES)
-                and all(isinstance(values, list) and len(values) == len(self._buffers[kind])
-                        and all(type(v) is kind or (kind is float and type(v) is int) for v in values)
-                        for kind, values in zip(TYPES, buffers))):
-            raise SlaveError(f"the FMU state belongs to another model than {type(self).__name__}")
-        if not isinstance(state["mode"], str) or state["mode"] not in _MODE_NAMES or type(state["dirty"]) is not bool \
-                or not all(
-                    type(state[key]) in (int, float) and math.isfinite(state[key]) for key in ("start_time", "time")):
-            raise SlaveError("the FMU state is damaged (mode, times)")
+        fmu_state.check(state, [(kind, len(self._buffers[kind])) for kind in TYPES], type(self).__name__,
+                        _MODE_NAMES)
         if state["model"] is None:
             return None
         try:
-            return self.decode_state(_plain(state["model"]))
+            return self.decode_state(fmu_state.plain(state["model"]))
         except Exception as exc:
             raise SlaveError(f"the FMU state's model state is damaged ({type(exc).__name__}: {exc})") from None
 
     @_class_fmi_call("fmi2SerializeFMUstate")
     def _fmu_state_to_bytes(cls, state) -> bytes:
-        return json.dumps(state).encode("utf-8")
+        return fmu_state.to_bytes(state)
 
     @_class_fmi_call("fmi2DeSerializeFMUstate")
     def _fmu_state_from_bytes(cls, data) -> dict:
-        if not isinstance(data, bytes) or len(data) > _MAX_STATE_BYTES:
-            raise SlaveError(f"not an evesc FMU state (over {_MAX_STATE_BYTES} bytes)")
-        try:
-            state = json.loads(data.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-            raise SlaveError(f"not an evesc FMU state (not JSON: {exc})") from None
-        if not (isinstance(state, dict) and set(state) == _STATE_KEYS):
-            raise SlaveError("not an evesc FMU state (other keys)")
-        return state
-
-
-_STATE_KEYS = frozenset(("mode", "start_time", "time", "dirty", "buffers", "model"))
-_MAX_STATE_BYTES = 64 * 1024 * 1024
-
-
-def _plain(obj):
-    """Nested tuples and lists as fresh lists of plain values (JSON-ready, unshared)."""
-    if isinstance(obj, (tuple, list)):
-        return [_plain(item) for item in obj]
-    return copy.copy(obj)
-
+        return fmu_state.from_bytes(data)

@@ -27,7 +27,7 @@ UNKNOWN_HASH = "unknown"                # what a slave reports without build inf
 
 # The modules an FMU runs (its slave script imports exactly these; tests/test_provenance.py checks it):
 # editing any other module (command line, master, analysis) does not make an FMU stale.
-FMU_MODULES = ("__init__", "native", "fmi_slave", "model_description", "provenance", "signals",
+FMU_MODULES = ("__init__", "native", "fmi_slave", "model_description", "fmu_state", "provenance", "signals",
                *native.COMPILED_MODULES)
 
 
