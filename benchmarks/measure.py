@@ -32,7 +32,7 @@ def scenario(duration: float, step: float | None = None, coupling: str | None = 
 
 
 def _repository() -> Path:
-    from evesc import fmu_build
+    from evesc.fmi import build as fmu_build
     return fmu_build.source_root() or Path.cwd()
 
 
@@ -89,7 +89,7 @@ def mono(duration: float, repeat: int = 1) -> dict:
 
 def libcosim(duration: float, step: float, repeat: int = 1, dense: bool = False) -> dict:
     """libcosim (Open Simulation Platform) on the exported SSP, every output observed (as evesc records)."""
-    from evesc import ssp
+    from evesc.cosim import ssp
     scn = scenario(duration, step, "jacobi", dense)
     with tempfile.TemporaryDirectory(prefix="evesc-bench-ssp-") as tmp:
         archive = ssp.export_ssp(scn, Path(tmp) / "system.ssp")
@@ -103,7 +103,7 @@ def libcosim(duration: float, step: float, repeat: int = 1, dense: bool = False)
 
 
 def sweep(workers: int, points: int, duration: float) -> dict:
-    """evesc.sweep.sweep on a local Dask cluster of `workers` processes: runs per minute.
+    """evesc.procedures.sweep.sweep on a local Dask cluster of `workers` processes: runs per minute.
 
     The cluster is started first and its workers import evesc (what a long sweep pays once); the sweep then
     runs on it through its scheduler address, so `runs_per_minute` is the throughput of the runs themselves
@@ -111,7 +111,7 @@ def sweep(workers: int, points: int, duration: float) -> dict:
     """
     from dask.distributed import Client, LocalCluster
 
-    from evesc import sweep as sweeper
+    from evesc.procedures import sweep as sweeper
     scn = scenario(duration)
     amplitudes = [round(2.0 + 3.0 * i / max(1, points // 2 - 1), 3) for i in range(max(1, points // 2))]
     grid = {"esc.enabled": [True, False], "driver.amplitude": amplitudes}
@@ -132,15 +132,15 @@ def sweep(workers: int, points: int, duration: float) -> dict:
 
 
 def _warm_up():
-    import evesc.api, evesc.master, evesc.monolithic, evesc.sweep  # noqa: F401
+    import evesc.api, evesc.cosim.master, evesc.cosim.monolithic, evesc.procedures.sweep  # noqa: F401
 
 
 def rhs(repeat: int = 1, evaluations: int = 20000) -> dict:
     """One evaluation of the vehicle's right-hand side (vehicle.derivatives) and of the right-hand side with
     every output signal (derivatives_and_signals), in a turn with every wheel slipping: the unit of the
     solver's cost (six evaluations per 1 ms step)."""
-    from evesc import vehicle
-    from evesc.parameters import RoadParams, VehicleParams
+    from evesc.physics import vehicle
+    from evesc.physics.parameters import RoadParams, VehicleParams
     p, road = VehicleParams(), RoadParams()
     state = vehicle.initial_state(22.0, p)
     state[1:3] = [0.3, 0.2]
@@ -162,8 +162,8 @@ def rhs(repeat: int = 1, evaluations: int = 20000) -> dict:
 
 
 def build(repeat: int = 1) -> dict:
-    """evesc.fmu_build.build_fmus into a temporary folder: the three FMUs."""
-    from evesc.fmu_build import build_fmus
+    """evesc.fmi.build.build_fmus into a temporary folder: the three FMUs."""
+    from evesc.fmi.build import build_fmus
 
     def once():
         with tempfile.TemporaryDirectory(prefix="evesc-bench-build-") as tmp:
@@ -192,6 +192,6 @@ MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, rhs, mono, libcosim, sw
 if __name__ == "__main__":
     name, options = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}
     figures = MEASUREMENTS[name](**options)
-    from evesc import native   # imported by now: which physics code ran
+    from evesc import native
     figures["physics_code"] = "native" if native.active_build is not None else "python"
     print(json.dumps(figures))

@@ -3,7 +3,7 @@
 Each twin (null_slaves/) subclasses the real slave and replaces only its physics hook: same variables, value
 references, parameters, FMI life cycle and per-step bookkeeping, so a co-simulation over the twins costs what
 the master, fmpy's ctypes calls, pythonfmu's C++ wrapper and the slave base class cost, and nothing else.
-They are saved under the real FMUs' file names, so `evesc.master.simulate(fmu_dir=...)` runs them unchanged.
+They are saved under the real FMUs' file names, so `evesc.cosim.master.simulate(fmu_dir=...)` runs them unchanged.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def build_null_fmus(dest: str | Path) -> dict[str, Path]:
     """Build the twins into `dest` as EvVehicle.fmu, EscController.fmu, Driver.fmu; returns name -> path."""
     from pythonfmu import FmuBuilder
 
-    from evesc import fmu_build, provenance
+    from evesc.fmi import build as fmu_build, provenance
 
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)

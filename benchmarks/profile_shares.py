@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
-LOOP = "run_fixed"   # the fixed-step loop of evesc.master, whose frames hold the coupling's calls
+LOOP = "run_fixed"   # the fixed-step loop of evesc.cosim.master, whose frames hold the coupling's calls
 
 
 def part(frames: list[str]) -> str:

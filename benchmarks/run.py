@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     baseline = json.loads(Path(args.baseline).read_text()) if args.baseline else None
 
     jobs = [job for job in plan(args.quick, args.repeat) if job[1] in only]
-    from evesc import fmu_build
+    from evesc.fmi import build as fmu_build
     fmu_build.ensure_fmus()   # the repository's FMUs, rebuilt if the sources changed since they were built
     load_before = _load()
     results = {}

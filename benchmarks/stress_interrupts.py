@@ -29,7 +29,7 @@ import gc, math, sys
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
-from evesc.fmu_build import build_fmus
+from evesc.fmi.build import build_fmus
 path = str(build_fmus(sys.argv[1])["EvVehicle"])
 md, unzipdir = read_model_description(path), extract(path)
 def instance(name):
@@ -121,7 +121,7 @@ def main() -> int:
     try:
         with tempfile.TemporaryDirectory(prefix="evesc-stress-") as work:
             work = Path(work)
-            from evesc.fmu_build import build_fmus
+            from evesc.fmi.build import build_fmus
             fmu_dir = str(work / "fmus")
             build_fmus(fmu_dir)
             problems = interrupted_runs(args.runs, fmu_dir, work) + recipe_loops(args.loops, work)

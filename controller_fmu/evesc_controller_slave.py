@@ -1,7 +1,7 @@
 """EscController: the ESC electronic control unit as an FMI 2.0 co-simulation slave.
 
 Thin: the variables come from the parameter records and signals.SIGNALS, the
-control law from evesc.esc, the sampling rule from evesc.schedule. The ECU
+control law from evesc.control.esc, the sampling rule from evesc.control.schedule. The ECU
 samples at exitInitializationMode (start time) and then in doStep(t, H) whenever
 a new period of its grid k * sample_time begins at t, from the inputs set at t;
 its outputs are held until the next sample.
@@ -10,10 +10,10 @@ its outputs are held until the next sample.
 import dataclasses
 from typing import NamedTuple
 
-from evesc import esc, schedule
-from evesc.fmi_slave import EvescSlave
-from evesc.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
-from evesc.parameters import EscParams, VehicleParams
+from evesc.control import esc, schedule
+from evesc.fmi.slave import EvescSlave
+from evesc.fmi.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
+from evesc.physics.parameters import EscParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())
 ESC_FIELDS = tuple(f.name for f in dataclasses.fields(EscParams))

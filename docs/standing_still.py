@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 
-from evesc import integrator, vehicle
-from evesc.parameters import RoadParams, VehicleParams
+from evesc.physics import integrator, vehicle
+from evesc.physics.parameters import RoadParams, VehicleParams
 
 
 def position(p: VehicleParams, road: RoadParams, brake_per_wheel: float, times: list[float]) -> list[float]:

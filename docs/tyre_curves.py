@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from evesc.parameters import SURFACES, TyreParams, VehicleParams
-from evesc.tyre import tyre_forces
+from evesc.physics.parameters import SURFACES, TyreParams, VehicleParams
+from evesc.physics.tyre import tyre_forces
 
 SPEED = 20.0                                           # m/s
 SLIPS = np.linspace(0.0, 1.0, 2001)                    # braking slip ratio -sigma

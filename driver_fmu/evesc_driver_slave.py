@@ -1,7 +1,7 @@
 """Driver: the steering robot and speed control as an FMI 2.0 co-simulation slave.
 
 Thin: the variables come from DriverParams and signals.SIGNALS, the manoeuvres
-from evesc.driver, the sampling rule from evesc.schedule. The driver samples at
+from evesc.control.driver, the sampling rule from evesc.control.schedule. The driver samples at
 exitInitializationMode (start time) and then in doStep(t, H) whenever a new
 period of its grid k * sample_time begins at t, from the inputs set at t; its
 outputs are held until the next sample.
@@ -10,10 +10,10 @@ outputs are held until the next sample.
 import dataclasses
 from typing import NamedTuple
 
-from evesc import driver, schedule
-from evesc.fmi_slave import EvescSlave, SlaveError
-from evesc.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
-from evesc.parameters import DriverParams
+from evesc.control import driver, schedule
+from evesc.fmi.slave import EvescSlave, SlaveError
+from evesc.fmi.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
+from evesc.physics.parameters import DriverParams
 
 
 class Config(NamedTuple):

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
-from evesc.fmu_build import ensure_fmus  # the three FMUs, built if missing or stale
-from evesc.report import fmt
+from evesc.fmi.build import ensure_fmus
+from evesc.analysis.report import fmt
 
 HERE = Path(__file__).resolve().parent
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
-from evesc.compare import errors
-from evesc.fmu_build import ensure_fmus  # the three FMUs, built if missing or stale
+from evesc.procedures.compare import errors
+from evesc.fmi.build import ensure_fmus
 
 HERE = Path(__file__).resolve().parent
 
@@ -25,7 +25,7 @@ def compare_modes(show_plot=True, step=0.001, coupling="jacobi", scenario="sine_
                   extrapolation=0, fmu_dir=None):
     """Run `scenario` in both modes at communication step `step`; returns the differences.
 
-    The returned dict: what ``evesc compare`` records per run (``evesc.compare.errors``), among them
+    The returned dict: what ``evesc compare`` records per run (``evesc.procedures.compare.errors``), among them
     ``yaw_rate_max_error`` (rad/s) and ``lateral_position_max_error`` (m), the largest differences at the
     communication points; ``peak_yaw_rate`` (rad/s, monolithic); ``cosim`` and ``mono``, the two Results;
     ``wall_time_s`` of each.

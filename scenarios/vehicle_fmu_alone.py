@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import simulate_fmu
 
-from evesc.fmu_build import ensure_fmus  # the three FMUs, built if missing or stale
+from evesc.fmi.build import ensure_fmus
 
 OUTPUTS = ["delta", "yaw_rate", "ay", "vx", "vy", "x", "y", "psi", "beta"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from evesc.parameters import EscParams, RoadParams, VehicleParams
+from evesc.physics.parameters import EscParams, RoadParams, VehicleParams
 
 
 @pytest.fixture(scope="session")

@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from typing import Callable, NamedTuple, Sequence
 
-from evesc import integrator, vehicle
-from evesc.parameters import RoadParams, VehicleParams
+from evesc.physics import integrator, vehicle
+from evesc.physics.parameters import RoadParams, VehicleParams
 
 STATE_INDEX = {name: i for i, name in enumerate(vehicle.STATE_NAMES)}
 SIGNAL_INDEX = {name: i for i, name in enumerate(vehicle.SIGNAL_NAMES)}

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from evesc.body import axle_loads, wheel_loads
-from evesc.parameters import RoadParams, VehicleParams
+from evesc.physics.body import axle_loads, wheel_loads
+from evesc.physics.parameters import RoadParams, VehicleParams
 from plant import inputs, simulate_plant
 
 P = VehicleParams()
@@ -111,8 +111,10 @@ def test_full_lock_at_speed():
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # scipy meets the inf first
 def test_a_diverging_run_stops_naming_the_time_and_the_signal(monkeypatch):
-    from evesc import api, monolithic, vehicle
-    from evesc.scenario import Scenario
+    from evesc import api
+    from evesc.cosim import monolithic
+    from evesc.physics import vehicle
+    from evesc.cosim.scenario import Scenario
     real = vehicle.derivatives
 
     def blows_up(state, inputs_, p, road):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evesc import api
-from evesc.fmu_build import build_fmus
+from evesc.fmi.build import build_fmus
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 

@@ -14,18 +14,17 @@ import evesc
 
 PACKAGE = Path(evesc.__file__).resolve().parent
 
-# Lowest first. A module is named by its dotted path inside the package.
+# Lowest first: the package's folders (and its top-level modules). A module is named by its dotted path
+# inside the package ("cosim.master") and belongs to the layer of its first part.
 LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
-    ("base", frozenset({"__init__", "native", "interrupts", "outputs"})),
-    ("physics", frozenset({"parameters", "schedule", "tyre", "body", "motor", "brake", "road", "integrator",
-                           "vehicle", "esc", "driver", "signals"})),
-    ("fmi", frozenset({"fmi_slave", "model_description", "fmu_state", "fmu_build", "provenance",
-                       "native_build"})),
-    ("cosim", frozenset({"scenario", "results", "system", "component", "extrapolation", "coupling", "observers",
-                         "master", "monolithic", "remote_ecu", "ssp"})),
-    ("analysis", frozenset({"criteria", "plots", "report"})),
+    ("base", frozenset({"__init__", "native", "support"})),
+    ("physics", frozenset({"physics"})),
+    ("control", frozenset({"control"})),
+    ("fmi", frozenset({"fmi"})),
+    ("cosim", frozenset({"cosim"})),
+    ("analysis", frozenset({"analysis"})),
     ("api", frozenset({"api"})),
-    ("procedures", frozenset({"compare", "fmvss126", "sweep", "demo"})),
+    ("procedures", frozenset({"procedures"})),
     ("cli", frozenset({"cli"})),
 )
 
@@ -75,7 +74,7 @@ def imports_of(module: str) -> set[str]:
 
 def layer_of(module: str) -> int:
     for rank, (_, members) in enumerate(LAYERS):
-        if module in members:
+        if module.split(".")[0] in members:
             return rank
     raise AssertionError(f"module {module} has no layer: add it to LAYERS in {__file__}")
 
@@ -121,7 +120,7 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_walk_sees_imports_inside_functions():
     # api imports the master only inside run(): a walk of the top level alone would miss it.
-    assert "master" in imports_of("api") and "monolithic" in imports_of("api")
+    assert "cosim.master" in imports_of("api") and "cosim.monolithic" in imports_of("api")
 
 
 def test_every_module_has_a_layer():
@@ -173,7 +172,8 @@ MAX_LINES = 40
 
 def test_simulate_and_each_coupling_fit_in_forty_lines():
     found = {}
-    for module, names in (("master", ("simulate",)), ("coupling", ("GaussSeidel", "Jacobi", "AdaptiveStep"))):
+    for module, names in (("cosim.master", ("simulate",)),
+                          ("cosim.coupling", ("GaussSeidel", "Jacobi", "AdaptiveStep"))):
         defs, source = definitions(module)
         for name in names:
             found[f"{module}.{name}"] = code_lines(defs[name], source)

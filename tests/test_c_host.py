@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from evesc import api
-from evesc.fmu_build import LOADER_DIR, WRAPPER_SUFFIX, build_fmus, build_libpython, c_compiler
-from evesc.system import parameter_values
+from evesc.fmi.build import LOADER_DIR, WRAPPER_SUFFIX, build_fmus, build_libpython, c_compiler
+from evesc.cosim.system import parameter_values
 
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
 SCENARIO = Path(__file__).parents[1] / "scenarios" / "sine_with_dwell.toml"
@@ -203,7 +203,7 @@ def test_without_the_build_interpreter_the_usual_names_are_tried_in_order(host, 
     """A loader whose build interpreter is gone (and which was built by a 3.13) on a host whose only
     libpython on the library path is 3.12: it tries the recorded path, then 3.13, 3.14, then finds 3.12,
     and says so in the log."""
-    from evesc.fmu_build import compile_loader
+    from evesc.fmi.build import compile_loader
     runtime = Path("/root/.pyenv/versions/3.12.1/lib/libpython3.12.so.1.0")
     if not runtime.is_file():
         pytest.skip(f"{runtime} is not on this machine")
@@ -254,7 +254,7 @@ def test_an_fmu_of_another_build_refuses_a_python_host_running_its_own_evesc(unz
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                            fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
-    from evesc.provenance import physics_hash
+    from evesc.fmi.provenance import physics_hash
     other = _other_build(unzipped, "Driver", tmp_path)
     md = read_model_description(str(other / "modelDescription.xml"))
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(other), modelIdentifier="Driver", instanceName="Driver")

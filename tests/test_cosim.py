@@ -7,9 +7,11 @@ import zipfile
 import numpy as np
 import pytest
 
-from evesc import api, master, provenance, system
-from evesc.fmu_build import build_fmus
-from evesc.scenario import Scenario
+from evesc import api
+from evesc.cosim import master, system
+from evesc.fmi import provenance
+from evesc.fmi.build import build_fmus
+from evesc.cosim.scenario import Scenario
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from evesc import driver
-from evesc.parameters import DriverParams
+from evesc.control import driver
+from evesc.physics.parameters import DriverParams
 
 A = 3.5        # steering-wheel amplitude (rad)
 F = 0.7        # Hz

@@ -12,8 +12,9 @@ import math
 
 import pytest
 
-from evesc import driver, esc, vehicle
-from evesc.parameters import BodyParams, BrakeParams, EscParams, MotorParams, TyreParams, VehicleParams
+from evesc.control import driver, esc
+from evesc.physics import vehicle
+from evesc.physics.parameters import BodyParams, BrakeParams, EscParams, MotorParams, TyreParams, VehicleParams
 
 from plant import SIGNAL_INDEX, simulate_plant
 

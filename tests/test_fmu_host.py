@@ -7,7 +7,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
-from evesc.fmu_build import build_fmus
+from evesc.fmi.build import build_fmus
 
 
 @pytest.fixture(scope="module")

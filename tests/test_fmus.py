@@ -14,11 +14,12 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
-from evesc import driver, esc, vehicle
-from evesc.fmu_build import MODELS, build_fmus
-from evesc.parameters import DriverParams, EscParams
-from evesc.provenance import StaleFmuError, check_fmu_hash, physics_hash
-from evesc.signals import SIGNALS
+from evesc.control import driver, esc
+from evesc.physics import vehicle
+from evesc.fmi.build import MODELS, build_fmus
+from evesc.physics.parameters import DriverParams, EscParams
+from evesc.fmi.provenance import StaleFmuError, check_fmu_hash, physics_hash
+from evesc.fmi.signals import SIGNALS
 
 STEP = 0.001   # s
 
@@ -104,14 +105,14 @@ def test_model_descriptions_carry_units_descriptions_and_documentation(fmus):
                 assert v.unit in units
         with zipfile.ZipFile(path) as archive:
             page = archive.read("documentation/index.html").decode()
-            assert "resources/evesc/vehicle.py" in archive.namelist()
+            assert "resources/evesc/physics/vehicle.py" in archive.namelist()
             xml = archive.read("modelDescription.xml").decode()
         # No direct feedthrough: every output declares that it depends on no input.
         assert xml.count('dependencies=""') == len(md.outputs) > 0
         assert all(f"<code>{v.name}</code>" in page for v in md.modelVariables)
     md = read_model_description(str(fmus["EvVehicle"]))
     assert {v.name: v.unit for v in md.modelVariables}["mass"] == "kg"
-    # Units written down here, not read from evesc.signals (the table the slaves declare from).
+    # Units written down here, not read from evesc.fmi.signals (the table the slaves declare from).
     expected = {
         "EvVehicle": {"yaw_rate": "rad/s", "vx": "m/s", "ay": "m/s2", "fz_fl": "N", "delta": "rad",
                       "motor_torque_cmd_fl": "N.m", "brake_torque_cmd_rr": "N.m", "omega_fl": "rad/s",
@@ -360,7 +361,7 @@ def test_physics_hash_check_rejects_a_tampered_fmu(fmus, unzipped, tmp_path):
 @pytest.fixture()
 def vehicle_slave():
     """The EvVehicle slave class instantiated directly in Python, initialised at t = 0."""
-    from evesc.fmu_build import _load_slave_class, slave_script
+    from evesc.fmi.build import _load_slave_class, slave_script
     slave = _load_slave_class(slave_script("EvVehicle"), "EvVehicle")(instance_name="direct", resources=None)
     slave.setup_experiment(0.0)
     slave.enter_initialization_mode()
@@ -369,7 +370,7 @@ def vehicle_slave():
 
 
 def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch):
-    from evesc import integrator
+    from evesc.physics import integrator
 
     def underflow(f, state, t, *rest):
         raise integrator.IntegrationError("step size underflow at t = 0.0005 s", t, state.y)
@@ -381,7 +382,7 @@ def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch)
 
 
 def test_non_finite_state_names_the_state(vehicle_slave, monkeypatch):
-    from evesc import integrator
+    from evesc.physics import integrator
     def diverged(f, state, t, t_end, *rest):
         y = [math.inf] + state.y[1:]
         return integrator.Run(integrator.SolverState(y, 0.001, state.y, t_end), y, None, 7)
@@ -434,7 +435,7 @@ def test_calls_out_of_the_fmi_state_machine_are_refused(fmus, unzipped):
 
 
 def test_a_step_beyond_the_documented_maximum_is_refused_at_once(fmus, unzipped):
-    from evesc.fmi_slave import MAX_STEP_SIZE
+    from evesc.fmi.slave import MAX_STEP_SIZE
     instance = Instance(fmus, unzipped, "EvVehicle")
     instance.initialize()
     assert f"1e+308 s is beyond the maximum {MAX_STEP_SIZE:g} s" in _refused(instance, instance.slave.doStep, 0.0, 1e308)

@@ -13,8 +13,8 @@ import math
 
 import pytest
 
-from evesc import vehicle
-from evesc.parameters import RoadParams, VehicleParams
+from evesc.physics import vehicle
+from evesc.physics.parameters import RoadParams, VehicleParams
 
 P = VehicleParams()
 

@@ -13,7 +13,7 @@ import textwrap
 
 import pytest
 
-from evesc.fmu_build import build_fmus
+from evesc.fmi.build import build_fmus
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from evesc.fmu_build import build_fmus
+from evesc.fmi.build import build_fmus
 
 # Non-default parameters per FMU; for the car and the driver they move outputs at t = 0 (other wheel loads; a
 # held steer), so that an output declared exact would be caught. The controller's outputs at t = 0 follow

@@ -2,8 +2,8 @@
 
 import math
 
-from evesc import integrator
-from evesc.integrator import SolverState, StepControl
+from evesc.physics import integrator
+from evesc.physics.integrator import SolverState, StepControl
 
 TIGHT = StepControl(rtol=1e-9, atol=1e-9, max_step=0.01)
 

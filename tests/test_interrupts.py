@@ -10,7 +10,7 @@ import textwrap
 
 import pytest
 
-from evesc.fmu_build import build_fmus
+from evesc.fmi.build import build_fmus
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -25,7 +25,8 @@ def fmu_dir(tmp_path_factory):
 def interrupted_run(fmu_dir, tmp_path, signum, extra_args=()):
     script = textwrap.dedent(f"""
         import gc, os, sys
-        from evesc import cli, integrator
+        from evesc import cli
+        from evesc.physics import integrator
         original, calls = integrator.integrate, [0]
         def integrate(*args, **kwargs):
             calls[0] += 1
@@ -58,7 +59,7 @@ def test_a_signal_inside_fmu_code_stops_the_run_cleanly(fmu_dir, tmp_path, signu
 
 def test_the_previous_handlers_are_back_after_a_run(fmu_dir):
     from evesc import api
-    from evesc.scenario import load
+    from evesc.cosim.scenario import load
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     api.run(load(os.path.join(ROOT, "scenarios/sine_with_dwell.toml"), ["duration=0.01"]), fmu_dir=fmu_dir)
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
@@ -98,7 +99,7 @@ def test_the_program_exits_130_for_a_ctrl_c_inside_an_import_and_ignores_one_aft
 
 
 def test_deferred_keeps_an_ignored_signal_ignored_and_delivers_to_the_previous_handler():
-    from evesc import interrupts
+    from evesc.support import interrupts
     saved = signal.getsignal(signal.SIGINT)
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -126,7 +127,8 @@ def test_python_m_keeps_the_exit_code_of_a_handled_interrupt(tmp_path):
     (tmp_path / "as_module.py").write_text(textwrap.dedent(f"""
         import ctypes, sys
         sys.path.insert(0, {ROOT!r})
-        from evesc import cli, interrupts
+        from evesc import cli
+        from evesc.support import interrupts
         ignore = interrupts.ignore_from_now
         def ignore_and_leave_the_flag_set():   # as an interrupted C-extension import leaves it, after the work
             ignore()

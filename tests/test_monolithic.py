@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from evesc import api, cli
-from evesc.schedule import sample_due
+from evesc.control.schedule import sample_due
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 
@@ -84,8 +84,8 @@ def test_sample_schedule():
 def test_a_failed_solver_step_is_reported_with_scipy_s_reason(monkeypatch):
     """The divergence report read `solver.message`, which scipy's RK45 does not have (AttributeError)."""
     from scipy.integrate import RK45
-    from evesc import monolithic
-    from evesc.scenario import Scenario
+    from evesc.cosim import monolithic
+    from evesc.cosim.scenario import Scenario
 
     class Failing(RK45):
         def step(self):

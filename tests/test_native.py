@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from evesc import native, native_build
+from evesc import native
+from evesc.native import build as native_build
 
 pytestmark = pytest.mark.skipif(native_build.missing_tools() is not None,
                                 reason=f"no native build possible here: {native_build.missing_tools()}")
@@ -28,9 +29,9 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 # patch, grade, wind), the derivatives and every signal printed exactly (repr keeps -0.0 apart from 0.0).
 PROBE = textwrap.dedent("""
     import json, random, sys
-    import evesc, evesc.native, evesc.vehicle as V
-    from evesc import integrator
-    from evesc.parameters import RoadParams, VehicleParams
+    import evesc, evesc.native, evesc.physics.vehicle as V
+    from evesc.physics import integrator
+    from evesc.physics.parameters import RoadParams, VehicleParams
     rng = random.Random(7)
     p = VehicleParams()
     roads = [RoadParams(), RoadParams(mu=0.3, mu_sliding=0.2, split_mu=0.1, grade=0.05, wind_speed=5.0,
@@ -101,15 +102,15 @@ def test_a_bundled_build_is_used_and_an_edited_source_falls_back_to_python(build
     used = _probe(env, copy.parent)
     assert used["vehicle"].startswith(str(bundled)), used["vehicle"]
     # Any edit of a compiled module changes the key: the build no longer matches and the Python code runs.
-    with open(copy / "tyre.py", "a", encoding="utf-8") as handle:
+    with open(copy / "physics" / "tyre.py", "a", encoding="utf-8") as handle:
         handle.write("\n# edited\n")
     stale = _probe(env, copy.parent)
-    assert stale["code"] == "python" and stale["vehicle"] == str(copy / "vehicle.py")
+    assert stale["code"] == "python" and stale["vehicle"] == str(copy / "physics" / "vehicle.py")
     assert stale["rows"] == used["rows"]
 
 
 def test_the_fmus_carry_the_build_beside_the_python_sources(build, tmp_path):
-    from evesc import fmu_build
+    from evesc.fmi import build as fmu_build
     paths = fmu_build.build_fmus(tmp_path, native=True)
     key = native.build_key()
     with zipfile.ZipFile(paths["EvVehicle"]) as fmu:
@@ -117,21 +118,21 @@ def test_the_fmus_carry_the_build_beside_the_python_sources(build, tmp_path):
     prefix = f"resources/evesc/{native.BUNDLE_FOLDER}/{key}/"
     assert f"{prefix}{native.MANIFEST}" in names
     for module in native.COMPILED_MODULES:
-        assert f"{prefix}evesc/{module}{native.abi_tag()}" in names
-        assert f"resources/evesc/{module}.py" in names   # for hosts of another Python
+        assert f"{prefix}evesc/{native.module_file(module, native.abi_tag())}" in names
+        assert f"resources/evesc/{native.module_file(module)}" in names   # for hosts of another Python
     assert not [n for n in names if n.endswith(native.abi_tag()) and not n.startswith(prefix)]
 
 
 def test_a_foreign_host_runs_the_fmu_on_its_bundled_build(build, tmp_path):
     """fmpy in a process that never imported evesc: the FMU's own copy of the package is the one imported,
     and it finds the build it carries."""
-    from evesc import fmu_build
+    from evesc.fmi import build as fmu_build
     paths = fmu_build.build_fmus(tmp_path, native=True)
     script = textwrap.dedent(f"""
         import sys
         from fmpy import simulate_fmu
         result = simulate_fmu({str(paths["EvVehicle"])!r}, stop_time=0.2, step_size=1e-3, output=["vx"])
-        module = sys.modules["evesc.vehicle"]
+        module = sys.modules["evesc.physics.vehicle"]
         print(module.__file__)
         print(repr(float(result["vx"][-1])))
     """)
@@ -140,7 +141,7 @@ def test_a_foreign_host_runs_the_fmu_on_its_bundled_build(build, tmp_path):
     proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True,
                           cwd=tmp_path)
     vehicle_file, vx = proc.stdout.strip().splitlines()[-2:]
-    assert f"{native.BUNDLE_FOLDER}/{native.build_key()}/evesc/vehicle{native.abi_tag()}" in vehicle_file
+    assert f"{native.BUNDLE_FOLDER}/{native.build_key()}/evesc/physics/vehicle{native.abi_tag()}" in vehicle_file
     assert 21.0 < float(vx) < 22.3   # coasting from 22.22 m/s for 0.2 s
 
 
@@ -151,11 +152,11 @@ def test_a_failing_compiler_is_named_and_the_fmus_fall_back_to_python(tmp_path, 
         native_build.build()
     assert not (tmp_path / "cache" / "native" / native.build_key()).exists()   # nothing half-made is left
 
-    from evesc import fmu_build
+    from evesc.fmi import build as fmu_build
     with pytest.raises(fmu_build.BuildError, match="mypyc failed"):
         fmu_build.build_fmus(tmp_path / "strict", native=True)
     paths = fmu_build.build_fmus(tmp_path / "fmus")   # default: a note, then the Python physics only
     with zipfile.ZipFile(paths["EvVehicle"]) as fmu:
         names = fmu.namelist()
-    assert "resources/evesc/vehicle.py" in names
+    assert "resources/evesc/physics/vehicle.py" in names
     assert not [n for n in names if native.BUNDLE_FOLDER in n]

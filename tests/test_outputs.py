@@ -11,8 +11,9 @@ import textwrap
 
 import pytest
 
-from evesc import cli, outputs
-from evesc.fmu_build import build_fmus
+from evesc import cli
+from evesc.support import outputs
+from evesc.fmi.build import build_fmus
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENARIO = os.path.join(ROOT, "scenarios", "sine_with_dwell.toml")
@@ -118,7 +119,7 @@ def test_a_second_writer_into_one_directory_is_refused(tmp_path, capsys):
     out = tmp_path / "shared"
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
         import sys
-        from evesc.outputs import lock_output_dir
+        from evesc.support.outputs import lock_output_dir
         lock_output_dir(sys.argv[1])
         print("locked", flush=True)
         sys.stdin.read()

@@ -7,9 +7,7 @@ import math
 
 import pytest
 
-from evesc.parameters import (MANEUVERS, SURFACES, BodyParams, BrakeParams, CosimParams, DriverParams,
-                              EscParams, MotorParams, ParameterError, RoadParams, SolverParams, TyreParams,
-                              VehicleParams, WheelParams)
+from evesc.physics.parameters import (MANEUVERS, SURFACES, BodyParams, BrakeParams, CosimParams, DriverParams, EscParams, MotorParams, ParameterError, RoadParams, SolverParams, TyreParams, VehicleParams, WheelParams)
 
 RECORDS = (BodyParams, TyreParams, WheelParams, MotorParams, BrakeParams, RoadParams, EscParams, DriverParams,
            CosimParams, SolverParams)

@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from evesc import provenance
+from evesc.fmi import provenance
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
@@ -27,8 +27,11 @@ def test_the_hashed_modules_are_the_ones_the_slave_scripts_import():
                (("vehicle_fmu", "evesc_vehicle_slave.py"), ("controller_fmu", "evesc_controller_slave.py"),
                 ("driver_fmu", "evesc_driver_slave.py"))]
     out = subprocess.run([sys.executable, "-c", IMPORTS, *scripts], capture_output=True, text=True, check=True)
-    imported = {name.removeprefix("evesc.") if name != "evesc" else "__init__"
-                for name in json.loads(out.stdout.strip().splitlines()[-1])}
+    imported = set()
+    for name in json.loads(out.stdout.strip().splitlines()[-1]):
+        stem = "/".join(name.split(".")[1:])   # evesc.fmi.slave -> fmi/slave
+        is_package = (provenance.PACKAGE_DIR / stem / "__init__.py").exists()
+        imported.add(f"{stem}/__init__" if stem and is_package else stem or "__init__")
     assert imported == set(provenance.FMU_MODULES)
 
 
@@ -37,10 +40,10 @@ def test_a_host_module_edit_keeps_the_hash_a_physics_edit_changes_it(tmp_path):
     shutil.copytree(provenance.PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
     before = provenance.physics_hash(copy)
     assert before == provenance.physics_hash()
-    for host_module in ("master.py", "sweep.py", "remote_ecu.py", "cli.py"):
+    for host_module in ("cosim/master.py", "procedures/sweep.py", "cosim/remote_ecu.py", "cli.py"):
         with open(copy / host_module, "a", encoding="utf-8") as handle:
             handle.write("\n# edited\n")
     assert provenance.physics_hash(copy) == before
-    with open(copy / "tyre.py", "a", encoding="utf-8") as handle:
+    with open(copy / "physics" / "tyre.py", "a", encoding="utf-8") as handle:
         handle.write("\n# edited\n")
     assert provenance.physics_hash(copy) != before

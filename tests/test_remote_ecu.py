@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 
 from evesc import api
-from evesc.fmu_build import build_fmus
-from evesc.system import parameter_values
-from evesc.remote_ecu import (MAGIC, NO_TOKEN, OP_FREE, OP_INIT, OP_STEP, _INPUTS, _N_IN as N_IN, _REPLY, _REQUEST,
-                              EcuServer, RemoteController, RemoteEcuError)
-from evesc.scenario import Scenario
+from evesc.fmi.build import build_fmus
+from evesc.cosim.system import parameter_values
+from evesc.cosim.remote_ecu import (MAGIC, NO_TOKEN, OP_FREE, OP_INIT, OP_STEP, _INPUTS, _N_IN as N_IN, _REPLY, _REQUEST, EcuServer, RemoteController, RemoteEcuError)
+from evesc.cosim.scenario import Scenario
 
 
 @pytest.fixture(scope="module")

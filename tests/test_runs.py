@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from evesc import api, plots
-from evesc.fmu_build import build_fmus
-from evesc.scenario import Scenario
+from evesc import api
+from evesc.analysis import plots
+from evesc.fmi.build import build_fmus
+from evesc.cosim.scenario import Scenario
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,8 @@ def test_the_same_inputs_give_bitwise_equal_outputs(fmus, mode):
 
 
 def test_demo_report_takes_the_limits_from_the_criteria_and_lists_the_plots_it_finds(tmp_path):
-    from evesc import criteria, demo
+    from evesc.analysis import criteria
+    from evesc.procedures import demo
     criterion = {"yaw_ratio_1s": {"value": 0.1, "pass": True}, "yaw_ratio_1_75s": {"value": None, "pass": False},
                  "lateral_displacement": {"value": 2.5, "pass": True}}
     summaries = {"mono, ESC on": {"criteria": criterion, "passed": False, "wall_time_s": 1.0}}

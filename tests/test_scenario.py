@@ -5,7 +5,7 @@ import math
 import pytest
 
 from evesc import cli
-from evesc.scenario import Scenario, ScenarioError, load
+from evesc.cosim.scenario import Scenario, ScenarioError, load
 
 GOOD = """\
 name = "t"
@@ -50,7 +50,7 @@ def test_toml_integers_for_floats_resolve_to_floats_and_derive(tmp_path):
 
 
 def test_differences_from_defaults_feed_the_report_and_code_built_overrides():
-    from evesc.report import parameter_differences
+    from evesc.analysis.report import parameter_differences
     scn = Scenario(name="sine_with_dwell").with_overrides({"road.mu": 0.5, "vehicle.mass": 1600})
     diff = scn.differences_from_defaults()
     defaults = Scenario()

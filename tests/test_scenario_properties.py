@@ -2,8 +2,8 @@
 
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
-from evesc.parameters import DriverParams
-from evesc.scenario import SECTIONS, Scenario, ScenarioError, from_document, load, section_fields
+from evesc.physics.parameters import DriverParams
+from evesc.cosim.scenario import SECTIONS, Scenario, ScenarioError, from_document, load, section_fields
 
 DRIVER_DEFAULTS = DriverParams().as_dict()
 KEYS = {section: sorted(section_fields(section)) for section in SECTIONS}

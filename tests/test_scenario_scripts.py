@@ -16,9 +16,10 @@ import matplotlib
 import numpy as np
 import pytest
 
-from evesc import api, criteria
-from evesc.fmu_build import build_fmus
-from evesc.provenance import check_fmu_hash
+from evesc import api
+from evesc.analysis import criteria
+from evesc.fmi.build import build_fmus
+from evesc.fmi.provenance import check_fmu_hash
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -171,7 +172,7 @@ def test_gauss_seidel_at_the_ecu_period_matches_mono(modes, fmu_dir, jacobi):
 
 
 def test_compare_modes_reports_what_evesc_compare_records(jacobi):
-    from evesc.compare import errors
+    from evesc.procedures.compare import errors
     expected = errors(jacobi["cosim"], jacobi["mono"])
     assert {k: jacobi[k] for k in expected} == expected
     t, mono = jacobi["cosim"].time, jacobi["mono"]
@@ -220,7 +221,9 @@ import matplotlib
 for name in ("vehicle_fmu_alone", "closed_loop", "cosim_vs_mono"):
     spec = importlib.util.spec_from_file_location(name, {str(SCENARIOS)!r} + "/" + name + ".py")
     spec.loader.exec_module(importlib.util.module_from_spec(spec))
-from evesc import api, compare, plots, sweep
+from evesc import api
+from evesc.analysis import plots
+from evesc.procedures import compare, sweep
 scn = api.load_scenario({str(SCENARIOS / "sine_with_dwell.toml")!r}, ["duration=0.2"])
 api.write_run(api.run(scn, mode="mono"), scn, {str(tmp_path / "run")!r})
 rows = [{{"road.mu": str(mu), "driver.amplitude": str(a), "passed": "true"}} for mu in (0.5, 1.0) for a in (1, 2)]

@@ -5,9 +5,10 @@ import os
 import sys
 from pathlib import Path
 
-from evesc import api, component
-from evesc.fmu_build import build_fmus
-from evesc.scenario import load
+from evesc import api
+from evesc.cosim import component
+from evesc.fmi.build import build_fmus
+from evesc.cosim.scenario import load
 
 # Audit hooks cannot be removed: one hook for the whole session, recording only while a test sets "active".
 _AUDIT = {"installed": False, "active": False, "opened": []}

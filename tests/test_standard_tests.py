@@ -7,12 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evesc import api, cli, criteria, driver, fmvss126
-from evesc.esc import steady_yaw_rate
-from evesc.fmu_build import build_fmus
-from evesc.parameters import DriverParams
-from evesc.results import Result
-from evesc.scenario import Scenario
+from evesc import api, cli
+from evesc.analysis import criteria
+from evesc.control import driver
+from evesc.procedures import fmvss126
+from evesc.control.esc import steady_yaw_rate
+from evesc.fmi.build import build_fmus
+from evesc.physics.parameters import DriverParams
+from evesc.cosim.results import Result
+from evesc.cosim.scenario import Scenario
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from evesc import api
-from evesc.fmu_build import build_fmus
-from evesc.scenario import Scenario, ScenarioError
-from evesc.sweep import parse_grid, robustness_map, sweep
+from evesc.fmi.build import build_fmus
+from evesc.cosim.scenario import Scenario, ScenarioError
+from evesc.procedures.sweep import parse_grid, robustness_map, sweep
 
 
 def read_rows(path):
@@ -48,7 +48,7 @@ def test_sweep_rows_equal_single_runs_and_resume(fmus, tmp_path):
 def fail_at_run_time(maneuver, scn, point, mode, fmu_dir):
     """run_point, with the run of one manoeuvre failing inside it (as a solver that gives up would)."""
     from evesc import api
-    from evesc.sweep import run_point
+    from evesc.procedures.sweep import run_point
     if point["driver.maneuver"] != maneuver:
         return run_point(scn, point, mode, fmu_dir)
     real = api.run
@@ -94,7 +94,7 @@ def test_robustness_map_over_two_axes(tmp_path):
 def kill_worker_once(marker, scn, point, mode, fmu_dir):
     """The first call anywhere kills its worker process outright; later calls run normally."""
     import os
-    from evesc.sweep import run_point
+    from evesc.procedures.sweep import run_point
     try:
         fd = os.open(marker, os.O_CREAT | os.O_EXCL)
     except FileExistsError:
@@ -123,7 +123,7 @@ def test_a_killed_worker_loses_no_row(fmus, tmp_path):
 def run_then_die_once(marker, scn, point, mode, fmu_dir):
     """run_point; the first worker to get here then dies without cleaning up (its FMU folder stays)."""
     import os
-    from evesc.sweep import run_point
+    from evesc.procedures.sweep import run_point
     row = run_point(scn, point, mode, fmu_dir)
     try:
         fd = os.open(marker, os.O_CREAT | os.O_EXCL)
@@ -145,8 +145,8 @@ def test_a_sweep_removes_its_workers_temp_folders_even_of_a_killed_one(fmus, tmp
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         import test_sweep
         cloudpickle.register_pickle_by_value(test_sweep)
-        from evesc.scenario import Scenario
-        from evesc.sweep import parse_grid, sweep
+        from evesc.cosim.scenario import Scenario
+        from evesc.procedures.sweep import parse_grid, sweep
         scn = Scenario(name="sine_with_dwell").with_overrides({{"duration": 0.2}})
         rows = sweep(scn, parse_grid(["road.mu=0.5,0.7,0.9"]), sys.argv[1], workers=2, fmu_dir=sys.argv[2],
                      progress=False, runner=functools.partial(test_sweep.run_then_die_once, sys.argv[3]))

@@ -7,8 +7,8 @@ import os
 import pytest
 
 from evesc import cli
-from evesc.scenario import Scenario, ScenarioError
-from evesc.sweep import RunsFile, parse_grid, sweep, sweep_identity
+from evesc.cosim.scenario import Scenario, ScenarioError
+from evesc.procedures.sweep import RunsFile, parse_grid, sweep, sweep_identity
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENARIO = os.path.join(ROOT, "scenarios", "sine_with_dwell.toml")
@@ -108,7 +108,7 @@ def test_the_command_refuses_then_starts_over_with_fresh(tmp_path, capsys):
 
 
 def test_runs_csv_or_sweep_json_that_is_not_a_regular_file_is_refused(tmp_path):
-    from evesc.outputs import OutputError
+    from evesc.support.outputs import OutputError
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
     out = tmp_path / "sweep"

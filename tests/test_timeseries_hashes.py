@@ -57,7 +57,7 @@ def run_digest(path: str, overrides: list[str], mode: str, fmu_dir) -> str:
 
 @pytest.fixture(scope="module")
 def fmu_dir(tmp_path_factory):
-    from evesc.fmu_build import build_fmus
+    from evesc.fmi.build import build_fmus
     dest = tmp_path_factory.mktemp("fmus")
     build_fmus(dest)
     return dest
@@ -80,7 +80,7 @@ def test_every_pinned_case_still_runs(pinned):
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
-    from evesc.fmu_build import build_fmus
+    from evesc.fmi.build import build_fmus
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
         build_fmus(tmp)

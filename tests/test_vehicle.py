@@ -6,9 +6,10 @@ import math
 
 import pytest
 
-from evesc import driver, vehicle
-from evesc.body import axle_loads, wheel_loads
-from evesc.parameters import RoadParams, VehicleParams
+from evesc.control import driver
+from evesc.physics import vehicle
+from evesc.physics.body import axle_loads, wheel_loads
+from evesc.physics.parameters import RoadParams, VehicleParams
 
 from plant import SIGNAL_INDEX, STATE_INDEX, inputs, simulate_plant
 

@@ -1,8 +1,8 @@
 """EvVehicle: the four in-wheel-motor car as an FMI 2.0 co-simulation slave.
 
 Thin: the variables come from the parameter records and signals.SIGNALS, the
-equations from evesc.vehicle, the solver from evesc.integrator (the plumbing is
-evesc.fmi_slave and evesc.model_description). Outputs are not direct
+equations from evesc.physics.vehicle, the solver from evesc.physics.integrator (the plumbing is
+evesc.fmi.slave and evesc.fmi.model_description). Outputs are not direct
 feedthrough: they change only at exitInitializationMode and at the end of each
 doStep.
 """
@@ -10,10 +10,10 @@ doStep.
 import dataclasses
 from typing import NamedTuple
 
-from evesc import integrator, vehicle
-from evesc.fmi_slave import EvescSlave, SlaveError, first_non_finite
-from evesc.model_description import INPUT, OUTPUT, PARAMETER, Port, parameter_ports, signal_ports
-from evesc.parameters import RoadParams, SolverParams, VehicleParams
+from evesc.physics import integrator, vehicle
+from evesc.fmi.slave import EvescSlave, SlaveError, first_non_finite
+from evesc.fmi.model_description import INPUT, OUTPUT, PARAMETER, Port, parameter_ports, signal_ports
+from evesc.physics.parameters import RoadParams, SolverParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())
 ROAD_FIELDS = tuple(f.name for f in dataclasses.fields(RoadParams))
@@ -29,7 +29,7 @@ class Config(NamedTuple):
 
 
 class Integration(NamedTuple):
-    """Where the plant's integration stands (its state in STATE_NAMES order, evesc.integrator.SolverState),
+    """Where the plant's integration stands (its state in STATE_NAMES order, evesc.physics.integrator.SolverState),
     and the inputs its derivative there was evaluated for: the right-hand side stays the same while they do."""
     solver: integrator.SolverState
     inputs: list | None = None

@@ -12,10 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from . import criteria, native, plots, report
-from .outputs import OutputError, check_target
-from .results import Result, write_csv, write_json
-from .scenario import Scenario, load
+from .analysis import criteria, plots, report
+from . import native
+from .support.outputs import OutputError, check_target
+from .cosim.results import Result, write_csv, write_json
+from .cosim.scenario import Scenario, load
 
 MODES = ("cosim", "mono")
 
@@ -29,10 +30,10 @@ def run(scn: Scenario, mode: str = "cosim", fmu_dir: str | Path | None = None, d
         **master_options) -> Result:
     """One run: `cosim` through the FMUs and evesc's fmpy master, `mono` through the monolithic reference."""
     if mode == "mono":
-        from .monolithic import simulate
+        from .cosim.monolithic import simulate
         return simulate(scn)
     if mode == "cosim":
-        from .master import simulate as cosimulate
+        from .cosim.master import simulate as cosimulate
         return cosimulate(scn, fmu_dir=fmu_dir, debug=debug, **master_options)
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from . import interrupts   # standard library only, like this module's own imports: main() imports the rest,
+from .support import interrupts
                            # so that a Ctrl-C landing in those imports is already its to handle
 
 
@@ -14,8 +14,8 @@ def _imports() -> None:
     import json
     from pathlib import Path
 
-    from .outputs import OutputError
-    from .scenario import Scenario, ScenarioError, load
+    from .support.outputs import OutputError
+    from .cosim.scenario import Scenario, ScenarioError, load
 
 
 class UsageError(Exception):
@@ -55,7 +55,7 @@ def _scenario(args) -> Scenario:
 
 def _out_dir(path: str) -> Path:
     """The output directory, created, writable and locked for this command (results.lock_output_dir)."""
-    from .outputs import lock_output_dir
+    from .support.outputs import lock_output_dir
     return lock_output_dir(path)
 
 
@@ -73,7 +73,7 @@ def cmd_run(args) -> int:
     if args.ecu:
         if args.mode == "mono":
             raise UsageError("--ecu runs the controller in another process; it does not apply to --mode mono")
-        from .remote_ecu import parse_address
+        from .cosim.remote_ecu import parse_address
         try:
             parse_address(args.ecu)
         except ValueError as exc:
@@ -110,7 +110,7 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 
 def cmd_build(args) -> int:
-    from .fmu_build import build_fmus
+    from .fmi.build import build_fmus
     if args.dest is not None:
         dest = Path(args.dest)
         if not str(args.dest).strip():
@@ -128,7 +128,7 @@ def cmd_build(args) -> int:
 
 
 def cmd_native(args) -> int:
-    from . import native_build
+    from .native import build as native_build
     if args.action == "build":
         try:
             native_build.build(log=print, force=args.force)
@@ -139,7 +139,7 @@ def cmd_native(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .fmu_build import validate_fmus
+    from .fmi.build import validate_fmus
     findings = validate_fmus(args.dir)
     bad = 0
     for name, problems in findings.items():
@@ -151,13 +151,13 @@ def cmd_validate(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from .demo import main_job
+    from .procedures.demo import main_job
     main_job(_out_dir(args.out), fmu_dir=args.fmu_dir)
     return 0
 
 
 def cmd_compare(args) -> int:
-    from .compare import compare
+    from .procedures.compare import compare
     scn = _scenario(args)
     steps = None
     if args.steps:
@@ -175,7 +175,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_fmvss126(args) -> int:
-    from . import fmvss126
+    from .procedures import fmvss126
     overrides = _overrides(args, with_esc=False)  # the procedure runs the ESC states itself
     base = load(args.scenario) if args.scenario else None
     base = fmvss126.base_scenario(overrides, base)
@@ -207,7 +207,7 @@ def cmd_fmvss126(args) -> int:
 
 
 def cmd_ssp(args) -> int:
-    from .ssp import export_ssp
+    from .cosim.ssp import export_ssp
     scn = _scenario(args)
     path = export_ssp(scn, Path(args.out), fmu_dir=args.fmu_dir)
     print(f"wrote {path}")
@@ -215,7 +215,7 @@ def cmd_ssp(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import parse_grid, robustness_map, sweep
+    from .procedures.sweep import parse_grid, robustness_map, sweep
     scn = _scenario(args)
     grid = parse_grid(args.grid or [])
     if not grid:
@@ -240,7 +240,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_ecu_serve(args) -> int:
-    from .remote_ecu import EcuServer
+    from .cosim.remote_ecu import EcuServer
     server = EcuServer(args.host, args.port, fmu_dir=args.fmu_dir)
     host, port = server.address
     print(f"evesc ecu-serve: EscController on udp://{host}:{port}", flush=True)

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from urllib.parse import urlparse
 
-from . import interrupts
+from ..support import interrupts
 from .component import Component
 from .system import BY_NAME
 
@@ -65,7 +65,7 @@ class EcuServer:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, fmu_dir: str | Path | None = None,
                  idle_timeout_s: float = SESSION_IDLE_S, clock=time.monotonic):
-        from .fmu_build import fmu_paths
+        from ..fmi.build import fmu_paths
         self.fmu_path = fmu_paths(fmu_dir)["EscController"]
         if not self.fmu_path.exists():
             raise FileNotFoundError(f"{self.fmu_path}: FMU not found; build the FMUs with `evesc build`")

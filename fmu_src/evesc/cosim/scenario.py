@@ -22,8 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
-                         SolverParams, VehicleParams)
+from ..physics.parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams, SolverParams, VehicleParams)
 
 TOP_LEVEL_KEYS = ("name", "description", "duration")
 # Section -> record type; "vehicle" is the flat union of the plant's part records.
@@ -316,7 +315,7 @@ def _resolve_table_file(drv: DriverParams, source: str, text: str) -> DriverPara
         raise ScenarioError(f"{where}: {_short(str(path))} is not a regular file")
     if info.st_size > MAX_TABLE_BYTES:
         raise ScenarioError(f"{where}: {_short(str(path))} is larger than {MAX_TABLE_BYTES >> 20} MiB")
-    from .driver import load_steering_table
+    from ..control.driver import load_steering_table
     try:
         load_steering_table(str(path))   # its mistakes are the scenario's, named now (exit 2), not mid-run
     except (OSError, ValueError, UnicodeDecodeError, csv.Error) as exc:

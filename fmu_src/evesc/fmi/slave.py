@@ -11,9 +11,9 @@ parameter records' metadata and ``signals.SIGNALS``) and implements three hooks:
 This module is the run-time: value references over one flat buffer per type (the
 per-variable lambdas of pythonfmu are slow, fmi.md), the life cycle with its
 allowed-state table, statuses and log messages, getting and setting the complete
-FMU state (its format and bytes: evesc.fmu_state) and the build-time physics
+FMU state (its format and bytes: evesc.fmi.fmu_state) and the build-time physics
 hash. What the model description says of the variables (ports, units, the XML)
-is evesc.model_description.
+is evesc.fmi.model_description.
 
 How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper,
 src/pythonfmu/PySlaveInstance.cpp): ``do_step`` returning False is fmi2Discard; any
@@ -50,13 +50,14 @@ from typing import Any
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
-from . import __version__, fmu_state, provenance
+from .. import __version__
+from . import fmu_state, provenance
 # Every physics module a slave uses, imported with the first FMU a host loads: later FMUs share this `evesc`
 # from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
-from . import driver, esc, integrator, schedule, vehicle  # noqa: F401
-from .model_description import CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port, \
-    complete_xml, scalar_variable
-from .parameters import ParameterError
+from ..control import driver, esc, schedule
+from ..physics import integrator, vehicle
+from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port, complete_xml, scalar_variable)
+from ..physics.parameters import ParameterError
 
 
 class Mode(Enum):
@@ -99,7 +100,7 @@ class SlaveError(Exception):
 
 # The evesc package this process runs: the first one imported, which the interpreter keeps for every FMU loaded
 # later. Its build hash is read now, while an FMU's temporary folder holding it still exists.
-_RUNNING_FROM = os.path.dirname(os.path.abspath(__file__))
+_RUNNING_FROM = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # evesc/, above fmi/
 _running_build = provenance.build_hash(os.path.dirname(_RUNNING_FROM))   # unknown: not from an FMU
 
 
@@ -491,7 +492,7 @@ class EvescSlave(Fmi2Slave):
             for obj in (self, type(self), self.log_queue):
                 ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
-    # -- FMU state: everything that determines the future, JSON-ready (evesc.fmu_state)
+    # -- FMU state: everything that determines the future, JSON-ready (evesc.fmi.fmu_state)
     @_fmi_call
     def _get_fmu_state(self):
         return fmu_state.capture(self._mode.value, self._start_time, self._time, self._dirty,

@@ -23,13 +23,13 @@ import time as wallclock
 import numpy as np
 from scipy.integrate import RK45
 
-from . import driver as driver_model
-from . import esc as esc_model
-from . import integrator, vehicle
+from ..control import driver as driver_model
+from ..control import esc as esc_model
+from ..physics import integrator, vehicle
 from .results import Result
 from .scenario import Scenario
-from .schedule import sample_due
-from .signals import COLUMNS
+from ..control.schedule import sample_due
+from ..fmi.signals import COLUMNS
 from .system import feeding
 
 _N_PLANT = len(vehicle.STATE_NAMES)

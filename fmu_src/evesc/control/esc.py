@@ -27,10 +27,10 @@ from __future__ import annotations
 import math
 from typing import Final, NamedTuple
 
-from . import motor
-from .body import WHEEL_SIDE, axle_loads, wheel_loads
-from .parameters import EscParams, VehicleParams
-from .tyre import cornering_stiffness
+from ..physics import motor
+from ..physics.body import WHEEL_SIDE, axle_loads, wheel_loads
+from ..physics.parameters import EscParams, VehicleParams
+from ..physics.tyre import cornering_stiffness
 
 INPUT_NAMES = (
     "delta", "yaw_rate", "ay", "ax",

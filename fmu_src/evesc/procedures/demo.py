@@ -5,17 +5,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import api, native, plots
+from .. import api, native
+from ..analysis import plots
 from .compare import errors
-from .criteria import (LATERAL_DISPLACEMENT_LIMIT, LATERAL_DISPLACEMENT_TIME, YAW_RATIO_1_75S_LIMIT,
-                       YAW_RATIO_1S_LIMIT)
-from .report import RUN_PLOTS, plots_section, write_report
-from .results import Result, write_json
-from .scenario import Scenario
+from ..analysis.criteria import (LATERAL_DISPLACEMENT_LIMIT, LATERAL_DISPLACEMENT_TIME, YAW_RATIO_1_75S_LIMIT, YAW_RATIO_1S_LIMIT)
+from ..analysis.report import RUN_PLOTS, plots_section, write_report
+from ..cosim.results import Result, write_json
+from ..cosim.scenario import Scenario
 
 
 def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | None = None) -> dict:
-    from .fmu_build import build_fmus
+    from ..fmi.build import build_fmus
     out = Path(out)
     built = build_fmus(fmu_dir)
     print("built " + ", ".join(str(p) for p in built.values()))

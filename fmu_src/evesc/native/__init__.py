@@ -6,7 +6,7 @@ is written twice, and the compiled code gives the same numbers as the Python cod
 
 Which one runs is decided once, when the package is imported (``evesc/__init__.py`` calls ``activate``):
 if a build made from exactly these source files for this interpreter exists, its folder goes in front of
-the package's ``__path__``, so ``import evesc.vehicle`` finds the extension module before ``vehicle.py``.
+the package's ``__path__``, so ``import evesc.physics.vehicle`` finds the extension module before ``vehicle.py``.
 Otherwise, or with ``EVESC_NATIVE=0`` in the environment, the Python modules run. A build is looked for in
 the package's own ``_native`` folder (how an FMU carries it) and in the user cache (``EVESC_CACHE_DIR``,
 else ``$XDG_CACHE_HOME/evesc`` or ``~/.cache/evesc``). Its folder name is a hash of the sources and the
@@ -24,12 +24,19 @@ import sys
 from importlib.machinery import EXTENSION_SUFFIXES
 
 # os.path rather than pathlib, sysconfig: this runs at every `import evesc`, FMU hosts included.
-PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # evesc/, above native/
 
 # Compiled together (one mypyc group): the plant and its solver, the ECU and the driver, and the parameter
 # records they read (native records make every parameter read a field access instead of a lookup).
-COMPILED_MODULES = ("parameters", "tyre", "body", "motor", "brake", "road", "vehicle", "integrator",
-                    "schedule", "esc", "driver")
+COMPILED_MODULES = ("physics.parameters", "physics.tyre", "physics.body", "physics.motor", "physics.brake",
+                    "physics.road", "physics.vehicle", "physics.integrator", "control.schedule", "control.esc",
+                    "control.driver")
+COMPILED_PACKAGES = ("physics", "control")
+
+
+def module_file(name: str, suffix: str = ".py") -> str:
+    """A compiled module's file, relative to the package folder: "physics.tyre" -> physics/tyre.py."""
+    return os.path.join(*name.split(".")) + suffix
 
 DISABLE_VARIABLE = "EVESC_NATIVE"       # "0": always the Python modules
 CACHE_VARIABLE = "EVESC_CACHE_DIR"
@@ -49,7 +56,7 @@ def build_key(package_dir: str = PACKAGE_DIR) -> str:
     """Hash of the compiled modules' sources and the interpreter ABI: the name of a matching build."""
     digest = hashlib.sha256(abi_tag().encode())
     for name in COMPILED_MODULES:
-        with open(os.path.join(package_dir, f"{name}.py"), "rb") as handle:
+        with open(os.path.join(package_dir, module_file(name)), "rb") as handle:
             source = handle.read()
         digest.update(len(source).to_bytes(8, "little"))
         digest.update(source)
@@ -81,30 +88,40 @@ def is_complete(folder: str | os.PathLike) -> bool:
     """A build folder with its manifest and one extension per compiled module."""
     suffix = abi_tag()
     return (os.path.isfile(os.path.join(folder, MANIFEST))
-            and all(os.path.isfile(os.path.join(folder, "evesc", f"{name}{suffix}")) for name in COMPILED_MODULES))
+            and all(os.path.isfile(os.path.join(folder, "evesc", module_file(name, suffix))) for name in COMPILED_MODULES))
 
 
-def activate(package_path: list[str]) -> str | None:
-    """Put a matching build in front of `package_path` (the package's ``__path__``); the folder or None.
+_found: list[str | None] = []   # the build activate() chose, once per process
 
-    Called once, from evesc/__init__.py, before any compiled module can have been imported: a process never
-    mixes compiled and Python versions of these modules.
+
+def activate(package_path: list[str], subpackage: str) -> str | None:
+    """Put the matching build's folder of `subpackage` in front of `package_path` (that subpackage's
+    ``__path__``); the build folder or None.
+
+    Called from the compiled subpackages' __init__, before any of their modules can have been imported; the
+    build is chosen once, by the first of them, so a process never mixes compiled and Python versions.
     """
     global active_build
-    if os.environ.get(DISABLE_VARIABLE, "1") == "0" or not abi_tag():
-        return None
-    try:
-        found = find_build(build_key())
-    except OSError:   # a source missing or unreadable: run what is there, as Python
-        return None
+    if not _found:
+        _found.append(_choose_build())
+    found = _found[0]
     if found is None:
         return None
-    package_path.insert(0, os.path.join(found, "evesc"))
+    package_path.insert(0, os.path.join(found, "evesc", subpackage))
     # mypyc's shared runtime of the group is a top-level extension module beside the package folder.
     if found not in sys.path:
         sys.path.append(found)
     active_build = found
     return found
+
+
+def _choose_build() -> str | None:
+    if os.environ.get(DISABLE_VARIABLE, "1") == "0" or not abi_tag():
+        return None
+    try:
+        return find_build(build_key())
+    except OSError:   # a source missing or unreadable: run what is there, as Python
+        return None
 
 
 def describe() -> str:

@@ -13,10 +13,10 @@ from __future__ import annotations
 import time as wallclock
 from pathlib import Path
 
-from . import interrupts
+from ..support import interrupts
 from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
-from .fmu_build import fmu_paths
+from ..fmi.build import fmu_paths
 from .observers import RealtimePacer, Recorder
 from .results import Result
 from .scenario import Scenario
@@ -104,7 +104,7 @@ def checked_fmus(fmu_dir, check_hash: bool) -> dict[str, Path]:
         if not path.exists():
             raise CosimError(f"{path}: FMU not found; build the FMUs with `evesc build`")
     if check_hash:
-        from .provenance import check_fmu_hash
+        from ..fmi.provenance import check_fmu_hash
         for path in paths.values():
             check_fmu_hash(path)
     return paths

@@ -4,7 +4,7 @@ Each FMU is its repository slave script (vehicle_fmu/, controller_fmu/,
 driver_fmu/) built with pythonfmu, bundling this package as resources/evesc, the
 build-time physics hash as resources/evesc_build.json and a generated
 documentation/index.html. Units, descriptions and the default experiment are
-written into modelDescription.xml by the slave base class (evesc.fmi_slave).
+written into modelDescription.xml by the slave base class (evesc.fmi.slave).
 
 On Linux x86-64 with a C compiler, binaries/linux64/<model>.so is then evesc's own loader (loader/fmu_loader.c):
 it loads a Python runtime globally if the host has none, then pythonfmu's wrapper, which goes beside it as
@@ -29,7 +29,7 @@ from pathlib import Path
 
 from . import provenance
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]   # evesc/, above fmi/
 REPOSITORY = PACKAGE_DIR.parents[1]   # fmu_src/evesc -> the repository, in a source checkout
 
 # Model name -> (repository folder, slave script).
@@ -46,7 +46,7 @@ BUILD_OPTIONS = {
 }
 
 
-LOADER_DIR = PACKAGE_DIR / "loader"          # fmu_loader.c and the FMI 2.0 headers it includes
+LOADER_DIR = PACKAGE_DIR / "fmi" / "loader"          # fmu_loader.c and the FMI 2.0 headers it includes
 LOADER_PLATFORM = "linux64"
 WRAPPER_SUFFIX = "_pythonfmu"                 # binaries/linux64/<model>_pythonfmu.so: pythonfmu's wrapper
 
@@ -142,7 +142,7 @@ def _package_copy(target: Path, native: bool | None) -> Path:
     """The package as the FMUs bundle it: its sources, and the compiled physics under _native/."""
     import shutil
 
-    from . import native_build
+    from ..native import build as native_build
     shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.pyd",
                                                                         native_build.native.BUNDLE_FOLDER,
                                                                         LOADER_DIR.name))
@@ -274,7 +274,7 @@ def _start_text(value) -> str:
 
 def documentation_html(slave_class, digest: str) -> str:
     """documentation/index.html: what the model is, its assumptions, every variable."""
-    from .fmi_slave import CAUSALITIES, MAX_STEP_SIZE, TYPE_NAME   # here: the slave class has loaded it
+    from .slave import CAUSALITIES, MAX_STEP_SIZE, TYPE_NAME
     model = slave_class.__name__
     e = html.escape
     ports = sorted(slave_class.all_ports(), key=lambda p: CAUSALITIES.index(p.causality))

@@ -17,9 +17,9 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from .fmu_build import fmu_paths
+from ..fmi.build import fmu_paths
 from .system import CONNECTIONS, FMUS, parameter_values
-from .outputs import check_target, replacing
+from ..support.outputs import check_target, replacing
 from .scenario import Scenario
 
 NS = {
@@ -165,7 +165,7 @@ def check_ssp_fmu_hashes(ssp_path) -> None:
     import shutil
     import tempfile
 
-    from .provenance import check_fmu_hash, physics_hash
+    from ..fmi.provenance import check_fmu_hash, physics_hash
 
     path = Path(ssp_path)
     installed = physics_hash()

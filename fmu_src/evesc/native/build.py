@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import native
+from .. import native
 
 
 class NativeBuildError(RuntimeError):
@@ -59,12 +59,16 @@ def build(log=None, force: bool = False) -> Path:
         tmp = Path(tmp)
         src = tmp / "src" / "evesc"
         src.mkdir(parents=True)
-        # The package's __init__ and native are there for mypy's analysis only; they are not compiled.
-        for name in ("__init__", "native", *native.COMPILED_MODULES):
-            shutil.copy2(Path(native.PACKAGE_DIR) / f"{name}.py", src / f"{name}.py")
+        # The packages' __init__ files and native are there for mypy's analysis only; they are not compiled.
+        for name in ("__init__", "native/__init__", *(f"{p}/__init__" for p in native.COMPILED_PACKAGES),
+                     *native.COMPILED_MODULES):
+            relative = native.module_file(name) if "." in name else f"{name}.py"
+            (src / relative).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(Path(native.PACKAGE_DIR) / relative, src / relative)
         if native.build_key(str(src)) != key:   # the build must be of the sources its name says
             raise NativeBuildError("the physics sources changed while the build started; run it again")
-        command = [sys.executable, "-m", "mypyc", *(f"evesc/{name}.py" for name in native.COMPILED_MODULES)]
+        command = [sys.executable, "-m", "mypyc",
+                   *(f"evesc/{native.module_file(name)}" for name in native.COMPILED_MODULES)]
         env = {**os.environ, "MYPY_CACHE_DIR": str(tmp / "mypy_cache"), native.DISABLE_VARIABLE: "0"}
         proc = subprocess.run(command, cwd=src.parent, env=env, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -76,10 +80,11 @@ def build(log=None, force: bool = False) -> Path:
             detail = "; ".join(lines[-5:]) or (proc.stderr.strip().splitlines() or ["no output"])[-1]
             raise NativeBuildError(f"mypyc failed ({' '.join(command[1:4])} ...): {detail}")
         out = tmp / "out"
-        (out / "evesc").mkdir(parents=True)
         suffix = native.abi_tag()
         for name in native.COMPILED_MODULES:
-            shutil.copy2(src / f"{name}{suffix}", out / "evesc" / f"{name}{suffix}")
+            built = native.module_file(name, suffix)
+            (out / "evesc" / built).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src / built, out / "evesc" / built)
         runtime = list(src.parent.glob(f"*__mypyc{suffix}"))
         if len(runtime) != 1:
             raise NativeBuildError(f"mypyc left {len(runtime)} shared runtime libraries, expected one")

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from .component import Component, CosimError
 from .extrapolation import Extrapolator
-from .schedule import next_sample_time
+from ..control.schedule import next_sample_time
 from .system import PLANT, feeding
 
 

@@ -28,11 +28,12 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from . import api, criteria, plots, report
-from .driver import completion_of_steer
-from .esc import steady_yaw_rate
-from .results import Result, write_json
-from .scenario import Scenario
+from .. import api
+from ..analysis import criteria, plots, report
+from ..control.driver import completion_of_steer
+from ..control.esc import steady_yaw_rate
+from ..cosim.results import Result, write_json
+from ..cosim.scenario import Scenario
 
 SIS_RAMP_RATE = math.radians(13.5)        # rad/s steering-wheel rate of the slowly increasing steer
 REFERENCE_LATERAL_ACCELERATION = 0.3      # g: A gives this lateral acceleration

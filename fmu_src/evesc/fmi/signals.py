@@ -6,7 +6,8 @@ Units are SI; "1" is dimensionless.
 
 from __future__ import annotations
 
-from . import driver, esc, vehicle
+from ..control import driver, esc
+from ..physics import vehicle
 
 # Wheel suffix -> its name in descriptions, from vehicle.WHEELS: "fl" -> "front left".
 _AXLE, _SIDE = {"f": "front", "r": "rear"}, {"l": "left", "r": "right"}

@@ -17,9 +17,9 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
-from . import native
+from .. import native
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]   # evesc/, above fmi/
 BUILD_INFO_FILE = "evesc_build.json"   # in the FMU's resources/, written by the build
 HASH_VARIABLE = "physics_hash"
 UNKNOWN_HASH = "unknown"                # what a slave reports without build information
@@ -27,8 +27,10 @@ UNKNOWN_HASH = "unknown"                # what a slave reports without build inf
 
 # The modules an FMU runs (its slave script imports exactly these; tests/test_provenance.py checks it):
 # editing any other module (command line, master, analysis) does not make an FMU stale.
-FMU_MODULES = ("__init__", "native", "fmi_slave", "model_description", "fmu_state", "provenance", "signals",
-               *native.COMPILED_MODULES)
+FMU_MODULES = ("__init__", "native/__init__", "fmi/__init__", "fmi/slave", "fmi/model_description",
+               "fmi/fmu_state", "fmi/provenance", "fmi/signals",
+               *(f"{package}/__init__" for package in native.COMPILED_PACKAGES),
+               *(name.replace(".", "/") for name in native.COMPILED_MODULES))
 
 
 class StaleFmuError(RuntimeError):
@@ -49,7 +51,7 @@ def physics_hash(package_dir: str | Path | None = None) -> str:
 
 def write_build_info(path: str | Path, digest: str) -> Path:
     """The file bundled as resources/evesc_build.json."""
-    from . import __version__
+    from .. import __version__
     path = Path(path)
     path.write_text(json.dumps({HASH_VARIABLE: digest, "evesc_version": __version__}, indent=2) + "\n")
     return path

@@ -6,7 +6,7 @@ A slave declares its variables as a table of ``Port`` records, built from the pa
 declared once (``scalar_variable``); ``complete_xml`` adds what pythonfmu 0.7 does not write: the units
 as FMI 2.0 base-unit exponents, the outputs' (empty) dependencies and the initial unknowns.
 
-Only the slaves import this module (through evesc.fmi_slave): the physics never imports pythonfmu.
+Only the slaves import this module (through evesc.fmi.slave): the physics never imports pythonfmu.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Variability, Real
 from pythonfmu.variables import ScalarVariable
 
 from . import provenance
-from .parameters import describe_range
+from ..physics.parameters import describe_range
 from .signals import SIGNALS
 
 PARAMETER, INPUT, OUTPUT, LOCAL = "parameter", "input", "output", "local"
@@ -71,7 +71,7 @@ def signal_ports(names: Iterable[str], causality: str, variability: str | None =
 
 HASH_PORT = Port(provenance.HASH_VARIABLE, str, LOCAL, "",
                  "sha256 of the evesc package sources this FMU was built from (compare with "
-                 "evesc.provenance.physics_hash())", None, "constant")
+                 "evesc.fmi.provenance.physics_hash())", None, "constant")
 
 
 def scalar_variable(port: Port) -> ScalarVariable:

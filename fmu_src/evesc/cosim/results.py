@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import OutputError, check_target, replacing  # noqa: F401 (the writers' API)
+from ..support.outputs import OutputError, check_target, replacing
 
 
 @dataclass

@@ -12,8 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from . import driver, esc, vehicle
-from .schedule import GRID_TOLERANCE
+from ..control import driver, esc
+from ..physics import vehicle
+from ..control.schedule import GRID_TOLERANCE
 
 
 @dataclass(frozen=True)

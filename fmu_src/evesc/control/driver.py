@@ -16,7 +16,7 @@ import csv
 import math
 from typing import NamedTuple
 
-from .parameters import DriverParams
+from ..physics.parameters import DriverParams
 
 INPUT_NAMES = ("vx", "x", "y", "psi")
 OUTPUT_NAMES = ("steering_wheel_angle", "delta", "drive_torque_demand", "brake_torque_demand")

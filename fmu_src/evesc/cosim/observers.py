@@ -13,7 +13,7 @@ import time as wallclock
 import numpy as np
 
 from .results import Result
-from .signals import COLUMNS
+from ..fmi.signals import COLUMNS
 
 _TIME = struct.Struct("d")
 _SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step

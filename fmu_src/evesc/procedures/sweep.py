@@ -22,8 +22,8 @@ import time as wallclock
 from pathlib import Path
 from typing import Any
 
-from .outputs import check_target, replacing, save_png
-from .scenario import Scenario, ScenarioError, parse_value
+from ..support.outputs import check_target, replacing, save_png
+from ..cosim.scenario import Scenario, ScenarioError, parse_value
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
 SCHEDULER_TIMEOUT_S = 5
@@ -77,7 +77,7 @@ def _in_scratch(runner, scratch: str | None, scn: Scenario, point: dict[str, Any
 
 def run_point(scn: Scenario, point: dict[str, Any], mode: str, fmu_dir: str | None) -> dict[str, Any]:
     """One grid point on a worker: the row of runs.csv (grid values, pass, criteria, metrics) or its error."""
-    from . import api
+    from .. import api
     row: dict[str, Any] = {k: _cell(v) for k, v in point.items()}
     start = wallclock.perf_counter()
     try:
@@ -206,7 +206,7 @@ def write_json_file(path: Path, obj: Any) -> None:
 
 def sweep_identity(scn: Scenario, mode: str) -> dict[str, Any]:
     """Everything besides the grid values that determines a run of the sweep."""
-    from .provenance import physics_hash
+    from ..fmi.provenance import physics_hash
     return {"scenario": scn.parameters(), "mode": mode, "physics_hash": physics_hash()}
 
 
@@ -265,7 +265,7 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     if todo:
         if mode == "cosim":
             # Missing or stale FMUs are built here, once, not found out in every row.
-            from .fmu_build import ensure_fmus
+            from ..fmi.build import ensure_fmus
             ensure_fmus(fmu_dir)
         cluster = None
         started = wallclock.perf_counter()

@@ -1,0 +1,2 @@
+"""What a run shows: the standard tests' criteria and metrics, plots and reports.
+"""
