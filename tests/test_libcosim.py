@@ -194,7 +194,7 @@ def _zeroed_hash(model_description: bytes) -> bytes:
 
 
 def test_a_stale_fmu_in_the_ssp_is_refused(libcosim, ssp_file, tmp_path):
-    # The FMUs run on the host's evesc (fmi.md): one built from other sources would silently run other code.
+    # The FMUs run on the host's evesc (docs/fmi_notes.md): one built from other sources would silently run other code.
     stale = tmp_path / "stale.ssp"
     stale.write_bytes(_rewritten(ssp_file.read_bytes(), {"resources/Driver.fmu": lambda fmu: _rewritten(
         fmu, {"modelDescription.xml": _zeroed_hash})}))

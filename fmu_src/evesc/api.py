@@ -39,7 +39,7 @@ def run(scn: Scenario, mode: str = "cosim", fmu_dir: str | Path | None = None, d
 
 
 def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
-    """summary.json's content (interface.md)."""
+    """summary.json's content (docs/interface.md)."""
     found = criteria.criteria(result, scn)
     return {
         "scenario": scn.name,

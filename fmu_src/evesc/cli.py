@@ -1,4 +1,4 @@
-"""The `evesc` command line (interface.md). Bad input exits 2 with one message; --debug shows tracebacks."""
+"""The `evesc` command line (docs/interface.md). Bad input exits 2 with one message; --debug shows tracebacks."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@ preallocated buffers for the three calls of every communication step.
 
 fmpy wraps each FMI call in Python (argument checks, logging, status handling): right for set-up, several
 microseconds too many on the hot path. The three calls made at every step (fmi2SetReal, fmi2DoStep,
-fmi2GetReal) are bound here once with their FMI 2.0 C signatures, on the library fmpy loaded (fmi.md: the
+fmi2GetReal) are bound here once with their FMI 2.0 C signatures, on the library fmpy loaded (docs/fmi_notes.md: the
 floor cost of a pythonfmu FMU).
 """
 

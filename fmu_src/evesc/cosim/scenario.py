@@ -1,4 +1,4 @@
-"""Scenario files (TOML, see interface.md): loading, overrides and validation.
+"""Scenario files (TOML, see docs/interface.md): loading, overrides and validation.
 
 A scenario is data, never code. Every key is checked against the parameter
 records; a mistake gives one ScenarioError naming the file, the key and its

@@ -159,7 +159,7 @@ _LOG_LEVELS = ("trace", "debug", "info", "warning", "error", "fatal")
 def check_ssp_fmu_hashes(ssp_path) -> None:
     """Raise StaleFmuError unless every FMU the .ssd names was built from the installed physics sources.
 
-    A pythonfmu FMU hosted in this process runs the host's ``evesc`` if one is imported (fmi.md), so a stale
+    A pythonfmu FMU hosted in this process runs the host's ``evesc`` if one is imported (docs/fmi_notes.md), so a stale
     FMU would silently run other code, as under evesc's own master (which checks the same hash).
     """
     import shutil

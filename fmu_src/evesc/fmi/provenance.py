@@ -1,7 +1,7 @@
 """Which physics sources an FMU was built from.
 
 Inside a Python host a pythonfmu FMU runs the host's already-imported ``evesc``
-rather than the copy it bundles (fmi.md), so a stale FMU can silently run other
+rather than the copy it bundles (docs/fmi_notes.md), so a stale FMU can silently run other
 code. Each FMU therefore carries, as the constant String variable
 ``physics_hash``, the hash of the package sources at build time; a master checks
 it against the installed package before a run.

@@ -9,7 +9,7 @@ parameter records' metadata and ``signals.SIGNALS``) and implements three hooks:
   one communication step, inputs held; ``None`` holds the previous outputs.
 
 This module is the run-time: value references over one flat buffer per type (the
-per-variable lambdas of pythonfmu are slow, fmi.md), the life cycle with its
+per-variable lambdas of pythonfmu are slow, docs/fmi_notes.md), the life cycle with its
 allowed-state table, statuses and log messages, getting and setting the complete
 FMU state (its format and bytes: evesc.fmi.fmu_state) and the build-time physics
 hash. What the model description says of the variables (ports, units, the XML)
