@@ -88,7 +88,8 @@ def is_complete(folder: str | os.PathLike) -> bool:
     """A build folder with its manifest and one extension per compiled module."""
     suffix = abi_tag()
     return (os.path.isfile(os.path.join(folder, MANIFEST))
-            and all(os.path.isfile(os.path.join(folder, "evesc", module_file(name, suffix))) for name in COMPILED_MODULES))
+            and all(os.path.isfile(os.path.join(folder, "evesc", module_file(name, suffix)))
+                    for name in COMPILED_MODULES))
 
 
 _found: list[str | None] = []   # the build activate() chose, once per process
