@@ -19,7 +19,7 @@ def test_reusing_the_end_derivative_changes_nothing_but_the_evaluations():
     for k in range(20):
         a = integrator.run_to(oscillator, SolverState(y, h, None, t), t + 0.001, TIGHT)
         b = integrator.run_to(oscillator, SolverState(y, h, dydt, t), t + 0.001, TIGHT)
-        assert a.state == b.state          # bit for bit
+        assert a.state.as_tuple() == b.state.as_tuple()          # bit for bit
         assert b.evaluations == a.evaluations - (dydt is not None)
         assert b.state.dydt == oscillator(t + 0.001, b.state.y)
         fresh.append(a.evaluations)
@@ -39,7 +39,7 @@ def test_the_final_stage_returns_the_outputs_at_the_end():
 
 
 def test_run_past_steps_over_the_end_and_interpolates_to_fourth_order():
-    run = integrator.run_past(oscillator, SolverState([0.0, 1.0], 0.05), 0.3, TIGHT._replace(max_step=0.5))
+    run = integrator.run_past(oscillator, SolverState([0.0, 1.0], 0.05), 0.3, StepControl(TIGHT.rtol, TIGHT.atol, 0.5))
     state, dense = run.state, run.state.dense
     assert state.t > 0.3 and dense.t0 < 0.3 <= dense.t0 + dense.h
     assert state.t == dense.t0 + dense.h
@@ -51,7 +51,7 @@ def test_run_past_steps_over_the_end_and_interpolates_to_fourth_order():
 
 
 def test_integrate_with_dense_output_goes_on_while_f_stays_and_restarts_when_it_changes():
-    control = TIGHT._replace(max_step=0.5)
+    control = StepControl(TIGHT.rtol, TIGHT.atol, 0.5)
     first = integrator.integrate(oscillator, SolverState([0.0, 1.0], 0.0), 0.0, 0.01, control, dense_output=True)
     assert first.state.t == 0.01 and first.state.dense is None      # the first call ends on its end time
     on = integrator.integrate(oscillator, first.state, 0.01, 0.02, control, dense_output=True)

@@ -64,7 +64,10 @@ def from_bytes(data: Any) -> dict:
 
 
 def plain(obj: Any) -> Any:
-    """Nested tuples and lists as fresh lists of plain values (JSON-ready, unshared)."""
+    """Nested tuples, lists and records with ``as_tuple`` as fresh lists of plain values (JSON-ready, unshared)."""
     if isinstance(obj, (tuple, list)):
         return [plain(item) for item in obj]
+    as_tuple = getattr(obj, "as_tuple", None)
+    if as_tuple is not None:
+        return plain(as_tuple())
     return copy.copy(obj)

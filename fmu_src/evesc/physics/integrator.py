@@ -83,21 +83,29 @@ class IntegrationError(Exception):
         self.y = y
 
 
-class StepControl(NamedTuple):
+# The records of the hot path are plain classes, not NamedTuples: mypyc compiles them to native classes,
+# which are built without a call into Python (a NamedTuple's __new__ is Python code, about 0.3 us each,
+# and a communication step builds several).
+
+class StepControl:
     """The step-size controller's tolerances and its largest step."""
 
-    rtol: float
-    atol: float
-    max_step: float   # s
+    def __init__(self, rtol: float, atol: float, max_step: float) -> None:
+        self.rtol = rtol
+        self.atol = atol
+        self.max_step = max_step   # s
 
 
-class Stages(NamedTuple):
+class Stages:
     """One Dormand-Prince step from (t, y) over h, as ``dopri5_step`` returns it."""
 
-    y_new: list[float]
-    f_new: list[float]    # f(t + h, y_new): the seventh stage, and the next step's first (first same as last)
-    k: tuple[list[float], list[float], list[float], list[float], list[float], list[float]]   # stages k1..k6
-    output: Any           # what f_end returned beside f_new; None without f_end
+    def __init__(self, y_new: list[float], f_new: list[float],
+                 k: tuple[list[float], list[float], list[float], list[float], list[float], list[float]],
+                 output: Any) -> None:
+        self.y_new = y_new
+        self.f_new = f_new    # f(t + h, y_new): the seventh stage, and the next step's first (first same as last)
+        self.k = k            # stages k1..k6
+        self.output = output  # what f_end returned beside f_new; None without f_end
 
 
 class Interpolant(NamedTuple):
@@ -110,25 +118,32 @@ class Interpolant(NamedTuple):
     q: tuple[list[float], list[float], list[float], list[float]]
 
 
-class SolverState(NamedTuple):
+class SolverState:
     """Where an integration stands: the state y at time t, the step size the controller proposes next (0: not
     chosen yet), f(t, y) if known (the next step's first stage while f stays the same: first same as last),
     and after a run past a requested time the interpolant of the step that ended at t (dense output)."""
 
-    y: list[float]
-    h: float
-    dydt: list[float] | None = None
-    t: float = 0.0
-    dense: Interpolant | None = None
+    def __init__(self, y: list[float], h: float, dydt: list[float] | None = None, t: float = 0.0,
+                 dense: Interpolant | None = None) -> None:
+        self.y = y
+        self.h = h
+        self.dydt = dydt
+        self.t = t
+        self.dense = dense
+
+    def as_tuple(self) -> tuple[list[float], float, list[float] | None, float, Interpolant | None]:
+        """The fields in order (an FMU state serialises them; ``SolverState(*fields)`` rebuilds it)."""
+        return (self.y, self.h, self.dydt, self.t, self.dense)
 
 
-class Run(NamedTuple):
+class Run:
     """What a run of steps returns."""
 
-    state: SolverState    # where the integration stands after it: at t_end, or later after run_past
-    y_end: list[float]    # the state at t_end
-    output: Any           # what f_end returned beside the derivative at (t_end, y_end); None without it
-    evaluations: int      # calls of the right-hand side
+    def __init__(self, state: SolverState, y_end: list[float], output: Any, evaluations: int) -> None:
+        self.state = state              # where the integration stands after it: at t_end, or later after run_past
+        self.y_end = y_end              # the state at t_end
+        self.output = output            # what f_end returned beside the derivative at (t_end, y_end); None without it
+        self.evaluations = evaluations  # calls of the right-hand side
 
 
 # --------------------------------------------------------------------------- the kernel
