@@ -32,6 +32,9 @@ class _Coupling:
         self.plant_inputs = Extrapolator(extrapolation)
         self.hold = extrapolation == 0
         self.driver_every, self.ecu_every, self.step = every["Driver"], every["EscController"], step
+        # The sampled blocks in Gauss-Seidel order with their periods in steps and their wiring: looked up
+        # once here, not at every communication point.
+        self.sampled = tuple((block, every[block.name], self.wiring[block.name]) for block in (self.driver, self.ecu))
 
     def initialize(self) -> None:
         self.plant.call("fmi2ExitInitializationMode", self.plant.slave.exitInitializationMode)
@@ -65,9 +68,11 @@ class GaussSeidel(_Coupling):
     """The driver, then the controller, sample the plant's outputs at t; the plant then steps with them."""
 
     def communicate(self, t: float, h: float) -> None:
-        for block, every in ((self.driver, self.driver_every), (self.ecu, self.ecu_every)):
-            if self.due(every, t):
-                self.route(block)
+        for block, every, wiring in self.sampled:
+            if every == 1 or self.due(every, t):
+                buf = block.in_buf
+                for source, j, i in wiring:
+                    buf[i] = source[j]
                 block.push()
                 block.step(t, h * every)
                 block.pull()
@@ -94,8 +99,7 @@ class Jacobi(_Coupling):
         held = None if self.hold else self.plant_inputs.at(t + 0.5 * h)
         if self.hold:
             self.route(self.plant)   # the driver's and the controller's outputs at t, not yet stepped
-        due = [(block, every) for block, every in ((self.driver, self.driver_every), (self.ecu, self.ecu_every))
-               if self.due(every, t)]
+        due = [(block, every) for block, every, _ in self.sampled if every == 1 or self.due(every, t)]
         for block, _ in due:
             self.route(block)
             block.push()
