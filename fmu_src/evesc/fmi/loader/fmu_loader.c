@@ -260,6 +260,40 @@ static int find_python(message_t *m, message_t *tried)
     return -1;
 }
 
+/* pythonfmu's finalizePythonInterpreter (exported by 0.6.9 and later), called once before its library's
+   static destructors run.
+
+   The wrapper keeps its PyState in a static std::shared_ptr that two things release: its C++ static
+   destructor, registered with __cxa_atexit when the library is loaded, and a library destructor
+   (__attribute__((destructor)) onLibraryUnload) that calls finalizePythonInterpreter(), `pyState = nullptr`.
+   At dlclose the library destructor runs first and the static destructor finds an empty pointer. But the
+   wrapper is loaded RTLD_NODELETE here, so it is still loaded at exit(), where every __cxa_atexit handler
+   runs before _dl_fini calls the library destructors: the static destructor frees the PyState block, then
+   finalizePythonInterpreter reads the destroyed shared_ptr and decrements the reference count inside the
+   freed block (valgrind: "Invalid read of size 4 at finalizePythonInterpreter ... 8 bytes inside a block of
+   size 128 free'd"). When that block sits in a malloc bin, those bytes are its list pointer, and a later free
+   aborts with "corrupted double-linked list" (issue 12: at the end of `evesc run`, in OpenBLAS's
+   gotoblas_quit -> pthread_join -> _dl_deallocate_tls -> free).
+
+   So this loader calls finalizePythonInterpreter itself, from an exit handler registered after the wrapper
+   is loaded: exit handlers run last-registered first, so it runs before the wrapper's static destructor, and
+   glibc also runs it when this library is unloaded (dlclose). pyState is then empty for both of the
+   wrapper's own releases. The PyState owns nothing here: Python is initialised before the wrapper is used,
+   so its thread ended at once (finalizing only joins it), and the wrapper makes a new one if an instance is
+   created after. */
+typedef void (*finalize_t)(void);
+static finalize_t wrapper_finalize;
+
+static void finalize_wrapper(void)
+{
+    finalize_t finalize;
+    pthread_mutex_lock(&load_lock);
+    finalize = wrapper_finalize;
+    wrapper_finalize = NULL;
+    pthread_mutex_unlock(&load_lock);
+    if (finalize != NULL) finalize();
+}
+
 static int load_wrapper(message_t *m)
 {
     char path[PATH_MAX + 32];
@@ -280,6 +314,10 @@ static int load_wrapper(message_t *m)
     if (wrapper == NULL) {
         say(m, "cannot load the pythonfmu wrapper: %s", last_dlerror());
         return -1;
+    }
+    if (wrapper_finalize == NULL) {
+        wrapper_finalize = (finalize_t)dlsym(wrapper, "finalizePythonInterpreter");
+        if (wrapper_finalize != NULL && atexit(finalize_wrapper) != 0) wrapper_finalize = NULL;
     }
     for (i = 0; i < SLOT_COUNT; i++) {
         forwarded[i] = dlsym(wrapper, forwarded_names[i]);
