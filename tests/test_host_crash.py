@@ -7,6 +7,7 @@ objects are overwritten and reused at once: on the code before the fix every cas
 """
 
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -153,3 +154,35 @@ def test_the_nan_input_recipe_then_fifty_cycles(fmu_dir):
         car.terminate(); gc.collect(); car.freeInstance(); gc.collect()
         cycles(50)
     """)
+
+
+@pytest.mark.parametrize("freed", [True, False], ids=["instances-freed", "instances-left-to-exit"])
+def test_nothing_touches_freed_memory_when_the_host_exits(fmu_dir, freed):
+    """Issue 12's abort at the end of interrupted runs ("corrupted double-linked list" in a free at exit, under
+    OpenBLAS's gotoblas_quit): pythonfmu's wrapper, kept loaded by the FMU loader, frees its PyState block in
+    its C++ static destructor (an exit handler) and then, in its library destructor finalizePythonInterpreter,
+    decrements a reference count inside the freed block. An abort only when the freed block sits in a malloc
+    bin; valgrind sees the access every time. Both a host that frees its instance (fmpy then unloads the
+    loader) and one that exits with it alive."""
+    import shutil
+    valgrind = shutil.which("valgrind")
+    if valgrind is None or not sys.platform.startswith("linux"):
+        pytest.skip("needs valgrind")
+    script = PRELUDE + textwrap.dedent(f"""
+        f = initialised("driver", load("Driver"))
+        f.doStep(0.0, 0.001)
+        if {freed!r}:
+            f.terminate(); f.freeInstance()
+        print("host done")
+    """)
+    log = fmu_dir / f"valgrind-{freed}.log"
+    env = {**os.environ, "PYTHONMALLOC": "malloc"}
+    proc = subprocess.run([valgrind, "--error-exitcode=0", f"--log-file={log}", "--num-callers=30",
+                           sys.executable, "-c", script, str(fmu_dir)], capture_output=True, text=True, env=env,
+                          timeout=900)
+    assert proc.returncode == 0 and "host done" in proc.stdout, proc.stderr[-3000:]
+    # valgrind's error blocks: a header line ("Invalid read of size 4"), then the stacks, then a blank "==N== ".
+    blocks = re.split(r"\n==\d+== \n", log.read_text())
+    ours = [b for b in blocks if re.search(r"== (Invalid (read|write|free)|Mismatched free)", b)
+            and ("_pythonfmu.so" in b or "/binaries/linux64/" in b)]
+    assert not ours, "\n\n".join(ours)[:4000]
