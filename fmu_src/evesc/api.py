@@ -12,11 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .analysis import criteria, plots, report
 from . import native
-from .support.outputs import OutputError, check_target
-from .cosim.results import Result, write_csv, write_json
+from .analysis import criteria, report
+from .cosim.results import Result, output_every, write_csv, write_json
 from .cosim.scenario import Scenario, load
+from .support.outputs import OutputError, check_target
 
 MODES = ("cosim", "mono")
 
@@ -63,8 +63,17 @@ def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
     }
 
 
-def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bool = True) -> dict[str, Any]:
-    """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete)."""
+def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bool = True,
+              output_interval: float | None = None) -> dict[str, Any]:
+    """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete).
+
+    output_interval: timeseries.csv holds a row every so many seconds (a whole number of communication steps;
+    the criteria, metrics and plots still use every step). Without plots, those of an earlier run in the
+    directory are removed, so that report.md shows none that belong to another run.
+    """
+    every = output_every(output_interval, scn.cosim.step)
+    if every > 1 and result.mode == "cosim" and scn.cosim.adaptive:
+        raise ValueError("an output interval needs a fixed communication step (not --step auto)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for name in ("summary.json", "timeseries.csv", "report.md"):
@@ -75,10 +84,15 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     stale = out / "summary.json"
     if stale.exists():
         stale.unlink()  # a half-rewritten directory must not look complete
-    write_csv(result, out / "timeseries.csv")
+    write_csv(result, out / "timeseries.csv", every)
     if make_plots:
+        from .analysis import plots   # matplotlib: only where plots are drawn
         label = f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"
         plots.run_plots({label: result}, out, title=scn.name)
+    else:
+        for name, _ in report.RUN_PLOTS:
+            if (out / name).is_file():
+                (out / name).unlink()
     summary = summarize(result, scn)
     report.write_report(report.run_report(summary, scn, out), out)
     write_json(summary, out / "summary.json")
@@ -86,7 +100,7 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
 
 
 def compare_esc(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir: str | Path | None = None,
-                **master_options) -> dict[str, Any]:
+                make_plots: bool = True, output_interval: float | None = None, **master_options) -> dict[str, Any]:
     """The scenario with the ESC on and off: each run in esc_on/ and esc_off/, and beside them the two on
     one set of plots (the paper's Figs. 11 and 12: speed and radius; both paths with the paths of their
     reference yaw rates), esc_comparison.json and report.md."""
@@ -104,8 +118,14 @@ def compare_esc(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir
         state = "on" if esc else "off"
         variant = scn.with_overrides({"esc.enabled": esc})
         runs[f"ESC {state}"] = result = run(variant, mode=mode, fmu_dir=fmu_dir, **master_options)
-        summaries[state] = write_run(result, variant, out / f"esc_{state}")
-    plots.run_plots(runs, out, title=scn.name, reference_path=True)
+        summaries[state] = write_run(result, variant, out / f"esc_{state}", make_plots, output_interval)
+    if make_plots:
+        from .analysis import plots
+        plots.run_plots(runs, out, title=scn.name, reference_path=True)
+    else:
+        for name, _ in report.RUN_PLOTS:
+            if (out / name).is_file():
+                (out / name).unlink()
     on, off = summaries["on"]["metrics"], summaries["off"]["metrics"]
     effect = {key: {"on": on[key], "off": off[key],
                     "reduction": (off[key] - on[key]) / off[key] if off[key] else None}

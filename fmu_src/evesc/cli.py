@@ -79,10 +79,19 @@ def cmd_run(args) -> int:
         except ValueError as exc:
             raise UsageError(f"--ecu {exc}") from None
         options["ecu"] = args.ecu
+    if args.output_interval is not None:
+        from .cosim.results import output_every
+        try:
+            output_every(args.output_interval, scn.cosim.step)
+        except ValueError as exc:
+            raise UsageError(f"--output-interval: {exc}") from None
+        if scn.cosim.adaptive and args.mode == "cosim":
+            raise UsageError("--output-interval needs a fixed communication step (not --step auto)")
     if args.compare_esc:
         if args.esc:
             raise UsageError("--compare-esc runs the ESC on and off; leave out --esc")
-        comparison = api.compare_esc(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
+        comparison = api.compare_esc(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug,
+                                     make_plots=not args.no_plots, output_interval=args.output_interval, **options)
         for state in ("on", "off"):
             _print_summary(json.loads((out / f"esc_{state}" / "summary.json").read_text()), out / f"esc_{state}")
         for key, e in comparison["esc_effect"].items():
@@ -91,7 +100,7 @@ def cmd_run(args) -> int:
         print(f"comparison in {out} (esc_comparison.json, report.md, plots)")
         return 0
     result = api.run(scn, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
-    summary = api.write_run(result, scn, out)
+    summary = api.write_run(result, scn, out, make_plots=not args.no_plots, output_interval=args.output_interval)
     _print_summary(summary, out)
     return 0
 
@@ -277,6 +286,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--ecu", metavar="udp://HOST:PORT", help="use the controller of an `evesc ecu-serve` process")
     p.add_argument("--realtime-factor", type=float, metavar="F",
                    help="with --realtime: run F times faster than real time (implies --realtime)")
+    p.add_argument("--no-plots", action="store_true", help="write no plots (the fastest run: no matplotlib)")
+    p.add_argument("--output-interval", type=float, metavar="DT",
+                   help="timeseries.csv holds a row every DT seconds, a whole number of steps (criteria, "
+                        "metrics and plots use every step)")
     p.add_argument("--out", default="out/run", help="output directory")
     p.set_defaults(func=cmd_run)
 

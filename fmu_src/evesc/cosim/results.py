@@ -52,12 +52,28 @@ def atomic_write(path: Path, write) -> None:
         write(handle)
 
 
-def write_csv(result: Result, path: Path) -> None:
+def write_csv(result: Result, path: Path, every: int = 1) -> None:
+    """timeseries.csv: the header, then every `every`-th row (the first and, on that grid, the last included),
+    each value as Python's shortest repr that reads back to the same float."""
+    rows = result.data[::every].tolist()   # Python floats, converted in one C loop
+
     def write(handle):
         handle.write(",".join(result.columns) + "\n")
-        for row in result.data:
-            handle.write(",".join(repr(float(v)) for v in row) + "\n")
+        # A list's repr is its floats' reprs joined by ", ": made in C, about 10x faster than joining by hand.
+        handle.write("".join(repr(row)[1:-1].replace(" ", "") + "\n" for row in rows))
     atomic_write(path, write)
+
+
+def output_every(interval: float | None, step: float) -> int:
+    """Rows per written row for an output interval (s) on the communication grid of step H; ValueError unless
+    the interval is a whole number of steps."""
+    if interval is None:
+        return 1
+    every = round(interval / step)
+    if not (interval > 0 and every >= 1 and abs(every * step - interval) <= 1e-9 * interval):
+        raise ValueError(f"output interval {interval!r} s is not a whole number of communication steps "
+                         f"H = {step!r} s")
+    return every
 
 
 def write_json(obj: Any, path: Path) -> None:

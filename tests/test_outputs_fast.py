@@ -1,0 +1,76 @@
+"""What `evesc run` writes fast is what it wrote before: the CSV reads back to the very same floats in the
+same text, an output interval keeps every n-th row, and a run without plots shows none."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evesc.cosim.results import Result, output_every, write_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _slow_csv(result: Result) -> str:
+    """The writer as it was: one repr per value."""
+    lines = [",".join(result.columns)]
+    lines += [",".join(repr(float(v)) for v in row) for row in result.data]
+    return "\n".join(lines) + "\n"
+
+
+def test_the_csv_is_the_same_text_as_one_repr_per_value(tmp_path):
+    rng = np.random.default_rng(3)
+    data = rng.normal(size=(50, 6)) * 10.0 ** rng.integers(-300, 300, size=(50, 6))
+    data[0] = [0.0, -0.0, math.inf, -math.inf, math.nan, 5e-324]
+    data[1] = [1.0, 0.1, 1e16, 123456789012345678.0, -2.5e-8, 1 / 3]
+    result = Result(columns=("time", "a", "b", "c", "d", "e"), data=data, mode="cosim", wall_time_s=0.0)
+    write_csv(result, tmp_path / "t.csv")
+    text = (tmp_path / "t.csv").read_text()
+    assert text == _slow_csv(result)
+    back = Result.read_csv(tmp_path / "t.csv")
+    assert np.array_equal(back.data, data, equal_nan=True)
+    assert [math.copysign(1, v) for v in back.data[0, :2]] == [1, -1]   # -0.0 stays -0.0
+
+
+def test_an_output_interval_keeps_every_nth_row_from_the_first(tmp_path):
+    data = np.arange(0.0, 1.001, 0.001)[:, None] * [1.0, 2.0]
+    result = Result(columns=("time", "x"), data=data, mode="mono", wall_time_s=0.0)
+    write_csv(result, tmp_path / "t.csv", output_every(0.01, 0.001))
+    back = Result.read_csv(tmp_path / "t.csv")
+    assert len(back.data) == 101 and back.data[0, 0] == 0.0 and back.data[-1, 0] == data[-1, 0]
+    assert np.array_equal(back.data, data[::10])
+
+
+@pytest.mark.parametrize("interval", [0.0015, 0.0, -0.01, 0.0005])
+def test_an_interval_that_is_not_a_whole_number_of_steps_is_refused(interval):
+    with pytest.raises(ValueError, match="whole number of communication steps"):
+        output_every(interval, 0.001)
+
+
+def _run(tmp_path, *args):
+    return subprocess.run([sys.executable, "-m", "evesc.cli", "run", str(ROOT / "scenarios" / "sine_with_dwell.toml"),
+                           "--mode", "mono", "--set", "duration=1.5", "--out", str(tmp_path / "out"), *args],
+                          capture_output=True, text=True, cwd=tmp_path)
+
+
+def test_a_run_without_plots_writes_none_and_removes_an_earlier_runs(tmp_path):
+    assert _run(tmp_path).returncode == 0
+    assert (tmp_path / "out" / "yaw_rate.png").exists()
+    proc = _run(tmp_path, "--no-plots", "--output-interval", "0.01")
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "out"
+    assert not list(out.glob("*.png")) and "png" not in (out / "report.md").read_text()
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert len(rows) == 1 + 151
+    assert json.loads((out / "summary.json").read_text())["passed"] in (True, False)
+
+
+def test_a_bad_output_interval_exits_2_naming_the_option(tmp_path):
+    proc = _run(tmp_path, "--output-interval", "0.0015")
+    assert proc.returncode == 2 and "--output-interval" in proc.stderr and "whole number" in proc.stderr
