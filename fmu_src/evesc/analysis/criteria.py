@@ -23,7 +23,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
 from ..control.driver import completion_of_steer, lane_change_gates
 from ..physics.body import axle_loads, wheel_loads
@@ -49,6 +48,7 @@ def phaseless_lowpass(signal: np.ndarray, time: np.ndarray, cutoff_hz: float, or
     nyquist = 0.5 / dt
     if cutoff_hz >= nyquist or len(signal) < 3 * (2 * order + 1):
         return signal.copy()
+    from scipy.signal import butter, filtfilt   # about half a second to import: only where a signal is filtered
     b, a = butter(order, cutoff_hz / nyquist)
     return filtfilt(b, a, signal)
 
