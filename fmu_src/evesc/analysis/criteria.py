@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from . import filters
 from ..control.driver import completion_of_steer, lane_change_gates
 from ..physics.body import axle_loads, wheel_loads
 from ..control.esc import sideslip_bound, steady_yaw_rate, understeer_gradient
@@ -43,14 +44,12 @@ BOS_STEERING_ANGLE = math.radians(5.0)  # the filtered steering-wheel angle that
 
 
 def phaseless_lowpass(signal: np.ndarray, time: np.ndarray, cutoff_hz: float, order: int = 6) -> np.ndarray:
-    """Butterworth low-pass run forwards and backwards (twice the poles, no phase lag)."""
+    """Butterworth low-pass run forwards and backwards (twice the poles, no phase lag; filters.py)."""
     dt = float(np.median(np.diff(time)))
     nyquist = 0.5 / dt
     if cutoff_hz >= nyquist or len(signal) < 3 * (2 * order + 1):
         return signal.copy()
-    from scipy.signal import butter, filtfilt   # about half a second to import: only where a signal is filtered
-    b, a = butter(order, cutoff_hz / nyquist)
-    return filtfilt(b, a, signal)
+    return filters.filtfilt(signal, order, cutoff_hz / nyquist)
 
 
 def _at(result: Result, name: str, t: float, values: np.ndarray | None = None) -> float:
