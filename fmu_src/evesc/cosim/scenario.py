@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..physics.parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams, SolverParams, VehicleParams)
+from ..physics.parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
+                                  SolverParams, VehicleParams)
 
 TOP_LEVEL_KEYS = ("name", "description", "duration")
 # Section -> record type; "vehicle" is the flat union of the plant's part records.

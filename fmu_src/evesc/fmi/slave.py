@@ -56,7 +56,8 @@ from . import fmu_state, provenance
 # from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
 from ..control import driver, esc, schedule
 from ..physics import integrator, vehicle
-from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port, complete_xml, scalar_variable)
+from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port,
+                                complete_xml, scalar_variable)
 from ..physics.parameters import ParameterError
 
 
