@@ -187,7 +187,32 @@ def first_step(step: float = 0.001) -> dict:
     return {"wall_s": figures["cold_s"], **figures}
 
 
-MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, rhs, mono, libcosim, sweep, build, first_step)}
+def command_line(repeat: int = 3) -> dict:
+    """What a user waits for at the prompt: `evesc --help`, and `evesc run` of the sine with dwell (6 s, H = 1 ms)
+    without and with its plots, each a fresh process timed from start to exit (imports, FMU extraction, the
+    run, the files). FMUs built beforehand; one untimed run first warms the file cache. Every wall time kept."""
+    import os
+    import subprocess
+    from evesc.fmi.build import build_fmus
+    evesc = str(Path(sys.executable).with_name("evesc"))
+    with tempfile.TemporaryDirectory() as tmp:
+        build_fmus(tmp)
+        run = [evesc, "run", str(_repository() / SCENARIO), "--fmu-dir", tmp, "--out", os.path.join(tmp, "out")]
+        commands = {"help": [evesc, "--help"], "run_no_plots": [*run, "--no-plots"], "run_plots": run}
+        subprocess.run(commands["run_plots"], check=True, capture_output=True)
+        figures: dict = {}
+        for key, command in commands.items():
+            walls = []
+            for _ in range(max(1, repeat)):
+                start = time.perf_counter()
+                subprocess.run(command, check=True, capture_output=True)
+                walls.append(time.perf_counter() - start)
+            figures[f"{key}_s"], figures[f"{key}_s_all"] = min(walls), walls
+    return {"wall_s": figures["run_no_plots_s"], **figures}
+
+
+MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, rhs, mono, libcosim, sweep, build, first_step,
+                                        command_line)}
 
 if __name__ == "__main__":
     name, options = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}

@@ -21,10 +21,13 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SECTIONS = ("cosim", "overhead", "rhs", "mono", "libcosim", "sweep", "build", "first_step")
+SECTIONS = ("cosim", "overhead", "rhs", "mono", "libcosim", "sweep", "build", "first_step", "command_line")
 
-# Issue 6's targets on a 2-core machine.
-TARGET_REAL_TIME_FACTOR = 30.0          # Gauss-Seidel, three FMUs, H = 1 ms, 30 s simulated
+# Targets on a 2-core machine (issues 6 and 15).
+TARGET_REAL_TIME_FACTOR = 40.0          # Gauss-Seidel, three FMUs, H = 1 ms, 30 s simulated
+TARGET_RUN_S = 0.6                      # `evesc run scenarios/sine_with_dwell.toml --no-plots`, start to exit
+TARGET_RUN_PLOTS_S = 1.0                # the same with its plots
+TARGET_HELP_S = 0.15                    # `evesc --help`
 TARGET_OVERHEAD_US = 10.0               # master + FMI per FMU per step
 TARGET_LIBCOSIM_RATIO = 3.0             # libcosim wall / evesc wall, same SSP, H and span
 TARGET_MONO_S = 2.0                     # the monolithic sine with dwell (its 6 s)
@@ -60,6 +63,7 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
         jobs.append((f"sweep/{workers}", "sweep", {"workers": workers, "points": points, "duration": 6.0}))
     jobs.append(("build", "build", {"repeat": repeat}))
     jobs.append(("first_step", "first_step", {"step": 0.001}))
+    jobs.append(("command_line", "command_line", {"repeat": max(3, repeat)}))
     return jobs
 
 
@@ -157,6 +161,12 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
     rows.append(("FMU build time (three FMUs)", get("build", "wall_s"), "s", ""))
     rows.append(("instantiate to first step, cold (extract, hash check, 3 FMUs)", get("first_step", "cold_s"), "s", ""))
     rows.append(("instantiate to first step, warm (FMUs already extracted)", get("first_step", "warm_s"), "s", ""))
+    for key, label, target in (("run_no_plots", "`evesc run` sine with dwell, --no-plots, start to exit", TARGET_RUN_S),
+                               ("run_plots", "  the same with its three plots", TARGET_RUN_PLOTS_S),
+                               ("help", "`evesc --help`, start to exit", TARGET_HELP_S)):
+        walls = get("command_line", f"{key}_s_all")
+        rows.append((label, get("command_line", f"{key}_s"), "s", f"<= {target:g}"))
+        rows.append(("    slowest of the runs", max(walls) if walls else None, "s", ""))
     return rows
 
 
