@@ -74,3 +74,40 @@ def test_a_run_without_plots_writes_none_and_removes_an_earlier_runs(tmp_path):
 def test_a_bad_output_interval_exits_2_naming_the_option(tmp_path):
     proc = _run(tmp_path, "--output-interval", "0.0015")
     assert proc.returncode == 2 and "--output-interval" in proc.stderr and "whole number" in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    from evesc.fmi.build import build_fmus
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+@pytest.mark.parametrize("interval", [None, 0.005])
+def test_the_csv_written_during_a_cosimulation_is_the_one_written_after_it(fmus, tmp_path, interval):
+    from evesc import api
+    scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
+    result, _ = api.run_and_write(scn, tmp_path / "streamed", fmu_dir=fmus, make_plots=False,
+                                  output_interval=interval)
+    write_csv(result, tmp_path / "after.csv", output_every(interval, scn.cosim.step))
+    assert (tmp_path / "streamed" / "timeseries.csv").read_bytes() == (tmp_path / "after.csv").read_bytes()
+    assert not list((tmp_path / "streamed").glob(".*.part"))
+
+
+def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(fmus, tmp_path, monkeypatch):
+    from evesc import api
+    from evesc.cosim import coupling
+    calls = [0]
+    original = coupling.GaussSeidel.do_step
+
+    def failing(self, t, h):
+        calls[0] += 1
+        if calls[0] == 700:
+            raise RuntimeError("a fault half-way")
+        return original(self, t, h)
+    monkeypatch.setattr(coupling.GaussSeidel, "do_step", failing)
+    scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
+    with pytest.raises(RuntimeError, match="half-way"):
+        api.run_and_write(scn, tmp_path / "out", fmu_dir=fmus, make_plots=False)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == []

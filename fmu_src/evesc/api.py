@@ -63,28 +63,51 @@ def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
     }
 
 
-def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bool = True,
-              output_interval: float | None = None) -> dict[str, Any]:
-    """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete).
-
-    output_interval: timeseries.csv holds a row every so many seconds (a whole number of communication steps;
-    the criteria, metrics and plots still use every step). Without plots, those of an earlier run in the
-    directory are removed, so that report.md shows none that belong to another run.
-    """
-    every = output_every(output_interval, scn.cosim.step)
-    if every > 1 and result.mode == "cosim" and scn.cosim.adaptive:
-        raise ValueError("an output interval needs a fixed communication step (not --step auto)")
+def prepare_run_dir(out_dir: str | Path) -> Path:
+    """The directory of one run, made ready before anything is written into it: the targets checked (a
+    directory, a device or a symlink is never replaced), an ESC comparison refused, and an earlier run's
+    summary.json removed, so that a half-rewritten directory never looks complete."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for name in ("summary.json", "timeseries.csv", "report.md"):
-        check_target(out / name)   # before anything is removed or written
+        check_target(out / name)
     if (out / "esc_comparison.json").exists():
         raise OutputError(f"{out}: holds an ESC on/off comparison (esc_comparison.json, esc_on/, esc_off/); a "
                           f"single run there would mix with it: choose another --out")
     stale = out / "summary.json"
     if stale.exists():
-        stale.unlink()  # a half-rewritten directory must not look complete
-    write_csv(result, out / "timeseries.csv", every)
+        stale.unlink()
+    return out
+
+
+def run_and_write(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir: str | Path | None = None,
+                  make_plots: bool = True, output_interval: float | None = None, **master_options):
+    """run() and write_run() in one, the fast way: in co-simulation at a fixed step, timeseries.csv is
+    written while the run goes on, by a helper process on another core (cosim.observers.CsvStream)."""
+    every = output_every(output_interval, scn.cosim.step)
+    out = prepare_run_dir(out_dir)
+    streamed = mode == "cosim" and not scn.cosim.adaptive
+    if streamed:
+        master_options["csv"] = (out / "timeseries.csv", every)
+    result = run(scn, mode=mode, fmu_dir=fmu_dir, **master_options)
+    return result, write_run(result, scn, out, make_plots, output_interval, csv_written=streamed)
+
+
+def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bool = True,
+              output_interval: float | None = None, csv_written: bool = False) -> dict[str, Any]:
+    """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete).
+
+    output_interval: timeseries.csv holds a row every so many seconds (a whole number of communication steps;
+    the criteria, metrics and plots still use every step). Without plots, those of an earlier run in the
+    directory are removed, so that report.md shows none that belong to another run. csv_written: the run
+    wrote timeseries.csv itself (run_and_write).
+    """
+    every = output_every(output_interval, scn.cosim.step)
+    if every > 1 and result.mode == "cosim" and scn.cosim.adaptive:
+        raise ValueError("an output interval needs a fixed communication step (not --step auto)")
+    out = prepare_run_dir(out_dir)
+    if not csv_written:
+        write_csv(result, out / "timeseries.csv", every)
     if make_plots:
         from .analysis import plots   # matplotlib: only where plots are drawn
         label = f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"

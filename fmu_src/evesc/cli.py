@@ -99,8 +99,8 @@ def cmd_run(args) -> int:
                 print(f"  ESC on against off: {key} {e['off']:.4g} -> {e['on']:.4g} ({e['reduction']:+.0%} reduction)")
         print(f"comparison in {out} (esc_comparison.json, report.md, plots)")
         return 0
-    result = api.run(scn, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug, **options)
-    summary = api.write_run(result, scn, out, make_plots=not args.no_plots, output_interval=args.output_interval)
+    _, summary = api.run_and_write(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug,
+                                   make_plots=not args.no_plots, output_interval=args.output_interval, **options)
     _print_summary(summary, out)
     return 0
 

@@ -17,17 +17,19 @@ from ..support import interrupts
 from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
 from ..fmi.build import fmu_paths
-from .observers import RealtimePacer, Recorder
+from .observers import CsvStream, RealtimePacer, Recorder
 from .results import Result
 from .scenario import Scenario
 from .system import CONNECTIONS, FMUS, PLANT, decimations, parameter_values
 
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
-             realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None) -> Result:
+             realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None,
+             csv: tuple[Path, int] | None = None) -> Result:
     """Co-simulate the scenario; rows at every communication point, as the monolithic run.
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
+    csv: (path, every): timeseries.csv written during the run, every n-th row (fixed step only; CsvStream).
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu).
     """
@@ -35,35 +37,45 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         paths = checked_fmus(fmu_dir, check_hash)
         n_steps = checked_steps(scn, realtime, ecu)
         comps: dict[str, Component] = {}
+        stream = None
         try:
             for fmu in FMUS:
                 comps[fmu.name] = component(fmu, paths[fmu.name], ecu)
-            parameters = parameter_values(scn)
-            for comp in comps.values():
-                comp.call("fmi2Instantiate", comp.instantiate)
-                comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
-                comp.set_parameters(parameters[comp.name])
-                comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
+            instantiate(comps, parameter_values(scn))
             if debug:
                 print("\n".join(f"  {c.source}.{c.name} -> {c.target}.{c.name}" for c in CONNECTIONS))
             recorder = Recorder(comps[fmu.name].out_buf for fmu in FMUS)
             coupling = make_coupling(scn, comps)
             pacer = RealtimePacer(scn.cosim.step / realtime_factor, realtime_factor) if realtime else None
+            stream = CsvStream(csv[0], recorder, csv[1]) if csv and not scn.cosim.adaptive else None
             coupling.initialize()
             start = wallclock.perf_counter()
             if scn.cosim.adaptive:
                 extra = run_adaptive(AdaptiveStep(coupling, comps, scn.cosim, sample_periods(scn), recorder),
                                      recorder, scn.duration, pending)
             else:
-                extra = run_fixed(coupling, [recorder, *([pacer] if pacer else [])], n_steps, scn.cosim.step,
-                                  pending)
+                observers = [recorder, *(o for o in (stream, pacer) if o is not None)]
+                extra = run_fixed(coupling, observers, n_steps, scn.cosim.step, pending)
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
                          connections=len(CONNECTIONS), **({"realtime": pacer.report()} if pacer else {}))
+            if stream is not None:
+                stream.finish()
             return recorder.result(wall, extra)
         finally:
+            if stream is not None:
+                stream.abort()
             for comp in comps.values():
                 comp.free()
+
+
+def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, object]]) -> None:
+    """FMU by FMU: fmi2Instantiate, fmi2SetupExperiment, the parameters, fmi2EnterInitializationMode."""
+    for comp in comps.values():
+        comp.call("fmi2Instantiate", comp.instantiate)
+        comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
+        comp.set_parameters(parameters[comp.name])
+        comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
 
 
 def run_fixed(coupling, observers, n_steps: int, h: float, pending) -> dict:

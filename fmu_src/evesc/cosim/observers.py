@@ -7,8 +7,10 @@ ended at point k to the wall clock.
 
 from __future__ import annotations
 
+import os
 import struct
 import time as wallclock
+from pathlib import Path
 
 import numpy as np
 
@@ -88,3 +90,101 @@ class RealtimePacer:
                 "step_time_s": {"mean": float(times.mean()), "p50": float(np.percentile(times, 50)),
                                 "p95": float(np.percentile(times, 95)), "p99": float(np.percentile(times, 99)),
                                 "max": float(times.max())} if len(times) else {}}
+
+
+# The formatting process of CsvStream: raw rows of doubles on stdin, CSV text on stdout (the temporary file).
+# Standard library only and started with -I -S, so it is up in about 20 ms; it ignores SIGINT, which a
+# terminal sends to the whole process group: its parent decides when it stops.
+_FORMATTER = r"""
+import os, signal, sys
+from array import array
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+width = int(sys.argv[1])
+size = 8 * width
+out = os.fdopen(1, "w", newline="", encoding="utf-8", buffering=1 << 20)
+read, rest = sys.stdin.buffer.read1, b""
+while True:
+    chunk = read(1 << 20)
+    if not chunk:
+        break
+    data = rest + chunk
+    whole = len(data) // size * size
+    values, rest = array("d", data[:whole]).tolist(), data[whole:]
+    out.write("".join(repr(values[i:i + width])[1:-1].replace(" ", "") + "\n" for i in range(0, len(values), width)))
+out.flush()
+"""
+
+
+class CsvStream:
+    """Observer: timeseries.csv written while the co-simulation runs, by a helper process on another core.
+
+    Formatting 6000 rows of 107 floats takes about 0.2 s, as long as the sine with dwell's co-simulation
+    itself; the recorder's raw rows go to the helper in blocks, which turns them into the same text as
+    results.write_csv (every `every`-th row). The file is made as `replacing` makes files (a temporary
+    file beside it, renamed at finish); abort() stops the helper and removes it.
+    """
+
+    BLOCK = 256   # rows per write to the helper
+
+    def __init__(self, path: Path, recorder: Recorder, every: int = 1):
+        import subprocess
+        import sys
+        import tempfile
+        from ..support.outputs import OutputError, check_target, file_mode
+        self.path, self.recorder, self.every = Path(path), recorder, every
+        check_target(self.path)
+        try:
+            fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        except OSError as exc:
+            raise OutputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
+        try:
+            os.fchmod(fd, file_mode())
+            os.write(fd, (",".join(COLUMNS) + "\n").encode())
+            self.proc = subprocess.Popen([sys.executable, "-I", "-S", "-c", _FORMATTER, str(recorder.width)],
+                                         stdin=subprocess.PIPE, stdout=fd, stderr=subprocess.PIPE)
+        except BaseException:
+            os.close(fd)
+            os.unlink(self.tmp)
+            raise
+        os.close(fd)
+        self.sent = 0   # rows of the recorder handed on (or skipped by the output interval)
+
+    def observe(self, k: int, t: float) -> None:
+        if len(self.recorder.rows) - self.sent >= self.BLOCK:
+            self._send()
+
+    def _send(self) -> None:
+        rows, start = self.recorder.rows, self.sent
+        first = -start % self.every   # the first row in the block that lies on the output grid
+        self.proc.stdin.write(b"".join(rows[start + first::self.every]))
+        self.sent = len(rows)
+
+    def finish(self) -> None:
+        """The rest of the rows, then the file in place; OutputError (naming it) if the helper failed."""
+        from ..support.outputs import OutputError, check_target
+        try:
+            self._send()
+            self.proc.stdin.close()
+            error = self.proc.stderr.read().decode("utf-8", "replace").strip()
+            if self.proc.wait() != 0:
+                raise OutputError(f"{self.path}: cannot write ({(error.splitlines() or ['failed'])[-1]})")
+            check_target(self.path)
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        """Stop the helper and remove the temporary file (idempotent)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        for stream in (self.proc.stdin, self.proc.stderr):
+            try:
+                stream.close()
+            except OSError:
+                pass
+        try:
+            os.unlink(self.tmp)
+        except FileNotFoundError:
+            pass

@@ -47,6 +47,11 @@ def _umask() -> int:
     return mask
 
 
+def file_mode() -> int:
+    """The mode a plain open() gives a new file: 0666 less the umask."""
+    return 0o666 & ~_umask()
+
+
 @contextmanager
 def replacing(path: str | Path, binary: bool = False):
     """A file object on a new temporary file beside `path`, renamed onto it when the block ends.
@@ -63,7 +68,7 @@ def replacing(path: str | Path, binary: bool = False):
     except OSError as exc:
         raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
     try:
-        os.fchmod(fd, 0o666 & ~_umask())
+        os.fchmod(fd, file_mode())
         with _open(fd, binary) as handle:
             yield handle
         check_target(path)
