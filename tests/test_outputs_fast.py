@@ -111,3 +111,24 @@ def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(fmus, tmp_path
     with pytest.raises(RuntimeError, match="half-way"):
         api.run_and_write(scn, tmp_path / "out", fmu_dir=fmus, make_plots=False)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == []
+
+
+def test_the_plots_drawn_by_the_helper_process_are_the_ones_drawn_in_process(fmus, tmp_path):
+    from evesc import api
+    scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
+    result, _ = api.run_and_write(scn, tmp_path / "helper", fmu_dir=fmus)
+    api.write_run(result, scn, tmp_path / "inline")
+    for name in ("path.png", "speed_radius.png", "yaw_rate.png"):
+        assert (tmp_path / "helper" / name).read_bytes() == (tmp_path / "inline" / name).read_bytes(), name
+    assert "yaw_rate.png" in (tmp_path / "helper" / "report.md").read_text()
+
+
+def test_a_helper_that_cannot_draw_fails_the_run_naming_the_folder(tmp_path):
+    from evesc.analysis.plotter import PlotProcess
+    from evesc.cosim.results import Result
+    from evesc.support.outputs import OutputError
+    helper = PlotProcess(tmp_path / "missing" / "folder")
+    helper.draw({"x": Result(columns=("time",), data=np.zeros((3, 1)), mode="mono", wall_time_s=0.0)})
+    with pytest.raises(OutputError, match="plots could not be drawn"):
+        helper.wait()
+    helper.abort()

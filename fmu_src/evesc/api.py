@@ -82,25 +82,41 @@ def prepare_run_dir(out_dir: str | Path) -> Path:
 
 def run_and_write(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir: str | Path | None = None,
                   make_plots: bool = True, output_interval: float | None = None, **master_options):
-    """run() and write_run() in one, the fast way: in co-simulation at a fixed step, timeseries.csv is
-    written while the run goes on, by a helper process on another core (cosim.observers.CsvStream)."""
+    """run() and write_run() in one, the fast way, using the second core: in co-simulation at a fixed step
+    timeseries.csv is written while the run goes on (cosim.observers.CsvStream), and the plots are drawn by
+    a process that imports matplotlib meanwhile (analysis.plotter)."""
     every = output_every(output_interval, scn.cosim.step)
     out = prepare_run_dir(out_dir)
     streamed = mode == "cosim" and not scn.cosim.adaptive
     if streamed:
         master_options["csv"] = (out / "timeseries.csv", every)
-    result = run(scn, mode=mode, fmu_dir=fmu_dir, **master_options)
-    return result, write_run(result, scn, out, make_plots, output_interval, csv_written=streamed)
+    plotter = None
+    try:
+        if make_plots:
+            from .analysis.plotter import PlotProcess
+            plotter = PlotProcess(out, scn.name)
+        result = run(scn, mode=mode, fmu_dir=fmu_dir, **master_options)
+        if plotter is not None:
+            plotter.draw({_label(result, scn): result})
+        return result, write_run(result, scn, out, make_plots, output_interval, csv_written=streamed,
+                                 plotter=plotter)
+    finally:
+        if plotter is not None:
+            plotter.abort()
+
+
+def _label(result: Result, scn: Scenario) -> str:
+    return f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"
 
 
 def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bool = True,
-              output_interval: float | None = None, csv_written: bool = False) -> dict[str, Any]:
+              output_interval: float | None = None, csv_written: bool = False, plotter=None) -> dict[str, Any]:
     """timeseries.csv, the plots, then summary.json (last: its presence means the run is complete).
 
     output_interval: timeseries.csv holds a row every so many seconds (a whole number of communication steps;
     the criteria, metrics and plots still use every step). Without plots, those of an earlier run in the
     directory are removed, so that report.md shows none that belong to another run. csv_written: the run
-    wrote timeseries.csv itself (run_and_write).
+    wrote timeseries.csv itself; plotter: a PlotProcess drawing the plots (both from run_and_write).
     """
     every = output_every(output_interval, scn.cosim.step)
     if every > 1 and result.mode == "cosim" and scn.cosim.adaptive:
@@ -108,15 +124,16 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     out = prepare_run_dir(out_dir)
     if not csv_written:
         write_csv(result, out / "timeseries.csv", every)
-    if make_plots:
+    if make_plots and plotter is None:
         from .analysis import plots   # matplotlib: only where plots are drawn
-        label = f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"
-        plots.run_plots({label: result}, out, title=scn.name)
-    else:
+        plots.run_plots({_label(result, scn): result}, out, title=scn.name)
+    elif not make_plots:
         for name, _ in report.RUN_PLOTS:
             if (out / name).is_file():
                 (out / name).unlink()
     summary = summarize(result, scn)
+    if plotter is not None:
+        plotter.wait()   # report.md lists the plots that exist
     report.write_report(report.run_report(summary, scn, out), out)
     write_json(summary, out / "summary.json")
     return summary

@@ -1,0 +1,77 @@
+"""A run's plots drawn by a helper process, which imports matplotlib while the run goes on.
+
+matplotlib takes about 0.35 s to import and the three run plots about 0.35 s to draw: together longer than
+the sine with dwell's whole co-simulation. `evesc run` starts this process before the run (the import then
+happens on the other core), hands it the results when the run is done, and writes the CSV and the
+criteria while it draws. run_plots is the same function as in the process itself, so the plots are the
+same; a failure in the helper becomes an OutputError with its message.
+
+    python -m evesc.analysis.plotter OUT_DIR TITLE      # reads a pickle of {label: (columns, data, mode)}
+"""
+
+from __future__ import annotations
+
+import pickle
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from ..support.outputs import OutputError
+
+
+class PlotProcess:
+    """The helper: start() before the run, draw(runs) after it, wait() before the report lists the plots."""
+
+    def __init__(self, out_dir: Path, title: str = ""):
+        self.out_dir = Path(out_dir)
+        self.proc = subprocess.Popen([sys.executable, "-m", __name__, str(self.out_dir), title],
+                                     stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def draw(self, runs) -> None:
+        """Hand over the runs ({label: Result}); the helper draws while the caller goes on."""
+        payload = {label: (r.columns, r.data, r.mode) for label, r in runs.items()}
+        try:
+            pickle.dump(payload, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.close()
+        except BrokenPipeError:
+            pass   # the helper failed already: wait() says why
+
+    def wait(self) -> None:
+        error = self.proc.stderr.read().decode("utf-8", "replace").strip()
+        self.proc.stderr.close()
+        if self.proc.wait() != 0:
+            raise OutputError(f"{self.out_dir}: the plots could not be drawn "
+                              f"({(error.splitlines() or ['no message'])[-1]})")
+
+    def abort(self) -> None:
+        """Stop the helper (it removes the plot it was writing, if any); idempotent."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        self.proc.wait()
+        for stream in (self.proc.stdin, self.proc.stderr):
+            try:
+                stream.close()
+            except (OSError, ValueError):
+                pass
+
+
+def _stop(signum, frame):
+    raise SystemExit(128 + signum)   # unwinds through `replacing`, which removes its temporary file
+
+
+def main(argv: list[str]) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides: a terminal's Ctrl-C reaches both
+    signal.signal(signal.SIGTERM, _stop)
+    out_dir, title = Path(argv[0]), argv[1]
+    from ..cosim.results import Result
+    from . import plots   # matplotlib, imported while the run goes on
+    payload = pickle.load(sys.stdin.buffer)
+    runs = {label: Result(columns=tuple(columns), data=data, mode=mode, wall_time_s=0.0)
+            for label, (columns, data, mode) in payload.items()}
+    plots.run_plots(runs, out_dir, title=title)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
