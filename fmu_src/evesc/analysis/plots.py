@@ -97,8 +97,19 @@ def yaw_rate_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
     return _save(fig, path)
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+# Margins in inches, for the run plots' one or two stacked axes: fixed rather than tight_layout, which took
+# a third of the plots' time (it measures every label by drawing the figure once more).
+_MARGIN_IN = {"left": 0.8, "right": 0.2, "bottom": 0.55, "top": 0.35}
+
+
+def _save(fig, path: Path, tight: bool = False) -> Path:
+    """The figure as PNG; tight: margins by tight_layout (the FMVSS 126 plots, whose labels vary)."""
+    if tight:
+        fig.tight_layout()
+        return save_png(fig, path)
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=_MARGIN_IN["left"] / width, right=1.0 - _MARGIN_IN["right"] / width,
+                        bottom=_MARGIN_IN["bottom"] / height, top=1.0 - _MARGIN_IN["top"] / height, hspace=0.3)
     return save_png(fig, path)   # an unpredictable temp name: concurrent plots never clash
 
 
@@ -135,7 +146,7 @@ def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
     axes[0].legend(fontsize=8)
     axes[0].set_title(f"FMVSS 126 yaw-rate ratios (A = {a_deg:.1f} deg)")
     axes[1].set_xlabel("steering-wheel amplitude [deg]")
-    written = [_save(fig, out_dir / "yaw_rate_ratios.png")]
+    written = [_save(fig, out_dir / "yaw_rate_ratios.png", tight=True)]
 
     fig = Figure(figsize=(8, 4))
     ax = fig.subplots()
@@ -151,7 +162,7 @@ def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
     ax.set_title("FMVSS 126 responsiveness")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    written.append(_save(fig, out_dir / "lateral_displacement.png"))
+    written.append(_save(fig, out_dir / "lateral_displacement.png", tight=True))
     return written
 
 
@@ -179,4 +190,4 @@ def reference_angle_plot(res: Result, reference: dict, gravity: float, out_dir: 
     ax.set_ylim(0.0, float(np.max(ay)) * 1.05)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    return _save(fig, Path(out_dir) / "reference_angle.png")
+    return _save(fig, Path(out_dir) / "reference_angle.png", tight=True)
