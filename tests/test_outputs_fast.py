@@ -128,7 +128,7 @@ def test_a_helper_that_cannot_draw_fails_the_run_naming_the_folder(tmp_path):
     from evesc.cosim.results import Result
     from evesc.support.outputs import OutputError
     helper = PlotProcess(tmp_path / "missing" / "folder")
-    helper.draw({"x": Result(columns=("time",), data=np.zeros((3, 1)), mode="mono", wall_time_s=0.0)})
+    helper.draw({"x": Result(columns=("time",), data=np.zeros((3, 1)), mode="mono", wall_time_s=0.0)}, "t")
     with pytest.raises(OutputError, match="plots could not be drawn"):
         helper.wait()
     helper.abort()

@@ -81,23 +81,23 @@ def prepare_run_dir(out_dir: str | Path) -> Path:
 
 
 def run_and_write(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_dir: str | Path | None = None,
-                  make_plots: bool = True, output_interval: float | None = None, **master_options):
+                  make_plots: bool = True, output_interval: float | None = None, plotter=None, **master_options):
     """run() and write_run() in one, the fast way, using the second core: in co-simulation at a fixed step
     timeseries.csv is written while the run goes on (cosim.observers.CsvStream), and the plots are drawn by
-    a process that imports matplotlib meanwhile (analysis.plotter)."""
+    a process that imports matplotlib meanwhile (analysis.plotter; `plotter`: one started earlier still,
+    which this stops in any case)."""
     every = output_every(output_interval, scn.cosim.step)
     out = prepare_run_dir(out_dir)
     streamed = mode == "cosim" and not scn.cosim.adaptive
     if streamed:
         master_options["csv"] = (out / "timeseries.csv", every)
-    plotter = None
     try:
-        if make_plots:
+        if make_plots and plotter is None:
             from .analysis.plotter import PlotProcess
-            plotter = PlotProcess(out, scn.name)
+            plotter = PlotProcess(out)
         result = run(scn, mode=mode, fmu_dir=fmu_dir, **master_options)
         if plotter is not None:
-            plotter.draw({_label(result, scn): result})
+            plotter.draw({_label(result, scn): result}, scn.name)
         return result, write_run(result, scn, out, make_plots, output_interval, csv_written=streamed,
                                  plotter=plotter)
     finally:

@@ -60,6 +60,19 @@ def _out_dir(path: str) -> Path:
 
 
 def cmd_run(args) -> int:
+    plotter = None
+    if not args.no_plots and not args.compare_esc:
+        # Started first, so that it imports matplotlib on the other core while this process gets ready.
+        from .analysis.plotter import PlotProcess
+        plotter = PlotProcess(Path(args.out))
+    try:
+        return _run(args, plotter)
+    finally:
+        if plotter is not None:
+            plotter.abort()
+
+
+def _run(args, plotter) -> int:
     from . import api
     scn = _scenario(args)
     out = _out_dir(args.out)
@@ -100,7 +113,8 @@ def cmd_run(args) -> int:
         print(f"comparison in {out} (esc_comparison.json, report.md, plots)")
         return 0
     _, summary = api.run_and_write(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug,
-                                   make_plots=not args.no_plots, output_interval=args.output_interval, **options)
+                                   make_plots=not args.no_plots, output_interval=args.output_interval,
+                                   plotter=plotter, **options)
     _print_summary(summary, out)
     return 0
 

@@ -6,7 +6,7 @@ happens on the other core), hands it the results when the run is done, and write
 criteria while it draws. run_plots is the same function as in the process itself, so the plots are the
 same; a failure in the helper becomes an OutputError with its message.
 
-    python -m evesc.analysis.plotter OUT_DIR TITLE      # reads a pickle of {label: (columns, data, mode)}
+    python -m evesc.analysis.plotter OUT_DIR      # reads a pickle of (title, {label: (columns, data, mode)})
 """
 
 from __future__ import annotations
@@ -23,14 +23,14 @@ from ..support.outputs import OutputError
 class PlotProcess:
     """The helper: start() before the run, draw(runs) after it, wait() before the report lists the plots."""
 
-    def __init__(self, out_dir: Path, title: str = ""):
+    def __init__(self, out_dir: Path):
         self.out_dir = Path(out_dir)
-        self.proc = subprocess.Popen([sys.executable, "-m", __name__, str(self.out_dir), title],
+        self.proc = subprocess.Popen([sys.executable, "-m", __name__, str(self.out_dir)],
                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
-    def draw(self, runs) -> None:
+    def draw(self, runs, title: str = "") -> None:
         """Hand over the runs ({label: Result}); the helper draws while the caller goes on."""
-        payload = {label: (r.columns, r.data, r.mode) for label, r in runs.items()}
+        payload = (title, {label: (r.columns, r.data, r.mode) for label, r in runs.items()})
         try:
             pickle.dump(payload, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
             self.proc.stdin.close()
@@ -63,10 +63,10 @@ def _stop(signum, frame):
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides: a terminal's Ctrl-C reaches both
     signal.signal(signal.SIGTERM, _stop)
-    out_dir, title = Path(argv[0]), argv[1]
+    out_dir = Path(argv[0])
     from ..cosim.results import Result
     from . import plots   # matplotlib, imported while the run goes on
-    payload = pickle.load(sys.stdin.buffer)
+    title, payload = pickle.load(sys.stdin.buffer)
     runs = {label: Result(columns=tuple(columns), data=data, mode=mode, wall_time_s=0.0)
             for label, (columns, data, mode) in payload.items()}
     plots.run_plots(runs, out_dir, title=title)
