@@ -4,7 +4,7 @@
 
 1. `--runs` co-simulation runs (the `evesc` program beside this Python, sine with dwell, 2 s), each sent
    SIGINT at a random instant between 0.2 s and 4 s after its start: each must end with exit 0 (finished
-   first) or 130, never by a signal, and leave nothing in its own TMPDIR.
+   first) or 130, never by a signal, and leave nothing in its own TMPDIR and no .part file in its --out.
 2. `--loops` fresh interpreters (PYTHONMALLOC=debug) that build the FMUs, send a NaN input to EvVehicle
    (fmi2Discard), terminate and free it, then run 50 instantiate / 10 doSteps / terminate / free cycles
    through fmpy's FMU2Slave, gc.collect() between calls: each must exit 0.
@@ -75,7 +75,8 @@ def interrupted_runs(n: int, fmu_dir: str, work: Path) -> list[str]:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=300)
         codes[proc.returncode] = codes.get(proc.returncode, 0) + 1
-        left = sorted(p.name for p in temp.iterdir())
+        # Nothing in its TMPDIR, and no temporary file of the helpers that write the CSV and draw the plots.
+        left = sorted(p.name for p in temp.iterdir()) + sorted(p.name for p in (work / f"out{i}").glob(".*.part"))
         if proc.returncode not in (0, 130):
             problems.append(f"run {i} (SIGINT at {delay:.3f} s): exit {proc.returncode}: {err.strip()[-3000:]}")
         if left:
