@@ -1,8 +1,8 @@
 """`evesc sweep`: a grid of runs on Dask distributed.
 
-A local cluster of worker processes by default (the FMUs share one interpreter
-per process, so threads would not run in parallel), or an existing cluster.
-Each worker extracts the FMUs once (``component.unzipped``) and runs many points.
+Local worker processes by default (the FMUs share one interpreter per process,
+so threads would not run in parallel; one worker is this process), or an existing
+cluster (run_pool.py: workers forked warm, FMUs extracted once per worker, batches).
 ``runs.csv`` grows as results arrive, one row per grid point; a failing run is a
 row with its error, never the end of the sweep; running the same sweep into the
 same directory again skips the points already done.
@@ -15,18 +15,16 @@ import io
 import itertools
 import json
 import os
-import shutil
 import sys
-import tempfile
 import time as wallclock
 from pathlib import Path
 from typing import Any
 
 from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
+from .run_pool import ProgressBar, RunPool, WorkerLost
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
-SCHEDULER_TIMEOUT_S = 5
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -64,15 +62,6 @@ def _cell(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     return str(value)
-
-
-def _in_scratch(runner, scratch: str | None, scn: Scenario, point: dict[str, Any], mode: str,
-                fmu_dir: str | None) -> dict[str, Any]:
-    """On a local worker: its temp folders (the unzipped FMUs) go inside the sweep's scratch folder, which
-    the sweep removes at the end, also when the worker was killed and could not remove its own."""
-    if scratch and os.path.isdir(scratch):
-        tempfile.tempdir = scratch
-    return runner(scn, point, mode, fmu_dir)
 
 
 def run_point(scn: Scenario, point: dict[str, Any], mode: str, fmu_dir: str | None) -> dict[str, Any]:
@@ -245,12 +234,11 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     """Run every grid point (skipping those runs.csv already holds); returns all rows, old and new.
 
     `runner(scn, point, mode, fmu_dir) -> row` runs one point on a worker (run_point unless a caller
-    wraps it). A worker that dies is replaced and its point retried (Dask's retries). Rows already in
-    runs.csv are reused only if sweep.json says they were made by the same scenario, mode and physics code;
-    otherwise the sweep is refused naming what differs (`fresh`: start over).
+    wraps it). One local worker runs the points in this process; more run them on Dask (run_pool.py). A
+    worker that dies is replaced and its batch retried. Rows already in runs.csv are reused only if
+    sweep.json says they were made by the same scenario, mode and physics code; otherwise the sweep is
+    refused naming what differs (`fresh`: start over).
     """
-    from dask.distributed import Client, LocalCluster, as_completed
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = grid_points(grid)
@@ -262,56 +250,50 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     if progress:
         print(f"sweep: {len(points)} points, {len(points) - len(todo)} already done, {len(todo)} to run",
               file=sys.stderr)
-    if todo:
-        if mode == "cosim":
-            # Missing or stale FMUs are built here, once, not found out in every row.
-            from ..fmi.build import ensure_fmus
-            ensure_fmus(fmu_dir)
-        cluster = None
-        started = wallclock.perf_counter()
-        if scheduler:
-            try:
-                client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise ScenarioError(f"--scheduler {scheduler}: no Dask scheduler answered within "
-                                    f"{SCHEDULER_TIMEOUT_S} s ({type(exc).__name__})") from None
-        else:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            client = Client(cluster)
+    if not todo:
+        return rows
+    if mode == "cosim":
+        # Missing or stale FMUs are built here, once, not found out in every row.
+        from ..fmi.build import ensure_fmus
+        ensure_fmus(fmu_dir)
+    with RunPool(workers, scheduler, fmu_dir, mode) as pool:
         if progress:
-            print(f"sweep: cluster ready in {wallclock.perf_counter() - started:.1f} s "
-                  f"({len(client.scheduler_info()['workers'])} workers)", file=sys.stderr)
-        scratch = None if scheduler else tempfile.mkdtemp(prefix="evesc-sweep-")
-        try:
-            futures = [client.submit(_in_scratch, runner, scratch, scn, p, mode,
-                                     None if fmu_dir is None else str(fmu_dir), pure=False, retries=2)
-                       for p in todo]
-            start = wallclock.perf_counter()
-            for i, future in enumerate(as_completed(futures), start=1):
-                try:
-                    row = future.result()
-                except Exception as exc:  # a worker died more often than the retries allow
-                    point = todo[futures.index(future)]
-                    row = {**{k: _cell(v) for k, v in point.items()}, "passed": "",
-                           "error": f"worker lost: {type(exc).__name__}: {exc}", "wall_time_s": ""}
-                runs.append(row)
-                rows.append(row)
-                if progress:
-                    elapsed = wallclock.perf_counter() - start
-                    bar = "#" * int(30 * i / len(todo))
-                    print(f"\r[{bar:<30}] {i}/{len(todo)} {elapsed:6.1f} s", end="", file=sys.stderr, flush=True)
-            if progress:
-                print(f"\nsweep: {len(todo)} points in {wallclock.perf_counter() - start:.1f} s "
-                      f"({60.0 * len(todo) / (wallclock.perf_counter() - start):.0f} runs per minute)",
-                      file=sys.stderr)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-            if scratch is not None:
-                shutil.rmtree(scratch, ignore_errors=True)
+            print(f"sweep: {_where(pool)} ready in {pool.startup_s:.1f} s", file=sys.stderr)
+        bar = ProgressBar(len(todo), enabled=progress)
+        for index, row in pool.unordered(_PointTask(runner, scn, mode, pool.fmu_dir), todo):
+            if isinstance(row, BaseException):
+                row = {**{k: _cell(v) for k, v in todo[index].items()}, "passed": "",
+                       "error": _error_text(row), "wall_time_s": ""}
+            runs.append(row)
+            rows.append(row)
+            bar.advance()
+        elapsed = bar.finish()
+        if progress:
+            print(f"sweep: {len(todo)} points in {elapsed:.1f} s ({60.0 * len(todo) / elapsed:.0f} runs per "
+                  f"minute)", file=sys.stderr)
     return rows
+
+
+class _PointTask:
+    """runner(scn, point, mode, fmu_dir) as a one-argument task; the scenario travels once per batch."""
+
+    def __init__(self, runner, scn: Scenario, mode: str, fmu_dir: str | None):
+        self.runner, self.scn, self.mode, self.fmu_dir = runner, scn, mode, fmu_dir
+
+    def __call__(self, point: dict[str, Any]) -> dict[str, Any]:
+        return self.runner(self.scn, point, self.mode, self.fmu_dir)
+
+
+def _where(pool: RunPool) -> str:
+    if pool.in_process:
+        return "this process (one worker)"
+    return f"cluster of {pool.workers} worker{'s' if pool.workers > 1 else ''}"
+
+
+def _error_text(exc: BaseException) -> str:
+    if isinstance(exc, WorkerLost):
+        return str(exc)
+    return f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0]}"
 
 
 def robustness_map(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out: Path,
