@@ -218,9 +218,11 @@ def cmd_fmvss126(args) -> int:
         import math
         reference = math.radians(args.reference_angle_deg)
     esc_states = (True, False) if args.esc is None else (args.esc == "on",)
+    _check_workers(args.workers)
     out = _out_dir(args.out)
     result, kept = fmvss126.run_procedure(base, esc_states=esc_states, mode=args.mode, fmu_dir=args.fmu_dir,
-                                          amplitudes=amplitudes, reference=reference)
+                                          amplitudes=amplitudes, reference=reference, workers=args.workers,
+                                          scheduler=args.scheduler, progress=not args.no_progress)
     command = "evesc " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("evesc") else ""
     fmvss126.write(result, kept, base, out, command=command)
     print()
@@ -243,11 +245,10 @@ def cmd_sweep(args) -> int:
     grid = parse_grid(args.grid or [])
     if not grid:
         raise UsageError("sweep: give at least one --grid SECTION.KEY=V1,V2,...")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers {args.workers}: expected 1 or more")
+    _check_workers(args.workers)
     out = _out_dir(args.out)
     rows = sweep(scn, grid, out, workers=args.workers, scheduler=args.scheduler, mode=args.mode,
-                 fmu_dir=args.fmu_dir, fresh=args.fresh)
+                 fmu_dir=args.fmu_dir, fresh=args.fresh, progress=not args.no_progress)
     failed = sum(1 for r in rows if r.get("error"))
     passed = sum(1 for r in rows if str(r.get("passed")).lower() == "true")
     if args.metric:
@@ -260,6 +261,19 @@ def cmd_sweep(args) -> int:
     print(f"sweep: {len(rows)} rows in {out / 'runs.csv'}: {passed} passed, {failed} failed to run"
           + (f"; map {figure}" if figure else ""))
     return 0
+
+
+def _check_workers(workers: int | None) -> None:
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers {workers}: expected 1 or more")
+
+
+def _add_pool_options(p) -> None:
+    """Where the runs of sweep and fmvss126 go (procedures/run_pool.py)."""
+    p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores; 1 runs "
+                                               "in this process)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://HOST:8786")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
 def cmd_ecu_serve(args) -> int:
@@ -333,8 +347,7 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="a grid of runs on Dask (a local cluster by default)")
     _add_scenario_options(p)
     p.add_argument("--grid", action="append", metavar="SECTION.KEY=V1,V2,...", help="a grid axis (repeatable)")
-    p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
-    p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://HOST:8786")
+    _add_pool_options(p)
     p.add_argument("--mode", choices=("cosim", "mono"), default="cosim")
     p.add_argument("--metric", help="colour the robustness map by this runs.csv column instead of pass/fail")
     p.add_argument("--fresh", action="store_true",
@@ -350,6 +363,7 @@ def parser() -> argparse.ArgumentParser:
                    help="a reduced series: these multiples of A instead of the standard's 1.5A ... 270-300 deg")
     p.add_argument("--reference-angle-deg", type=float, metavar="A",
                    help="use this reference angle A (deg) instead of running the slowly increasing steer")
+    _add_pool_options(p)
     p.add_argument("--out", default="out/fmvss126", help="output directory")
     p.set_defaults(func=cmd_fmvss126)
 

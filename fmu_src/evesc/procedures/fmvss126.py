@@ -16,11 +16,14 @@
 
 The standard judges the car with its ESC: ``passed["overall"]`` is the verdict of the
 ESC-on runs (of the ESC-off runs when only those ran); the ESC-off series shows what
-the controller does. Runs are independent and run one after another.
+the controller does. Runs are independent: one after another in this process, or
+on Dask workers (run_pool.py) with the same results in the same order.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import time as wallclock
 from pathlib import Path
@@ -34,6 +37,7 @@ from ..control.driver import completion_of_steer
 from ..control.esc import steady_yaw_rate
 from ..cosim.results import Result, write_json
 from ..cosim.scenario import Scenario
+from .run_pool import ProgressBar, RunPool
 
 SIS_RAMP_RATE = math.radians(13.5)        # rad/s steering-wheel rate of the slowly increasing steer
 REFERENCE_LATERAL_ACCELERATION = 0.3      # g: A gives this lateral acceleration
@@ -97,17 +101,20 @@ def regress_reference_angle(result: Result, scn: Scenario) -> dict[str, float]:
             "swa_range_deg": [math.degrees(float(swa[window[0]])), math.degrees(float(swa[window[-1]]))]}
 
 
-def reference_angle(base: Scenario, mode: str = "cosim", fmu_dir=None,
-                    log: Callable[[str], None] = print) -> tuple[dict[str, Any], dict[str, Result]]:
-    """The reference angle A from a slowly increasing steer each way; returns the record and the runs."""
+def reference_angle(base: Scenario, mode: str = "cosim", fmu_dir=None, log: Callable[[str], None] = print,
+                    pool: RunPool | None = None, progress: bool = False) -> tuple[dict[str, Any], dict[str, Result]]:
+    """The reference angle A from a slowly increasing steer each way (both at once on a pool of two workers
+    or more); returns the record and the runs."""
     per_direction, runs = {}, {}
-    for name, direction in DIRECTIONS.items():
-        scn = slowly_increasing_steer(base, direction)
-        result = api.run(scn, mode=mode, fmu_dir=fmu_dir)
-        per_direction[name] = regress_reference_angle(result, scn)
-        runs[name] = result
-        log(f"slowly increasing steer, {name}: A = {per_direction[name]['deg']:.2f} deg "
-            f"(r^2 {per_direction[name]['r_squared']:.4f}, {result.wall_time_s:.1f} s wall)")
+    with _own_pool(pool, fmu_dir, mode) as pool:
+        bar = ProgressBar(len(DIRECTIONS), enabled=progress)
+        task = functools.partial(_reference_run, base, mode, pool.fmu_dir)
+        for name, record, result in pool.ordered(task, list(DIRECTIONS)):
+            per_direction[name], runs[name] = record, result
+            bar.note(f"slowly increasing steer, {name}: A = {record['deg']:.2f} deg "
+                     f"(r^2 {record['r_squared']:.4f}, {result.wall_time_s:.1f} s wall)", log)
+            bar.advance()
+        bar.finish()
     mean = sum(abs(d["rad"]) for d in per_direction.values()) / len(per_direction)
     angle = round(mean / A_ROUNDING) * A_ROUNDING
     record = {"rad": angle, "deg": round(math.degrees(angle), 1),
@@ -115,6 +122,18 @@ def reference_angle(base: Scenario, mode: str = "cosim", fmu_dir=None,
               "regression_range_g": list(REGRESSION_RANGE), "ramp_rate_deg_s": math.degrees(SIS_RAMP_RATE),
               "speed_kmh": base.driver.speed * 3.6, "per_direction": per_direction}
     return record, runs
+
+
+def _reference_run(base: Scenario, mode: str, fmu_dir, name: str) -> tuple[str, dict[str, float], Result]:
+    """On a worker: one slowly increasing steer and its regression."""
+    scn = slowly_increasing_steer(base, DIRECTIONS[name])
+    result = api.run(scn, mode=mode, fmu_dir=fmu_dir)
+    return name, regress_reference_angle(result, scn), result
+
+
+def _own_pool(pool: RunPool | None, fmu_dir, mode: str):
+    """The caller's pool, left open, or one worker in this process for this call."""
+    return contextlib.nullcontext(pool) if pool is not None else RunPool(1, None, fmu_dir, mode)
 
 
 # --------------------------------------------------------------------------- the sine with dwell series
@@ -151,37 +170,38 @@ def judge(found: dict[str, dict], amplitude_over_a: float) -> tuple[dict[str, di
 
 def run_procedure(base: Scenario, esc_states: Iterable[bool] = (True, False), mode: str = "cosim",
                   fmu_dir=None, amplitudes: Iterable[float] | None = None, reference: float | None = None,
-                  log: Callable[[str], None] = print) -> tuple[dict[str, Any], dict[str, Result]]:
+                  log: Callable[[str], None] = print, workers: int | None = 1, scheduler: str | None = None,
+                  progress: bool = False) -> tuple[dict[str, Any], dict[str, Result]]:
     """The whole procedure. `amplitudes` (multiples of A) replaces the standard series (a reduced series);
-    `reference` (rad) skips the slowly increasing steer. Returns the report and a few runs to plot."""
+    `reference` (rad) skips the slowly increasing steer. Returns the report and a few runs to plot.
+
+    The runs are independent: with `workers` > 1 or a `scheduler` they run on Dask (run_pool.py), the two
+    slowly increasing steers at once, then the series; results, report and log are those of one worker
+    in this process, in the same order. `progress`: a bar on stderr."""
     started = wallclock.perf_counter()
     kept: dict[str, Result] = {}
-    if reference is None:
-        ref, sis_runs = reference_angle(base, mode, fmu_dir, log)
-        kept.update({f"sis_{k}": v for k, v in sis_runs.items()})
-    else:
-        ref = {"rad": reference, "deg": round(math.degrees(reference), 1), "given": True}
-    a = ref["rad"]
-    series = amplitude_series(a) if amplitudes is None else [float(k) * a for k in amplitudes]
-    log(f"reference angle A = {ref['deg']:.1f} deg; {len(series)} amplitudes from {math.degrees(series[0]):.1f} "
-        f"to {math.degrees(series[-1]):.1f} deg")
-    runs = []
-    for esc in esc_states:
-        for amplitude in series:
-            for name, direction in DIRECTIONS.items():
-                scn = sine_with_dwell(base, amplitude, direction, esc)
-                result = api.run(scn, mode=mode, fmu_dir=fmu_dir)
-                found, passed = judge(criteria.fmvss126(result, scn), amplitude / a)
-                m = criteria.metrics(result, scn)
-                runs.append({"amplitude": amplitude, "amplitude_deg": math.degrees(amplitude),
-                             "amplitude_over_a": amplitude / a, "direction": name,
-                             "esc": "on" if esc else "off", "criteria": found, "passed": passed,
-                             "metrics": {k: m[k] for k in ("peak_yaw_rate", "max_sideslip", "final_speed")},
-                             "wall_time_s": result.wall_time_s})
-                if amplitude == series[-1] and name == "left":
-                    kept[f"swd_{'on' if esc else 'off'}"] = result
-                log(f"ESC {'on ' if esc else 'off'} {math.degrees(amplitude):6.1f} deg ({amplitude / a:4.2f}A) "
-                    f"{name:5s}: {_cell(runs[-1])}")
+    with RunPool(workers, scheduler, fmu_dir, mode) as pool:
+        if reference is None:
+            ref, sis_runs = reference_angle(base, mode, fmu_dir, log, pool=pool, progress=progress)
+            kept.update({f"sis_{k}": v for k, v in sis_runs.items()})
+        else:
+            ref = {"rad": reference, "deg": round(math.degrees(reference), 1), "given": True}
+        a = ref["rad"]
+        series = amplitude_series(a) if amplitudes is None else [float(k) * a for k in amplitudes]
+        log(f"reference angle A = {ref['deg']:.1f} deg; {len(series)} amplitudes from "
+            f"{math.degrees(series[0]):.1f} to {math.degrees(series[-1]):.1f} deg")
+        plan = [(esc, amplitude, name) for esc in esc_states for amplitude in series for name in DIRECTIONS]
+        bar = ProgressBar(len(plan), enabled=progress)
+        task = functools.partial(_series_run, base, a, series[-1], mode, pool.fmu_dir)
+        runs = []
+        for (esc, amplitude, name), (run, result) in zip(plan, pool.ordered(task, plan)):
+            runs.append(run)
+            if result is not None:
+                kept[f"swd_{'on' if esc else 'off'}"] = result
+            bar.note(f"ESC {'on ' if esc else 'off'} {math.degrees(amplitude):6.1f} deg ({amplitude / a:4.2f}A) "
+                     f"{name:5s}: {_cell(run)}", log)
+            bar.advance()
+        bar.finish()
     states = sorted({r["esc"] for r in runs}, key=lambda s: s != "on")
     passed = {s: all(r["passed"] for r in runs if r["esc"] == s) for s in states}
     passed["overall"] = passed["on"] if "on" in passed else all(passed.values())
@@ -194,6 +214,23 @@ def run_procedure(base: Scenario, esc_states: Iterable[bool] = (True, False), mo
                       "lateral_displacement_from_a": RESPONSIVENESS_FROM},
            "runs": runs, "passed": passed, "wall_time_s": wallclock.perf_counter() - started}
     return out, kept
+
+
+def _series_run(base: Scenario, a: float, last: float, mode: str, fmu_dir,
+                item: tuple[bool, float, str]) -> tuple[dict[str, Any], Result | None]:
+    """On a worker: one sine with dwell judged; its Result only for the plot's run (the largest amplitude,
+    to the left), the others stay where they ran."""
+    esc, amplitude, name = item
+    scn = sine_with_dwell(base, amplitude, DIRECTIONS[name], esc)
+    result = api.run(scn, mode=mode, fmu_dir=fmu_dir)
+    found, passed = judge(criteria.fmvss126(result, scn), amplitude / a)
+    m = criteria.metrics(result, scn)
+    run = {"amplitude": amplitude, "amplitude_deg": math.degrees(amplitude),
+           "amplitude_over_a": amplitude / a, "direction": name,
+           "esc": "on" if esc else "off", "criteria": found, "passed": passed,
+           "metrics": {k: m[k] for k in ("peak_yaw_rate", "max_sideslip", "final_speed")},
+           "wall_time_s": result.wall_time_s}
+    return run, result if amplitude == last and name == "left" else None
 
 
 # --------------------------------------------------------------------------- tables and files

@@ -214,7 +214,8 @@ class RunPool:
 
 
 class ProgressBar:
-    """`[####      ] 3/16   1.2 s` on stderr, rewritten in place; `note` prints a line above it."""
+    """`[####      ] 3/16   1.2 s` on stderr, rewritten in place; `note` clears it for a line of the log
+    (the next `advance` draws it again)."""
 
     WIDTH = 30
 
@@ -233,8 +234,6 @@ class ProgressBar:
             print("\r" + " " * (self.WIDTH + 24) + "\r", end="", file=self.stream, flush=True)
             self.shown = False
         log(text)
-        if self.done:
-            self._draw()
 
     def finish(self) -> float:
         """Ends the bar's line; the seconds since it started."""

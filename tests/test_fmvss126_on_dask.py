@@ -1,0 +1,77 @@
+"""The FMVSS 126 procedure on Dask workers (run_pool.py) gives the serial procedure's results bit for bit, in
+its order; the pool's batches cover every item once, and a failing item is its own result, not the end."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from evesc import cli
+from evesc.fmi.build import build_fmus
+from evesc.procedures import fmvss126
+from evesc.procedures.run_pool import MAX_BATCH, RunPool, batch_sizes
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    build_fmus(dest)
+    return dest
+
+
+def without_timings(value):
+    if isinstance(value, dict):
+        return {k: without_timings(v) for k, v in value.items() if k != "wall_time_s"}
+    if isinstance(value, list):
+        return [without_timings(v) for v in value]
+    return value
+
+
+def test_two_workers_give_the_serial_procedure_bit_for_bit(fmus):
+    base = fmvss126.base_scenario()
+    outcomes = {}
+    for workers in (1, 2):
+        lines = []
+        report, kept = fmvss126.run_procedure(base, mode="cosim", fmu_dir=fmus, amplitudes=[5, 6],
+                                              workers=workers, log=lines.append)
+        outcomes[workers] = (report, kept, [re.sub(r"[0-9.]+ s wall", "", line) for line in lines])
+    (serial, serial_kept, serial_log), (pooled, pooled_kept, pooled_log) = outcomes[1], outcomes[2]
+    # bitwise: JSON keeps every digit of a float
+    assert json.dumps(without_timings(pooled)) == json.dumps(without_timings(serial))
+    assert pooled_log == serial_log and len(serial_log) == 2 + 1 + 8
+    assert sorted(pooled_kept) == sorted(serial_kept) == ["sis_left", "sis_right", "swd_off", "swd_on"]
+    for name, result in serial_kept.items():
+        for signal in ("yaw_rate", "ay", "steering_wheel_angle"):
+            assert np.array_equal(pooled_kept[name][signal], result[signal])
+
+
+def test_batches_cover_every_item_once_and_shrink_to_single_ones():
+    for count, workers in ((1, 2), (16, 2), (120, 2), (7, 4)):
+        sizes = batch_sizes(count, workers)
+        assert sum(sizes) == count and max(sizes) <= MAX_BATCH and sizes[-1] == 1
+        assert sizes == sorted(sizes, reverse=True)
+
+
+def fails_on_three(item):
+    if item == 3:
+        raise ValueError(f"no {item}")
+    return item * item
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_item_is_its_result_and_the_order_is_kept(workers):
+    with RunPool(workers, mode="mono") as pool:
+        assert pool.in_process is (workers == 1)
+        found = dict(pool.unordered(fails_on_three, list(range(6))))
+        ordered = pool.ordered(fails_on_three, list(range(6)))
+        assert [next(ordered) for _ in range(3)] == [0, 1, 4]
+        with pytest.raises(ValueError, match="no 3"):
+            next(ordered)
+    assert sorted(found) == list(range(6)) and isinstance(found[3], ValueError)
+    assert [found[i] for i in (0, 1, 2, 4, 5)] == [0, 1, 4, 16, 25]
+
+
+def test_fmvss126_refuses_no_workers(capsys, tmp_path):
+    assert cli.main(["fmvss126", "--workers", "0", "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip().endswith("--workers 0: expected 1 or more")
