@@ -135,6 +135,26 @@ def _warm_up():
     import evesc.api, evesc.cosim.master, evesc.cosim.monolithic, evesc.procedures.sweep  # noqa: F401
 
 
+def procedure(name: str, workers: int, repeat: int = 1) -> dict:
+    """The wall time of a whole `evesc` command as a user types it, interpreter and cluster start-up, FMU
+    extraction, the runs and the files included: `sweep` over 16 points of the 6 s sine with dwell, or the
+    whole FMVSS 126 procedure (co-simulation)."""
+    import subprocess
+    import evesc.physics  # noqa: F401  (chooses the physics code the command's runs use, for physics_code)
+    command = {"sweep": ["sweep", SCENARIO, "--grid", "road.mu=0.5,0.7,0.9,1.0",
+                         "--grid", "driver.amplitude=2,2.5,3,3.5"],
+               "fmvss126": ["fmvss126"]}[name]
+    evesc = Path(sys.executable).with_name("evesc")
+
+    def once():
+        with tempfile.TemporaryDirectory(prefix="evesc-bench-procedure-") as tmp:
+            start = time.perf_counter()
+            subprocess.run([str(evesc), *command, "--workers", str(workers), "--no-progress", "--out", tmp],
+                           check=True, cwd=_repository(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            return {"wall_s": time.perf_counter() - start}
+    return _best(once, repeat)
+
+
 def rhs(repeat: int = 1, evaluations: int = 20000) -> dict:
     """One evaluation of the vehicle's right-hand side (vehicle.derivatives) and of the right-hand side with
     every output signal (derivatives_and_signals), in a turn with every wheel slipping: the unit of the
@@ -211,8 +231,8 @@ def command_line(repeat: int = 3) -> dict:
     return {"wall_s": figures["run_no_plots_s"], **figures}
 
 
-MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, rhs, mono, libcosim, sweep, build, first_step,
-                                        command_line)}
+MEASUREMENTS = {f.__name__: f for f in (cosim, overhead, rhs, mono, libcosim, sweep, procedure, build,
+                                        first_step, command_line)}
 
 if __name__ == "__main__":
     name, options = sys.argv[1], json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}

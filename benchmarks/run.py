@@ -21,7 +21,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SECTIONS = ("cosim", "overhead", "rhs", "mono", "libcosim", "sweep", "build", "first_step", "command_line")
+SECTIONS = ("cosim", "overhead", "rhs", "mono", "libcosim", "sweep", "procedure", "build", "first_step",
+            "command_line")
 
 # Targets on a 2-core machine (issues 6 and 15).
 TARGET_REAL_TIME_FACTOR = 40.0          # Gauss-Seidel, three FMUs, H = 1 ms, 30 s simulated
@@ -31,6 +32,9 @@ TARGET_HELP_S = 0.15                    # `evesc --help`
 TARGET_OVERHEAD_US = 10.0               # master + FMI per FMU per step
 TARGET_LIBCOSIM_RATIO = 3.0             # libcosim wall / evesc wall, same SSP, H and span
 TARGET_MONO_S = 2.0                     # the monolithic sine with dwell (its 6 s)
+# Issue 15: two workers against one, whole commands, start-up included.
+TARGET_SWEEP_SPEEDUP = 1.6
+TARGET_FMVSS126_SPEEDUP = 1.7
 
 
 def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
@@ -61,6 +65,10 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
     points = 4 if quick else 8
     for workers in (1, 2):
         jobs.append((f"sweep/{workers}", "sweep", {"workers": workers, "points": points, "duration": 6.0}))
+    for name in ("sweep", "fmvss126"):
+        for workers in (1, 2):
+            jobs.append((f"procedure/{name}/{workers}", "procedure", {"name": name, "workers": workers,
+                                                                      "repeat": repeat}))
     jobs.append(("build", "build", {"repeat": repeat}))
     jobs.append(("first_step", "first_step", {"step": 0.001}))
     jobs.append(("command_line", "command_line", {"repeat": max(3, repeat)}))
@@ -158,6 +166,12 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
                      f"({get(f'sweep/{workers}', 'points')} runs of 6 s, H = 1 ms)",
                      get(f"sweep/{workers}", "runs_per_minute"), "runs/min", ""))
     rows.append(("  Dask cluster start-up, 2 workers (not in the throughput)", get("sweep/2", "startup_s"), "s", ""))
+    for name, label, target in (("sweep", "evesc sweep, 16 points of the 6 s sine with dwell", TARGET_SWEEP_SPEEDUP),
+                                ("fmvss126", "evesc fmvss126, the whole procedure", TARGET_FMVSS126_SPEEDUP)):
+        one, two = get(f"procedure/{name}/1", "wall_s"), get(f"procedure/{name}/2", "wall_s")
+        rows.append((f"{label}, wall with start-up, 1 worker (in-process)", one, "s", ""))
+        rows.append((f"{label}, wall with start-up, 2 workers", two, "s", ""))
+        rows.append((f"  2 workers against 1, {name}", one / two if one and two else None, "x", f">= {target:g}"))
     rows.append(("FMU build time (three FMUs)", get("build", "wall_s"), "s", ""))
     rows.append(("instantiate to first step, cold (extract, hash check, 3 FMUs)", get("first_step", "cold_s"), "s", ""))
     rows.append(("instantiate to first step, warm (FMUs already extracted)", get("first_step", "warm_s"), "s", ""))
