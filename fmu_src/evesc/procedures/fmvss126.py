@@ -32,12 +32,12 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from .. import api
-from ..analysis import criteria, plots, report
+from ..analysis import criteria, report
 from ..control.driver import completion_of_steer
 from ..control.esc import steady_yaw_rate
 from ..cosim.results import Result, write_json
 from ..cosim.scenario import Scenario
-from .run_pool import ProgressBar, RunPool
+from .run_pool import ProgressBar, RunPool, importing_meanwhile
 
 SIS_RAMP_RATE = math.radians(13.5)        # rad/s steering-wheel rate of the slowly increasing steer
 REFERENCE_LATERAL_ACCELERATION = 0.3      # g: A gives this lateral acceleration
@@ -51,6 +51,7 @@ RESPONSIVENESS_FROM = 5.0                 # lateral displacement required from 5
 RUN_MARGIN = 0.5                          # s simulated after COS + 1.75 s (filter end effects)
 DIRECTIONS = {"left": 1.0, "right": -1.0}  # first steer counter-clockwise (left) or clockwise
 A_ROUNDING = math.radians(0.1)            # the standard rounds A to 0.1 deg
+PLOT_MODULES = ("evesc.analysis.plots", "matplotlib.backends.backend_agg")   # write()'s, loaded meanwhile
 
 
 def base_scenario(overrides: list[str] | dict[str, Any] = (), scn: Scenario | None = None) -> Scenario:
@@ -180,7 +181,8 @@ def run_procedure(base: Scenario, esc_states: Iterable[bool] = (True, False), mo
     in this process, in the same order. `progress`: a bar on stderr."""
     started = wallclock.perf_counter()
     kept: dict[str, Result] = {}
-    with RunPool(workers, scheduler, fmu_dir, mode) as pool:
+    with RunPool(workers, scheduler, fmu_dir, mode) as pool, \
+            importing_meanwhile(PLOT_MODULES, when=not pool.in_process):
         if reference is None:
             ref, sis_runs = reference_angle(base, mode, fmu_dir, log, pool=pool, progress=progress)
             kept.update({f"sis_{k}": v for k, v in sis_runs.items()})
@@ -299,6 +301,7 @@ def markdown(result: dict[str, Any], base: Scenario, out: Path, command: str = "
 
 def write(result: dict[str, Any], kept: dict[str, Result], base: Scenario, out: Path, command: str = "") -> None:
     """The plots, report.md and fmvss126.json in `out` (the JSON last: it says the procedure finished)."""
+    from ..analysis import plots
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stale = out / "fmvss126.json"

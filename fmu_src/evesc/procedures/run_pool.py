@@ -14,12 +14,15 @@ is paid per batch and no worker waits long for another at the end.
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import math
 import os
 import shutil
 import signal
 import sys
 import tempfile
+import threading
 import time as wallclock
 from typing import Any, Callable, Iterator, Sequence
 
@@ -211,6 +214,27 @@ class RunPool:
                 if isinstance(result, BaseException):
                     raise result
                 yield result
+
+
+@contextlib.contextmanager
+def importing_meanwhile(modules: Sequence[str], when: bool = True):
+    """`modules` imported in a thread during the block: matplotlib for the plots at the end (0.3-0.5 s)
+    loads while other processes run, instead of after them. Joined on leaving (no import cut short at
+    exit)."""
+    thread = None
+    if when:
+        thread = threading.Thread(target=_import_all, args=(modules,), name="evesc-imports", daemon=True)
+        thread.start()
+    try:
+        yield
+    finally:
+        if thread is not None:
+            thread.join()
+
+
+def _import_all(modules: Sequence[str]) -> None:
+    for name in modules:
+        importlib.import_module(name)
 
 
 class ProgressBar:

@@ -10,23 +10,22 @@ same directory again skips the points already done.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import itertools
 import json
 import os
 import sys
-import threading
 import time as wallclock
 from pathlib import Path
 from typing import Any
 
 from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
-from .run_pool import ProgressBar, RunPool, WorkerLost
+from .run_pool import ProgressBar, RunPool, WorkerLost, importing_meanwhile
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
+MAP_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg")   # robustness_map's
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -258,7 +257,9 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         # Missing or stale FMUs are built here, once, not found out in every row.
         from ..fmi.build import ensure_fmus
         ensure_fmus(fmu_dir)
-    with RunPool(workers, scheduler, fmu_dir, mode) as pool, _map_imports_meanwhile(grid, not pool.in_process):
+    draws_map = len([k for k in grid if k != "esc.enabled"]) >= 2
+    with RunPool(workers, scheduler, fmu_dir, mode) as pool, \
+            importing_meanwhile(MAP_MODULES, when=draws_map and not pool.in_process):
         if progress:
             print(f"sweep: {_where(pool)} ready in {pool.startup_s:.1f} s", file=sys.stderr)
         bar = ProgressBar(len(todo), enabled=progress)
@@ -274,26 +275,6 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
             print(f"sweep: {len(todo)} points in {elapsed:.1f} s ({60.0 * len(todo) / elapsed:.0f} runs per "
                   f"minute)", file=sys.stderr)
     return rows
-
-
-@contextlib.contextmanager
-def _map_imports_meanwhile(grid: dict[str, list[Any]], workers_elsewhere: bool):
-    """matplotlib for the robustness map (about 0.35 s) imported in a thread while other processes run the
-    points, not after them; joined before the sweep returns (no import cut short at exit)."""
-    thread = None
-    if workers_elsewhere and len([k for k in grid if k != "esc.enabled"]) >= 2:
-        thread = threading.Thread(target=_import_map_modules, name="evesc-map-imports", daemon=True)
-        thread.start()
-    try:
-        yield
-    finally:
-        if thread is not None:
-            thread.join()
-
-
-def _import_map_modules() -> None:
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
 
 
 class _PointTask:
