@@ -92,35 +92,12 @@ class RealtimePacer:
                                 "max": float(times.max())} if len(times) else {}}
 
 
-# The formatting process of CsvStream: raw rows of doubles on stdin, CSV text on stdout (the temporary file).
-# Standard library only and started with -I -S, so it is up in about 20 ms; it ignores SIGINT, which a
-# terminal sends to the whole process group: its parent decides when it stops.
-_FORMATTER = r"""
-import os, signal, sys
-from array import array
-signal.signal(signal.SIGINT, signal.SIG_IGN)
-width = int(sys.argv[1])
-size = 8 * width
-out = os.fdopen(1, "w", newline="", encoding="utf-8", buffering=1 << 20)
-read, rest = sys.stdin.buffer.read1, b""
-while True:
-    chunk = read(1 << 20)
-    if not chunk:
-        break
-    data = rest + chunk
-    whole = len(data) // size * size
-    values, rest = array("d", data[:whole]).tolist(), data[whole:]
-    out.write("".join(repr(values[i:i + width])[1:-1].replace(" ", "") + "\n" for i in range(0, len(values), width)))
-out.flush()
-"""
-
-
 class CsvStream:
     """Observer: timeseries.csv written while the co-simulation runs, by a helper process on another core.
 
     Formatting 6000 rows of 107 floats takes about 0.2 s, as long as the sine with dwell's co-simulation
     itself; the recorder's raw rows go to the helper in blocks, which turns them into the same text as
-    results.write_csv (every `every`-th row). The file is made as `replacing` makes files (a temporary
+    results.write_csv (support/csv_rows.py, every `every`-th row). The file is made as `replacing` makes files (a temporary
     file beside it, renamed at finish); abort() stops the helper and removes it.
     """
 
@@ -140,8 +117,8 @@ class CsvStream:
         try:
             os.fchmod(fd, file_mode())
             os.write(fd, (",".join(COLUMNS) + "\n").encode())
-            self.proc = subprocess.Popen([sys.executable, "-I", "-S", "-c", _FORMATTER, str(recorder.width)],
-                                         stdin=subprocess.PIPE, stdout=fd, stderr=subprocess.PIPE)
+            command = [sys.executable, "-P", "-m", "evesc.support.csv_rows", str(recorder.width)]
+            self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=fd, stderr=subprocess.PIPE)
         except BaseException:
             os.close(fd)
             os.unlink(self.tmp)

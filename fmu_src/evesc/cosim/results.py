@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..support.csv_rows import format_rows
 from ..support.outputs import OutputError, check_target, replacing
 
 
@@ -53,14 +54,12 @@ def atomic_write(path: Path, write) -> None:
 
 
 def write_csv(result: Result, path: Path, every: int = 1) -> None:
-    """timeseries.csv: the header, then every `every`-th row (the first and, on that grid, the last included),
-    each value as Python's shortest repr that reads back to the same float."""
-    rows = result.data[::every].tolist()   # Python floats, converted in one C loop
+    """timeseries.csv: the header, then every `every`-th row (the first and, on that grid, the last included)."""
+    rows = result.data[::every]
 
     def write(handle):
         handle.write(",".join(result.columns) + "\n")
-        # A list's repr is its floats' reprs joined by ", ": made in C, about 10x faster than joining by hand.
-        handle.write("".join(repr(row)[1:-1].replace(" ", "") + "\n" for row in rows))
+        handle.write(format_rows(rows.ravel().tolist(), rows.shape[1]))
     atomic_write(path, write)
 
 
