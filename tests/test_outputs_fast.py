@@ -74,6 +74,8 @@ def test_a_run_without_plots_writes_none_and_removes_an_earlier_runs(tmp_path):
 def test_a_bad_output_interval_exits_2_naming_the_option(tmp_path):
     proc = _run(tmp_path, "--output-interval", "0.0015")
     assert proc.returncode == 2 and "--output-interval" in proc.stderr and "whole number" in proc.stderr
+    proc = _run(tmp_path, "--mode", "cosim", "--step", "auto", "--output-interval", "0.01")
+    assert proc.returncode == 2 and "--output-interval" in proc.stderr and "fixed communication step" in proc.stderr
 
 
 @pytest.fixture(scope="module")
@@ -84,10 +86,11 @@ def fmus(tmp_path_factory):
     return dest
 
 
-@pytest.mark.parametrize("interval", [None, 0.005])
-def test_the_csv_written_during_a_cosimulation_is_the_one_written_after_it(fmus, tmp_path, interval):
+@pytest.mark.parametrize("interval, overrides", [(None, []), (0.005, []), (None, ["cosim.adaptive=true"])],
+                         ids=["every-step", "interval", "adaptive"])
+def test_the_csv_written_during_a_cosimulation_is_the_one_written_after_it(fmus, tmp_path, interval, overrides):
     from evesc import api
-    scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
+    scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5", *overrides])
     result, _ = api.run_and_write(scn, tmp_path / "streamed", fmu_dir=fmus, make_plots=False,
                                   output_interval=interval)
     write_csv(result, tmp_path / "after.csv", output_every(interval, scn.cosim.step))

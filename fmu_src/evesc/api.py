@@ -86,9 +86,9 @@ def run_and_write(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_d
     timeseries.csv is written while the run goes on (cosim.observers.CsvStream), and the plots are drawn by
     a process that imports matplotlib meanwhile (analysis.plotter; `plotter`: one started earlier still,
     which this stops in any case)."""
-    every = output_every(output_interval, scn.cosim.step)
+    every = rows_every(scn, mode, output_interval)
     out = prepare_run_dir(out_dir)
-    streamed = mode == "cosim" and not scn.cosim.adaptive
+    streamed = mode == "cosim"
     if streamed:
         master_options["csv"] = (out / "timeseries.csv", every)
     try:
@@ -105,6 +105,15 @@ def run_and_write(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_d
             plotter.abort()
 
 
+def rows_every(scn: Scenario, mode: str, output_interval: float | None) -> int:
+    """Rows of the run per row of timeseries.csv for an output interval (s); ValueError naming what is wrong
+    unless it is a whole number of communication steps of a fixed-step run."""
+    every = output_every(output_interval, scn.cosim.step)
+    if every > 1 and mode == "cosim" and scn.cosim.adaptive:
+        raise ValueError("an output interval needs a fixed communication step (not --step auto)")
+    return every
+
+
 def _label(result: Result, scn: Scenario) -> str:
     return f"{result.mode}, ESC {'on' if scn.esc.enabled else 'off'}"
 
@@ -118,9 +127,7 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     directory are removed, so that report.md shows none that belong to another run. csv_written: the run
     wrote timeseries.csv itself; plotter: a PlotProcess drawing the plots (both from run_and_write).
     """
-    every = output_every(output_interval, scn.cosim.step)
-    if every > 1 and result.mode == "cosim" and scn.cosim.adaptive:
-        raise ValueError("an output interval needs a fixed communication step (not --step auto)")
+    every = rows_every(scn, result.mode, output_interval)
     out = prepare_run_dir(out_dir)
     if not csv_written:
         write_csv(result, out / "timeseries.csv", every)

@@ -92,14 +92,10 @@ def _run(args, plotter) -> int:
         except ValueError as exc:
             raise UsageError(f"--ecu {exc}") from None
         options["ecu"] = args.ecu
-    if args.output_interval is not None:
-        from .cosim.results import output_every
-        try:
-            output_every(args.output_interval, scn.cosim.step)
-        except ValueError as exc:
-            raise UsageError(f"--output-interval: {exc}") from None
-        if scn.cosim.adaptive and args.mode == "cosim":
-            raise UsageError("--output-interval needs a fixed communication step (not --step auto)")
+    try:
+        api.rows_every(scn, args.mode, args.output_interval)
+    except ValueError as exc:
+        raise UsageError(f"--output-interval: {exc}") from None
     if args.compare_esc:
         if args.esc:
             raise UsageError("--compare-esc runs the ESC on and off; leave out --esc")

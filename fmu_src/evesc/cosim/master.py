@@ -29,7 +29,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     """Co-simulate the scenario; rows at every communication point, as the monolithic run.
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
-    csv: (path, every): timeseries.csv written during the run, every n-th row (fixed step only; CsvStream).
+    csv: (path, every): timeseries.csv written during the run, every n-th row (CsvStream; the adaptive step
+    hands its rows over at the end).
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu).
     """
@@ -47,7 +48,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             recorder = Recorder(comps[fmu.name].out_buf for fmu in FMUS)
             coupling = make_coupling(scn, comps)
             pacer = RealtimePacer(scn.cosim.step / realtime_factor, realtime_factor) if realtime else None
-            stream = CsvStream(csv[0], recorder, csv[1]) if csv and not scn.cosim.adaptive else None
+            stream = CsvStream(csv[0], recorder, csv[1]) if csv else None
             coupling.initialize()
             start = wallclock.perf_counter()
             if scn.cosim.adaptive:
