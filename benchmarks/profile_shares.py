@@ -4,7 +4,7 @@
     python benchmarks/profile_shares.py profile.txt [--step-us 23.6]
 
 Only the samples inside the master's Gauss-Seidel loop count. Compiled physics (evesc.native) has no Python
-frames of its own, so its time shows in the Python frame that called it (the slave's _integrate).
+frames of its own, so its time shows in the Python frame that called it (EvVehicle.step).
 """
 
 from __future__ import annotations
@@ -19,10 +19,11 @@ def part(frames: list[str]) -> str:
     """The part of a step a stack (outermost first, from the loop on) belongs to."""
     stack, last = ";".join(frames), frames[-1]
     if "EvVehicle.step" in stack:
-        return "vehicle right-hand side and solver" if "_integrate" in last else "vehicle slave Python"
+        # The compiled integrator and right-hand side have no Python frames: their time shows in the slave's.
+        return "vehicle doStep: compiled solver and right-hand side, and the slave's Python"
     if "Driver.step" in stack or "EscController.step" in stack:
         return "driver and ECU slaves"
-    if "fmi_slave.py" in last:
+    if "fmi/slave.py" in last or "fmi/fmu_state.py" in last:
         return "slave base bookkeeping (doStep checks, get/set, outputs)"
     if any(f"Component.{call}" in last for call in ("pull", "step", "push")):
         return "FMI calls (ctypes and pythonfmu's C++ wrapper)"
