@@ -8,16 +8,8 @@ import numpy as np
 import pytest
 
 from evesc import cli
-from evesc.fmi.build import build_fmus
 from evesc.procedures import fmvss126
 from evesc.procedures.run_pool import MAX_BATCH, RunPool, batch_sizes
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    dest = tmp_path_factory.mktemp("fmus")
-    build_fmus(dest)
-    return dest
 
 
 def without_timings(value):
@@ -28,12 +20,12 @@ def without_timings(value):
     return value
 
 
-def test_two_workers_give_the_serial_procedure_bit_for_bit(fmus):
+def test_two_workers_give_the_serial_procedure_bit_for_bit(built_fmus):
     base = fmvss126.base_scenario()
     outcomes = {}
     for workers in (1, 2):
         lines = []
-        report, kept = fmvss126.run_procedure(base, mode="cosim", fmu_dir=fmus, amplitudes=[5, 6],
+        report, kept = fmvss126.run_procedure(base, mode="cosim", fmu_dir=built_fmus, amplitudes=[5, 6],
                                               workers=workers, log=lines.append)
         outcomes[workers] = (report, kept, [re.sub(r"[0-9.]+ s wall", "", line) for line in lines])
     (serial, serial_kept, serial_log), (pooled, pooled_kept, pooled_log) = outcomes[1], outcomes[2]

@@ -78,27 +78,20 @@ def test_a_bad_output_interval_exits_2_naming_the_option(tmp_path):
     assert proc.returncode == 2 and "--output-interval" in proc.stderr and "fixed communication step" in proc.stderr
 
 
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    from evesc.fmi.build import build_fmus
-    dest = tmp_path_factory.mktemp("fmus")
-    build_fmus(dest)
-    return dest
-
-
 @pytest.mark.parametrize("interval, overrides", [(None, []), (0.005, []), (None, ["cosim.adaptive=true"])],
                          ids=["every-step", "interval", "adaptive"])
-def test_the_csv_written_during_a_cosimulation_is_the_one_written_after_it(fmus, tmp_path, interval, overrides):
+def test_the_csv_written_during_a_cosimulation_is_the_one_written_after_it(built_fmus, tmp_path, interval,
+                                                                           overrides):
     from evesc import api
     scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5", *overrides])
-    result, _ = api.run_and_write(scn, tmp_path / "streamed", fmu_dir=fmus, make_plots=False,
+    result, _ = api.run_and_write(scn, tmp_path / "streamed", fmu_dir=built_fmus, make_plots=False,
                                   output_interval=interval)
     write_csv(result, tmp_path / "after.csv", output_every(interval, scn.cosim.step))
     assert (tmp_path / "streamed" / "timeseries.csv").read_bytes() == (tmp_path / "after.csv").read_bytes()
     assert not list((tmp_path / "streamed").glob(".*.part"))
 
 
-def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(fmus, tmp_path, monkeypatch):
+def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(built_fmus, tmp_path, monkeypatch):
     from evesc import api
     from evesc.cosim import coupling
     calls = [0]
@@ -112,14 +105,14 @@ def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(fmus, tmp_path
     monkeypatch.setattr(coupling.GaussSeidel, "do_step", failing)
     scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
     with pytest.raises(RuntimeError, match="half-way"):
-        api.run_and_write(scn, tmp_path / "out", fmu_dir=fmus, make_plots=False)
+        api.run_and_write(scn, tmp_path / "out", fmu_dir=built_fmus, make_plots=False)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == []
 
 
-def test_the_plots_drawn_by_the_helper_process_are_the_ones_drawn_in_process(fmus, tmp_path):
+def test_the_plots_drawn_by_the_helper_process_are_the_ones_drawn_in_process(built_fmus, tmp_path):
     from evesc import api
     scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
-    result, _ = api.run_and_write(scn, tmp_path / "helper", fmu_dir=fmus)
+    result, _ = api.run_and_write(scn, tmp_path / "helper", fmu_dir=built_fmus)
     api.write_run(result, scn, tmp_path / "inline")
     for name in ("path.png", "speed_radius.png", "yaw_rate.png"):
         assert (tmp_path / "helper" / name).read_bytes() == (tmp_path / "inline" / name).read_bytes(), name

@@ -56,22 +56,14 @@ def run_digest(path: str, overrides: list[str], mode: str, fmu_dir) -> str:
 
 
 @pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    from evesc.fmi.build import build_fmus
-    dest = tmp_path_factory.mktemp("fmus")
-    build_fmus(dest)
-    return dest
-
-
-@pytest.fixture(scope="module")
 def pinned() -> dict[str, str]:
     return json.loads(HASHES.read_text())
 
 
 @pytest.mark.parametrize("case, path, overrides, mode", cases(), ids=[c[0] for c in cases()])
-def test_time_series_unchanged(case, path, overrides, mode, pinned, fmu_dir):
+def test_time_series_unchanged(case, path, overrides, mode, pinned, built_fmus):
     assert case in pinned, f"no pinned hash for {case}: write them ({__doc__.split('    ')[1].strip()})"
-    assert run_digest(path, overrides, mode, fmu_dir) == pinned[case], (
+    assert run_digest(path, overrides, mode, built_fmus) == pinned[case], (
         f"{case}: the time series changed; a refactoring must not change it")
 
 
