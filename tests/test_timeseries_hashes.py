@@ -9,6 +9,13 @@ changes them: then write the new ones, and say why in the commit,
 
 The hashes are those of the compiled physics and of the Python modules alike (tests/test_native.py holds
 the two to the same numbers); a difference between the two builds is itself a failure here.
+
+The monolithic runs are pinned by a fingerprint instead (every column's minimum, maximum, mean and last
+value, to 1e-9 of the column's largest magnitude): they go through numpy and scipy (RK45), whose kernels are
+chosen by the CPU at import, so their last bits differ between machines of one kind (pinned on a machine with
+AVX-512, they differed on one without: issue 15's session). A perturbation of the step-size control that
+large gives differences of at most 3e-13 of a column's scale (rtol x (1 + 1e-9), every scenario); a change of
+the physics gives far more.
 """
 
 from __future__ import annotations
@@ -45,14 +52,38 @@ def cases() -> list[tuple[str, str, list[str], str]]:
     return found
 
 
+MONO_TOLERANCE = 1e-9   # of a column's largest magnitude
+
+
 def digest(result) -> str:
     sha = hashlib.sha256("\x1f".join(result.columns).encode())
     sha.update(result.data.astype("<f8", copy=False).tobytes())
     return sha.hexdigest()
 
 
-def run_digest(path: str, overrides: list[str], mode: str, fmu_dir) -> str:
-    return digest(api.run(api.load_scenario(path, overrides), mode=mode, fmu_dir=fmu_dir))
+def fingerprint(result) -> dict:
+    data = result.data.astype("<f8", copy=False)
+    return {"columns": list(result.columns), "rows": len(data), "min": data.min(axis=0).tolist(),
+            "max": data.max(axis=0).tolist(), "mean": data.mean(axis=0).tolist(), "last": data[-1].tolist()}
+
+
+def run_digest(path: str, overrides: list[str], mode: str, fmu_dir):
+    """The SHA-256 of a co-simulation, the fingerprint of a monolithic run."""
+    result = api.run(api.load_scenario(path, overrides), mode=mode, fmu_dir=fmu_dir)
+    return fingerprint(result) if mode == "mono" else digest(result)
+
+
+def differences(now: dict, pinned: dict) -> list[str]:
+    """What of a monolithic fingerprint moved beyond MONO_TOLERANCE."""
+    if now["columns"] != pinned["columns"] or now["rows"] != pinned["rows"]:
+        return [f"columns or rows differ ({now['rows']} rows now, {pinned['rows']} pinned)"]
+    found = []
+    for j, name in enumerate(pinned["columns"]):
+        scale = max(abs(pinned["min"][j]), abs(pinned["max"][j]))
+        for stat in ("min", "max", "mean", "last"):
+            if abs(now[stat][j] - pinned[stat][j]) > MONO_TOLERANCE * scale:
+                found.append(f"{name} {stat}: {now[stat][j]!r} now, {pinned[stat][j]!r} pinned")
+    return found
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +94,20 @@ def pinned() -> dict[str, str]:
 @pytest.mark.parametrize("case, path, overrides, mode", cases(), ids=[c[0] for c in cases()])
 def test_time_series_unchanged(case, path, overrides, mode, pinned, built_fmus):
     assert case in pinned, f"no pinned hash for {case}: write them ({__doc__.split('    ')[1].strip()})"
-    assert run_digest(path, overrides, mode, built_fmus) == pinned[case], (
-        f"{case}: the time series changed; a refactoring must not change it")
+    now = run_digest(path, overrides, mode, built_fmus)
+    if mode == "mono":
+        moved = differences(now, pinned[case])
+        assert not moved, f"{case}: the time series changed; a refactoring must not change it: {moved[:5]}"
+    else:
+        assert now == pinned[case], f"{case}: the time series changed; a refactoring must not change it"
+
+
+def test_the_mono_fingerprint_sees_a_change_of_the_physics(pinned):
+    """A 0.1 % change of one parameter moves the monolithic fingerprint beyond the tolerance."""
+    path = str(ROOT / "scenarios" / "sine_with_dwell.toml")
+    scn = api.load_scenario(path)
+    now = run_digest(path, [f"vehicle.mass={scn.vehicle.body.mass * 1.001!r}"], "mono", None)
+    assert differences(now, pinned["sine_with_dwell-mono"])
 
 
 def test_every_pinned_case_still_runs(pinned):
