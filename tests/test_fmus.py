@@ -434,6 +434,46 @@ def test_calls_out_of_the_fmi_state_machine_are_refused(fmus, unzipped):
     instance.slave.freeInstance()
 
 
+def _hosted_slave(name: str):
+    from evesc.fmi.slave import EvescSlave
+    return next(slave for slave in list(EvescSlave._hosted_instances) if slave.instance_name == name)
+
+
+def test_the_loader_answers_the_stepping_exchange_from_the_slaves_own_buffer(fmus, unzipped):
+    """While stepping, the FMU's loader answers fmi2GetReal and fmi2SetReal of the inputs from the slave's
+    Real list (fmu_loader.c: evesc_share_reals): the values are the slave's, set inputs reach it, and whatever
+    the loader does not answer (a parameter, another state) still goes to the slave's checks."""
+    instance = Instance(fmus, unzipped, "EvVehicle", "shared-exchange")
+    slave = _hosted_slave("shared-exchange")
+    assert slave._reals_shared, "the loader did not take the slave's Reals"
+    instance.initialize()
+    assert slave._stepping_flag.value == 1
+    outputs = [v.name for v in instance.md.modelVariables if v.causality == "output" and v.type == "Real"]
+    instance.run(20, 0.0, ["vx"])
+    assert instance.get(outputs) == [slave._real[instance.vr[n]] for n in outputs]
+    instance.set(delta=0.05, motor_torque_cmd_fl=12.5)
+    assert (slave._real[instance.vr["delta"]], slave._real[instance.vr["motor_torque_cmd_fl"]]) == (0.05, 12.5)
+    yaw_before = instance.get(["yaw_rate"])[0]
+    assert instance.run(50, 20 * STEP, ["yaw_rate"])[0] > yaw_before   # the plant steps with them
+    # A parameter is not an input: the slave refuses it by name, as before.
+    assert "parameter mass is fixed" in _refused(instance, instance.slave.setReal, [instance.vr["mass"]], [1.0])
+    instance.slave.freeInstance()
+
+
+def test_the_loader_lets_go_of_the_slaves_buffer_when_the_instance_is_freed(fmus, unzipped):
+    import gc
+    import sys
+    instance = Instance(fmus, unzipped, "Driver", "shared-free")
+    real = _hosted_slave("shared-free")._real
+    instance.initialize()
+    instance.run(3, 0.0, ["delta"])
+    instance.free()
+    gc.collect()
+    assert sys.getrefcount(real) == 2, "something still holds the freed slave's Real list"   # `real` and the call
+    from evesc.fmi.slave import EvescSlave
+    assert all(slave.instance_name != "shared-free" for slave in list(EvescSlave._hosted_instances))
+
+
 def test_a_step_beyond_the_documented_maximum_is_refused_at_once(fmus, unzipped):
     from evesc.fmi.slave import MAX_STEP_SIZE
     instance = Instance(fmus, unzipped, "EvVehicle")

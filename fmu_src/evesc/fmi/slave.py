@@ -43,6 +43,7 @@ import ctypes
 import functools
 import math
 import os
+import sys
 import weakref
 from enum import Enum
 from typing import Any
@@ -114,6 +115,41 @@ def running_build() -> str:
         except OSError:
             pass
     return _running_build
+
+
+def share_reals(slave: "EvescSlave") -> bool:
+    """Offer the slave's Real buffer to its FMU's loader (fmi/loader/fmu_loader.c: evesc_share_reals), which
+    then answers fmi2GetReal, and fmi2SetReal of the inputs, while the instance steps, without calling Python.
+
+    Called from the constructor, inside the host's fmi2Instantiate. False where the FMU's binary is not evesc's
+    loader (pythonfmu's wrapper alone, another platform) or the host loaded it from elsewhere: pythonfmu then
+    answers every call, with the same values.
+    """
+    if not (sys.platform.startswith("linux") and slave.resources):
+        return False
+    library = os.path.join(os.path.dirname(os.path.abspath(slave.resources)), "binaries", "linux64",
+                           f"{type(slave).__name__}.so")
+    try:
+        # RTLD_NOLOAD: only the copy the host loaded; PyDLL: called with the GIL held (it takes references)
+        loader = ctypes.PyDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+    except OSError:
+        return False
+    try:
+        share = loader.evesc_share_reals
+        share.restype = ctypes.c_int
+        share.argtypes = (ctypes.py_object, ctypes.py_object, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t)
+        return share(slave._real, slave._stepping_flag, ctypes.addressof(slave._stepping_flag), slave._in_lo,
+                     slave._in_hi) == 1
+    except AttributeError:
+        return False   # the loader of an older evesc
+    finally:
+        _ctypes_dlclose(loader)
+
+
+def _ctypes_dlclose(library) -> None:
+    """Give back the reference RTLD_NOLOAD took: the host alone decides when its FMU library is unloaded."""
+    import _ctypes
+    _ctypes.dlclose(library._handle)
 
 
 # --------------------------------------------------------------------------- the slave base class
@@ -220,7 +256,9 @@ class EvescSlave(Fmi2Slave):
         super().__init__(**kwargs)
         # Instantiated by the pythonfmu binary (it passes its logger), not by the builder or a test.
         self._hosted = "logger" in kwargs
-        self._mode = INSTANTIATED
+        # Nonzero while stepping: the FMU's loader then answers fmi2GetReal and fmi2SetReal (share_reals).
+        self._stepping_flag = ctypes.c_int(0)
+        self._become(INSTANTIATED)
         ports = self.all_ports()
         names = [p.name for p in ports]
         duplicates = sorted({n for n in names if names.count(n) > 1})
@@ -258,6 +296,7 @@ class EvescSlave(Fmi2Slave):
         # gets a slice instead of a per-variable loop.
         self._all_inputs = list(range(self._in_lo, self._in_hi))
         self._all_outputs = list(range(self._out_lo, self._out_hi))
+        self._reals_shared = self._hosted and share_reals(self)
         hash_index = self._ranges[str][LOCAL][0]
         self._buffers[str][hash_index] = own = provenance.build_hash(self.resources)
         if self._hosted and own != provenance.UNKNOWN_HASH and running_build() not in (own, provenance.UNKNOWN_HASH):
@@ -276,6 +315,10 @@ class EvescSlave(Fmi2Slave):
         self._initial_unknowns()
         if self._hosted:
             EvescSlave._hosted_instances.add(self)
+
+    def _become(self, mode: Mode) -> None:
+        self._mode = mode
+        self._stepping_flag.value = mode is STEPPING
 
     def to_xml(self, model_options=dict()):
         return complete_xml(super().to_xml(model_options), self.all_ports())
@@ -395,18 +438,18 @@ class EvescSlave(Fmi2Slave):
 
     @_fmi_call
     def enter_initialization_mode(self):
-        self._mode = INITIALIZATION
+        self._become(INITIALIZATION)
         self._dirty = True
 
     @_fmi_call
     def exit_initialization_mode(self):
         self._initial_unknowns()
         self._time = self._start_time
-        self._mode = STEPPING
+        self._become(STEPPING)
 
     @_fmi_call
     def terminate(self):
-        self._mode = TERMINATED
+        self._become(TERMINATED)
 
     def _configure(self):
         try:
@@ -505,7 +548,7 @@ class EvescSlave(Fmi2Slave):
         parameters_before = self.parameter_values()
         for kind, values in zip(TYPES, state["buffers"]):
             self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
-        self._mode = Mode(state["mode"])
+        self._become(Mode(state["mode"]))
         self._start_time, self._time, self._dirty = state["start_time"], state["time"], state["dirty"]
         self._model = model
         # The records follow from the (fixed) parameters; rebuild them only if those differ.

@@ -371,6 +371,20 @@ static fmi2Status not_loaded(const char *function)
     return fmi2Error;
 }
 
+/* A growing array of `count` items of `size` bytes: the array with room for one more (grown if need be), or
+   NULL if memory ran out (the array is then unchanged). */
+static void *with_room_for_one(void *items, size_t *capacity, size_t count, size_t size)
+{
+    if (count == *capacity) {
+        size_t wanted = *capacity ? 2 * *capacity : 16;
+        void *grown = realloc(items, wanted * size);
+        if (grown == NULL) return NULL;
+        *capacity = wanted;
+        return grown;
+    }
+    return items;
+}
+
 /* Instances that returned fmi2Fatal. FMI 2.0 allows nothing but fmi2FreeInstance after it, and pythonfmu 0.7
    has by then released objects the instance still points to (issue 12): such an instance gets no further call
    forwarded, not even its free (its memory is left to the end of the process). */
@@ -390,16 +404,13 @@ static int is_fatal(fmi2Component c)
 
 static void mark_fatal(fmi2Component c)
 {
+    fmi2Component *grown;
     pthread_mutex_lock(&fatal_lock);
-    if (fatal_count == fatal_capacity) {
-        size_t capacity = fatal_capacity ? 2 * fatal_capacity : 16;
-        fmi2Component *grown = realloc(fatal_list, capacity * sizeof *grown);
-        if (grown != NULL) {
-            fatal_list = grown;
-            fatal_capacity = capacity;
-        }
+    grown = with_room_for_one(fatal_list, &fatal_capacity, fatal_count, sizeof *fatal_list);
+    if (grown != NULL) {
+        fatal_list = grown;
+        fatal_list[fatal_count++] = c;
     }
-    if (fatal_count < fatal_capacity) fatal_list[fatal_count++] = c;
     pthread_mutex_unlock(&fatal_lock);
 }
 
@@ -420,6 +431,207 @@ static fmi2Status refused(const char *function)
     fprintf(stderr, "evesc FMU loader: %s refused: this instance returned fmi2Fatal before (FMI 2.0: only "
                     "fmi2FreeInstance may follow)\n", function);
     return fmi2Fatal;
+}
+
+/* ---- the Real exchange of a stepping instance, answered without pythonfmu (issue 15) ----
+
+   pythonfmu's fmi2GetReal and fmi2SetReal build a Python int per value reference and a float per value
+   (Py_BuildValue, which parses its format string each time), call the slave's Python method by name and then
+   its log flush: for the plant's 44 outputs the most expensive call of a co-simulation step. An evesc slave
+   keeps its Reals in one Python list indexed by value reference (evesc/fmi/slave.py), so while it is stepping
+   this loader reads and writes that list itself, under the GIL, through Python's stable C API.
+
+   The slave offers its list during fmi2Instantiate, from its constructor: it opens this library by its path
+   (dlopen RTLD_NOLOAD: the host has loaded it) and calls evesc_share_reals with the list, a ctypes int that is
+   nonzero while it is in the stepping state, and the value references of its inputs. The offer is taken only
+   while this thread is inside this library's fmi2Instantiate, and kept only if the instance is created.
+   Getting Reals, and setting inputs, are then answered here while the flag is set; anything else (another
+   state, a parameter, a value reference out of range, an item that is not a number) goes to pythonfmu as
+   before. The loader holds a reference to both objects until fmi2FreeInstance. */
+typedef int (*gil_ensure_t)(void);
+typedef void (*gil_release_t)(int);
+typedef void (*ref_t)(void *);
+typedef long (*list_size_t)(void *);
+typedef void *(*list_get_t)(void *, long);
+typedef int (*list_set_t)(void *, long, void *);
+typedef double (*as_double_t)(void *);
+typedef void *(*from_double_t)(double);
+typedef void *(*err_occurred_t)(void);
+typedef void (*err_clear_t)(void);
+
+static struct {
+    gil_ensure_t gil_ensure;
+    gil_release_t gil_release;
+    ref_t incref, decref;
+    list_size_t list_size;
+    list_get_t list_get;
+    list_set_t list_set;
+    as_double_t as_double;
+    from_double_t from_double;
+    err_occurred_t err_occurred;
+    err_clear_t err_clear;
+} py;
+
+typedef struct {
+    fmi2Component component;
+    void *reals;                  /* the slave's Real buffer: a Python list, indexed by value reference */
+    void *flag_owner;             /* the ctypes int holding `stepping` */
+    const volatile int *stepping; /* nonzero while the slave is in the stepping state */
+    size_t inputs_lo, inputs_hi;  /* the inputs' value references: [lo, hi) */
+} shared_t;
+
+static __thread shared_t *offered;   /* set while this thread is in fmi2Instantiate: where an offer goes */
+static pthread_mutex_t shared_lock = PTHREAD_MUTEX_INITIALIZER;
+static shared_t *shared_list;
+static size_t shared_count, shared_capacity;
+
+static int find_python_api(void)
+{
+    if (py.gil_ensure != NULL) return 0;
+#define API(field, type, name) if ((py.field = (type)dlsym(RTLD_DEFAULT, name)) == NULL) return -1;
+    API(gil_release, gil_release_t, "PyGILState_Release")
+    API(incref, ref_t, "Py_IncRef")
+    API(decref, ref_t, "Py_DecRef")
+    API(list_size, list_size_t, "PyList_Size")
+    API(list_get, list_get_t, "PyList_GetItem")
+    API(list_set, list_set_t, "PyList_SetItem")
+    API(as_double, as_double_t, "PyFloat_AsDouble")
+    API(from_double, from_double_t, "PyFloat_FromDouble")
+    API(err_occurred, err_occurred_t, "PyErr_Occurred")
+    API(err_clear, err_clear_t, "PyErr_Clear")
+    API(gil_ensure, gil_ensure_t, "PyGILState_Ensure")   /* last: it marks the table complete */
+#undef API
+    return 0;
+}
+
+/* Called by the slave's constructor with the GIL held (ctypes.PyDLL). 1 if the offer is taken. */
+__attribute__((visibility("default"))) int evesc_share_reals(void *reals, void *flag_owner, const int *stepping,
+                                                             size_t inputs_lo, size_t inputs_hi)
+{
+    if (offered == NULL || offered->reals != NULL || reals == NULL || flag_owner == NULL || stepping == NULL ||
+        inputs_lo > inputs_hi || find_python_api() != 0)
+        return 0;
+    py.incref(reals);
+    py.incref(flag_owner);
+    offered->reals = reals;
+    offered->flag_owner = flag_owner;
+    offered->stepping = stepping;
+    offered->inputs_lo = inputs_lo;
+    offered->inputs_hi = inputs_hi;
+    return 1;
+}
+
+static void release_shared(shared_t *s)
+{
+    int gil;
+    if (s->reals == NULL) return;
+    gil = py.gil_ensure();
+    py.decref(s->reals);
+    py.decref(s->flag_owner);
+    py.gil_release(gil);
+    s->reals = NULL;
+}
+
+static void keep_shared(fmi2Component c, shared_t *s)
+{
+    shared_t *grown;
+    pthread_mutex_lock(&shared_lock);
+    grown = with_room_for_one(shared_list, &shared_capacity, shared_count, sizeof *shared_list);
+    if (grown != NULL) {
+        shared_list = grown;
+        s->component = c;
+        shared_list[shared_count++] = *s;
+        s->reals = NULL;   /* the list holds the references now */
+    }
+    pthread_mutex_unlock(&shared_lock);
+    release_shared(s);     /* not kept (no memory): pythonfmu answers every call */
+}
+
+static void forget_shared(fmi2Component c)
+{
+    shared_t s = { 0 };
+    size_t i;
+    pthread_mutex_lock(&shared_lock);
+    for (i = 0; i < shared_count; i++)
+        if (shared_list[i].component == c) {
+            s = shared_list[i];
+            shared_list[i] = shared_list[--shared_count];
+            break;
+        }
+    pthread_mutex_unlock(&shared_lock);
+    release_shared(&s);
+}
+
+static int find_shared(fmi2Component c, shared_t *found)
+{
+    size_t i;
+    int ok = 0;
+    pthread_mutex_lock(&shared_lock);
+    for (i = 0; i < shared_count && !ok; i++)
+        if (shared_list[i].component == c) {
+            *found = shared_list[i];
+            ok = 1;
+        }
+    pthread_mutex_unlock(&shared_lock);
+    return ok;
+}
+
+/* 1 if every value was read from the shared list; 0: ask pythonfmu (v may be partly written). */
+static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
+{
+    shared_t s;
+    int gil, ok = 1;
+    long size;
+    size_t i;
+    if (!find_shared(c, &s) || (n > 0 && (vr == NULL || v == NULL))) return 0;
+    gil = py.gil_ensure();
+    if (!*s.stepping) {
+        ok = 0;
+    } else {
+        size = py.list_size(s.reals);
+        for (i = 0; i < n && ok; i++) {
+            double x;
+            if ((long)vr[i] >= size) {
+                ok = 0;
+                break;
+            }
+            x = py.as_double(py.list_get(s.reals, (long)vr[i]));
+            if (x == -1.0 && py.err_occurred() != NULL) {
+                py.err_clear();
+                ok = 0;
+            }
+            v[i] = x;
+        }
+    }
+    py.gil_release(gil);
+    return ok;
+}
+
+/* 1 if every value was an input and was set; 0 (nothing set): ask pythonfmu. */
+static int shared_set(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
+{
+    shared_t s;
+    int gil, ok = 1;
+    size_t i;
+    if (!find_shared(c, &s) || (n > 0 && (vr == NULL || v == NULL))) return 0;
+    for (i = 0; i < n; i++)
+        if (vr[i] < s.inputs_lo || vr[i] >= s.inputs_hi) return 0;
+    gil = py.gil_ensure();
+    if (!*s.stepping || py.list_size(s.reals) < (long)s.inputs_hi) {
+        ok = 0;
+    } else {
+        for (i = 0; i < n && ok; i++) {
+            void *value = py.from_double(v[i]);
+            if (value == NULL) {
+                py.err_clear();
+                ok = 0;   /* out of memory: pythonfmu will say so (the values before i are set) */
+            } else {
+                (void)py.list_set(s.reals, (long)vr[i], value);   /* steals the new value, drops the old */
+            }
+        }
+    }
+    py.gil_release(gil);
+    return ok;
 }
 
 /* ---- the exported FMI 2.0 functions ---- */
@@ -450,14 +662,24 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2OK, "logAll",
                           "Python %s from %s%s%s", python_version, python_from,
                           tried.used ? "; not loaded before it:" : "", tried.text);
-    return ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
-                                                                    fmuResourceLocation, functions, visible,
-                                                                    loggingOn);
+    {
+        shared_t offer = { 0 };
+        fmi2Component c;
+        offered = &offer;   /* the slave's constructor may offer its Reals (evesc_share_reals) */
+        c = ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
+                                                                     fmuResourceLocation, functions, visible,
+                                                                     loggingOn);
+        offered = NULL;
+        if (c != NULL && offer.reals != NULL) keep_shared(c, &offer);
+        else release_shared(&offer);
+        return c;
+    }
 }
 
 FMI2_Export void fmi2FreeInstance(fmi2Component c)
 {
     if (!loaded) return;
+    forget_shared(c);
     if (is_fatal(c)) {
         forget_fatal(c);
         fprintf(stderr, "evesc FMU loader: fmi2FreeInstance not forwarded: the instance returned fmi2Fatal "
@@ -468,17 +690,20 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
 }
 
 /* Every other function: the wrapper's; fmi2Error before the wrapper is loaded; fmi2Fatal, not forwarded, for an
-   instance that returned fmi2Fatal before. */
-#define FORWARD(name, params, args) \
+   instance that returned fmi2Fatal before. fmi2GetReal and fmi2SetReal first try the slave's shared Reals
+   (`answered`: nonzero if the loader answered the call itself). */
+#define FORWARD_UNLESS(answered, name, params, args) \
     FMI2_Export fmi2Status name params \
     { \
         fmi2Status status; \
         if (!loaded) return not_loaded(#name); \
         if (is_fatal(c)) return refused(#name); \
+        if (answered) return fmi2OK; \
         status = ((name##TYPE *)forwarded[SLOT_##name]) args; \
         if (status == fmi2Fatal) mark_fatal(c); \
         return status; \
     }
+#define FORWARD(name, params, args) FORWARD_UNLESS(0, name, params, args)
 
 FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[]),
         (c, on, n, categories))
@@ -489,15 +714,16 @@ FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2Terminate, (fmi2Component c), (c))
 FORWARD(fmi2Reset, (fmi2Component c), (c))
-FORWARD(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v))
+FORWARD_UNLESS(shared_get(c, vr, n, v), fmi2GetReal,
+               (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v))
 FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
         (c, vr, n, v))
 FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
         (c, vr, n, v))
 FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
         (c, vr, n, v))
-FORWARD(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-        (c, vr, n, v))
+FORWARD_UNLESS(shared_set(c, vr, n, v), fmi2SetReal,
+               (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), (c, vr, n, v))
 FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
         (c, vr, n, v))
 FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
