@@ -98,6 +98,23 @@ def machine() -> dict:
             "platform": platform.platform()}
 
 
+def reference_speed() -> float:
+    """ns per iteration of a fixed pure-Python loop, fastest of five: how fast this machine runs Python now.
+
+    Machines of one kind differ (this workplace has seen 0.6-1.1 s for 5 million of these iterations on one
+    machine within a minute, and a compiled right-hand side of 1.06 us in one session against 1.92 us in the
+    next), so the figures of two runs compare only beside their reference speeds.
+    """
+    import time
+    best = float("inf")
+    for _ in range(5):
+        start, total = time.perf_counter(), 0
+        for i in range(1_000_000):
+            total += i
+        best = min(best, time.perf_counter() - start)
+    return best * 1e3   # s per 1e6 iterations -> ns per iteration
+
+
 def _load() -> list[float] | None:
     try:
         return list(os.getloadavg())
@@ -235,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     from evesc.fmi import build as fmu_build
     fmu_build.ensure_fmus()   # the repository's FMUs, rebuilt if the sources changed since they were built
     load_before = _load()
+    speed_before = reference_speed()
     results = {}
     for i, (key, name, options) in enumerate(jobs, start=1):
         print(f"[{i}/{len(jobs)}] {key} ...", end=" ", flush=True, file=sys.stderr)
@@ -245,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         "command": " ".join([Path(sys.executable).name, "benchmarks/run.py", *(argv if argv is not None else sys.argv[1:])]),
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "commit": _commit(), "machine": machine(), "load_average_before": load_before,
-        "load_average_after": _load(), "quick": args.quick, "repeat": args.repeat,
+        "load_average_after": _load(), "reference_ns_per_loop": [speed_before, reference_speed()],
+        "quick": args.quick, "repeat": args.repeat,
         "results": results,
         "figures": [{"figure": label, "value": value, "unit": unit, "target": target, "met": _met(value, target)}
                     for label, value, unit, target in figures(results)],
@@ -258,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"evesc benchmarks on {m['nproc']} cores, {m['cpu']}, Python {m['python']}; commit {report['commit']}; "
           f"load average {load_before[0]:.2f} before, {report['load_average_after'][0]:.2f} after"
           if load_before else "")
+    before, after = report["reference_ns_per_loop"]
+    print(f"reference speed (pure-Python loop, fastest of 5): {before:.0f} ns per iteration before, {after:.0f} after")
     codes = sorted({f"{k}: {r['physics_code']}" for k, r in results.items() if r.get("physics_code") == "python"
                     and not k.endswith("/python")})
     print("physics code: the compiled build (evesc.native) unless marked Python"
