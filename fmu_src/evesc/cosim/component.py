@@ -24,9 +24,11 @@ _FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
 
 # fmi2Status f(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]) and
 # fmi2Status fmi2DoStep(fmi2Component, fmi2Real currentCommunicationPoint, fmi2Real step, fmi2Boolean).
-_REAL_ACCESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
-                                ctypes.c_size_t, ctypes.POINTER(fmi2Real))
-_DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, fmi2Real, fmi2Real, ctypes.c_int)
+# PYFUNCTYPE: called with the GIL held. evesc's FMUs are Python slaves, which take the GIL at once
+# (PyGILState_Ensure); a CFUNCTYPE call would release it first and both sides then hand it over twice more.
+_REAL_ACCESS = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
+                                 ctypes.c_size_t, ctypes.POINTER(fmi2Real))
+_DO_STEP = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, fmi2Real, fmi2Real, ctypes.c_int)
 
 
 def raw_functions(library: ctypes.CDLL):
