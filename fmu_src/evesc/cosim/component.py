@@ -22,12 +22,14 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 
 _FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
 
-# fmi2Status f(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]) and
+# fmi2Status fmi2SetReal/fmi2GetReal(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]) and
 # fmi2Status fmi2DoStep(fmi2Component, fmi2Real currentCommunicationPoint, fmi2Real step, fmi2Boolean).
 # PYFUNCTYPE: called with the GIL held. evesc's FMUs are Python slaves, which take the GIL at once
 # (PyGILState_Ensure); a CFUNCTYPE call would release it first and both sides then hand it over twice more.
-_REAL_ACCESS = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
-                                 ctypes.c_size_t, ctypes.POINTER(fmi2Real))
+# The Real accesses declare no argument types: every argument is a ctypes object built once (Component:
+# _component_arg, the arrays, the counts), which ctypes passes as it is. Declared pointer types would be
+# checked against each argument at every call (0.65 against 1.2 us per fmi2GetReal of the plant's outputs).
+_REAL_ACCESS = ctypes.PYFUNCTYPE(ctypes.c_int)
 _DO_STEP = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, fmi2Real, fmi2Real, ctypes.c_int)
 
 
@@ -96,6 +98,9 @@ class Component:
         self.slave.instantiate(callbacks=self._callbacks, loggingOn=True)
         self._set_real, self._get_real, self._do_step = raw_functions(self.slave.dll)
         self._component = self.slave.component
+        # The Real accesses' arguments as ctypes objects (raw_functions: no conversion at each call).
+        self._component_arg = ctypes.c_void_p(self._component)
+        self._in_count, self._out_count = ctypes.c_size_t(len(self.in_vr)), ctypes.c_size_t(len(self.out_vr))
 
     def set_parameters(self, values: dict[str, object]) -> None:
         for name, value in values.items():
@@ -133,7 +138,7 @@ class Component:
         values = bytes(self.in_buf)
         if values == self._pushed:
             return   # an FMU keeps its inputs until they are set again (FMI 2.0)
-        if self._set_real(self._component, self.in_vr, len(self.in_vr), self.in_buf) > _FMI_WARNING:
+        if self._set_real(self._component_arg, self.in_vr, self._in_count, self.in_buf) > _FMI_WARNING:
             raise self.error("fmi2SetReal returned an error")
         self._pushed = values
 
@@ -147,7 +152,7 @@ class Component:
             raise self.error(f"fmi2DoStep at t = {t:.6g} s returned an error")
 
     def pull(self) -> None:
-        if self._get_real(self._component, self.out_vr, len(self.out_vr), self.out_buf) > _FMI_WARNING:
+        if self._get_real(self._component_arg, self.out_vr, self._out_count, self.out_buf) > _FMI_WARNING:
             raise self.error("fmi2GetReal returned an error")
 
     def free(self) -> None:
