@@ -460,6 +460,26 @@ def test_the_loader_answers_the_stepping_exchange_from_the_slaves_own_buffer(fmu
     instance.slave.freeInstance()
 
 
+def test_a_reset_instance_steps_as_a_new_one(fmus, unzipped):
+    """pythonfmu's fmi2Reset replaces the Python slave by a new one: the loader must then share the new
+    slave's Reals, not keep answering from the old one's."""
+    def stepped(instance):
+        instance.initialize()
+        instance.set(delta=0.05)
+        return instance.run(100, 0.0, ["yaw_rate", "vy", "x"])
+
+    fresh = Instance(fmus, unzipped, "EvVehicle", "never-reset")
+    expected = stepped(fresh)
+    fresh.free()
+    instance = Instance(fmus, unzipped, "EvVehicle", "reset")
+    instance.initialize()
+    instance.set(delta=-0.1)
+    instance.run(30, 0.0, ["vx"])
+    instance.slave.reset()
+    assert stepped(instance) == expected
+    instance.free()
+
+
 def test_the_loader_lets_go_of_the_slaves_buffer_when_the_instance_is_freed(fmus, unzipped):
     import gc
     import sys

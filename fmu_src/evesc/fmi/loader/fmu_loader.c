@@ -444,7 +444,8 @@ static fmi2Status refused(const char *function)
    The slave offers its list during fmi2Instantiate, from its constructor: it opens this library by its path
    (dlopen RTLD_NOLOAD: the host has loaded it) and calls evesc_share_reals with the list, a ctypes int that is
    nonzero while it is in the stepping state, and the value references of its inputs. The offer is taken only
-   while this thread is inside this library's fmi2Instantiate, and kept only if the instance is created.
+   while this thread is inside this library's fmi2Instantiate (or fmi2Reset, where pythonfmu makes a new
+   slave), and kept only if the instance is created.
    Getting Reals, and setting inputs, are then answered here while the flag is set; anything else (another
    state, a parameter, a value reference out of range, an item that is not a number) goes to pythonfmu as
    before. The loader holds a reference to both objects until fmi2FreeInstance. */
@@ -713,7 +714,23 @@ FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real 
 FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2Terminate, (fmi2Component c), (c))
-FORWARD(fmi2Reset, (fmi2Component c), (c))
+/* pythonfmu's fmi2Reset replaces the slave by a new Python instance of its class: the shared Reals of the
+   old one are dropped first, and the new one may offer its own, as at fmi2Instantiate. */
+FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
+{
+    shared_t offer = { 0 };
+    fmi2Status status;
+    if (!loaded) return not_loaded("fmi2Reset");
+    if (is_fatal(c)) return refused("fmi2Reset");
+    forget_shared(c);
+    offered = &offer;
+    status = ((fmi2ResetTYPE *)forwarded[SLOT_fmi2Reset])(c);
+    offered = NULL;
+    if (status <= fmi2Warning && offer.reals != NULL) keep_shared(c, &offer);
+    else release_shared(&offer);
+    if (status == fmi2Fatal) mark_fatal(c);
+    return status;
+}
 FORWARD_UNLESS(shared_get(c, vr, n, v), fmi2GetReal,
                (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v))
 FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
