@@ -460,6 +460,25 @@ def test_the_loader_answers_the_stepping_exchange_from_the_slaves_own_buffer(fmu
     instance.slave.freeInstance()
 
 
+def test_the_step_status_is_pythonfmus(fmus, unzipped):
+    """fmi2GetRealStatus(fmi2LastSuccessfulTime) and fmi2GetBooleanStatus(fmi2Terminated) as pythonfmu's
+    fmi2DoStep records them (the loader makes the steps of a shared instance): NaN before the first step, the
+    end of the last good step, and after a refused step its start, with the instance asking to terminate."""
+    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+    instance = Instance(fmus, unzipped, "EvVehicle", "step-status")
+    instance.initialize()
+    assert math.isnan(instance.slave.getRealStatus(fmi2LastSuccessfulTime))
+    instance.run(3, 0.0, ["vx"])
+    assert instance.slave.getRealStatus(fmi2LastSuccessfulTime) == 2 * STEP + STEP
+    assert instance.slave.getBooleanStatus(fmi2Terminated) is False
+    instance.set(delta=math.nan)
+    with pytest.raises(FMICallException):
+        instance.slave.doStep(3 * STEP, STEP)
+    assert instance.slave.getRealStatus(fmi2LastSuccessfulTime) == 3 * STEP
+    assert instance.slave.getBooleanStatus(fmi2Terminated) is True
+    instance.slave.freeInstance()
+
+
 def test_a_reset_instance_steps_as_a_new_one(fmus, unzipped):
     """pythonfmu's fmi2Reset replaces the Python slave by a new one: the loader must then share the new
     slave's Reals, not keep answering from the old one's."""

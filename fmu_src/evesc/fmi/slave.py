@@ -119,7 +119,8 @@ def running_build() -> str:
 
 def share_reals(slave: "EvescSlave") -> bool:
     """Offer the slave's Real buffer to its FMU's loader (fmi/loader/fmu_loader.c: evesc_share_reals), which
-    then answers fmi2GetReal, and fmi2SetReal of the inputs, while the instance steps, without calling Python.
+    then answers fmi2GetReal, and fmi2SetReal of the inputs, while the instance steps, without calling Python,
+    and calls do_step itself at fmi2DoStep (pythonfmu flushes the log queue when do_step left messages in it).
 
     Called from the constructor, inside the host's fmi2Instantiate. False where the FMU's binary is not evesc's
     loader (pythonfmu's wrapper alone, another platform) or the host loaded it from elsewhere: pythonfmu then
@@ -137,9 +138,10 @@ def share_reals(slave: "EvescSlave") -> bool:
     try:
         share = loader.evesc_share_reals
         share.restype = ctypes.c_int
-        share.argtypes = (ctypes.py_object, ctypes.py_object, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t)
+        share.argtypes = (ctypes.py_object, ctypes.py_object, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t,
+                          ctypes.py_object, ctypes.py_object)
         return share(slave._real, slave._stepping_flag, ctypes.addressof(slave._stepping_flag), slave._in_lo,
-                     slave._in_hi) == 1
+                     slave._in_hi, slave.do_step, slave.log_queue) == 1
     except AttributeError:
         return False   # the loader of an older evesc
     finally:

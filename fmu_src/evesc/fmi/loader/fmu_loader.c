@@ -27,6 +27,7 @@
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -448,7 +449,15 @@ static fmi2Status refused(const char *function)
    slave), and kept only if the instance is created.
    Getting Reals, and setting inputs, are then answered here while the flag is set; anything else (another
    state, a parameter, a value reference out of range, an item that is not a number) goes to pythonfmu as
-   before. The loader holds a reference to both objects until fmi2FreeInstance. */
+   before.
+
+   fmi2DoStep of such an instance calls the slave's do_step here too, as pythonfmu would (its checks refuse
+   a step in another state), without pythonfmu's PyObject_CallMethod by name and log flush: only when
+   do_step left messages in the slave's log queue is pythonfmu asked to flush them to the host's logger (by
+   an fmi2GetReal of no variables, which calls the slave and then flushes). The loader then also keeps what
+   pythonfmu's fmi2DoStep keeps for fmi2GetRealStatus (fmi2LastSuccessfulTime) and fmi2GetBooleanStatus
+   (fmi2Terminated), with pythonfmu's values, and answers those two itself. The loader holds a reference to
+   the objects it was given until fmi2FreeInstance (or fmi2Reset). */
 typedef int (*gil_ensure_t)(void);
 typedef void (*gil_release_t)(int);
 typedef void (*ref_t)(void *);
@@ -459,6 +468,9 @@ typedef double (*as_double_t)(void *);
 typedef void *(*from_double_t)(double);
 typedef void *(*err_occurred_t)(void);
 typedef void (*err_clear_t)(void);
+typedef void *(*call_t)(void *, ...);
+typedef int (*is_true_t)(void *);
+typedef void (*err_print_t)(void);
 
 static struct {
     gil_ensure_t gil_ensure;
@@ -471,6 +483,9 @@ static struct {
     from_double_t from_double;
     err_occurred_t err_occurred;
     err_clear_t err_clear;
+    call_t call;
+    is_true_t is_true;
+    err_print_t err_print;
 } py;
 
 typedef struct {
@@ -479,6 +494,10 @@ typedef struct {
     void *flag_owner;             /* the ctypes int holding `stepping` */
     const volatile int *stepping; /* nonzero while the slave is in the stepping state */
     size_t inputs_lo, inputs_hi;  /* the inputs' value references: [lo, hi) */
+    void *do_step;                /* the slave's bound do_step(current_time, step_size) -> bool */
+    void *log_queue;              /* the slave's list of log messages, which pythonfmu flushes */
+    double last_successful_time;  /* as pythonfmu's fmi2DoStep keeps them: NaN before the first step */
+    int wants_to_terminate;
 } shared_t;
 
 static __thread shared_t *offered;   /* set while this thread is in fmi2Instantiate: where an offer goes */
@@ -500,6 +519,9 @@ static int find_python_api(void)
     API(from_double, from_double_t, "PyFloat_FromDouble")
     API(err_occurred, err_occurred_t, "PyErr_Occurred")
     API(err_clear, err_clear_t, "PyErr_Clear")
+    API(call, call_t, "PyObject_CallFunctionObjArgs")
+    API(is_true, is_true_t, "PyObject_IsTrue")
+    API(err_print, err_print_t, "PyErr_Print")
     API(gil_ensure, gil_ensure_t, "PyGILState_Ensure")   /* last: it marks the table complete */
 #undef API
     return 0;
@@ -507,18 +529,23 @@ static int find_python_api(void)
 
 /* Called by the slave's constructor with the GIL held (ctypes.PyDLL). 1 if the offer is taken. */
 __attribute__((visibility("default"))) int evesc_share_reals(void *reals, void *flag_owner, const int *stepping,
-                                                             size_t inputs_lo, size_t inputs_hi)
+                                                             size_t inputs_lo, size_t inputs_hi, void *do_step,
+                                                             void *log_queue)
 {
     if (offered == NULL || offered->reals != NULL || reals == NULL || flag_owner == NULL || stepping == NULL ||
-        inputs_lo > inputs_hi || find_python_api() != 0)
+        do_step == NULL || log_queue == NULL || inputs_lo > inputs_hi || find_python_api() != 0)
         return 0;
     py.incref(reals);
     py.incref(flag_owner);
+    py.incref(do_step);
+    py.incref(log_queue);
     offered->reals = reals;
     offered->flag_owner = flag_owner;
     offered->stepping = stepping;
     offered->inputs_lo = inputs_lo;
     offered->inputs_hi = inputs_hi;
+    offered->do_step = do_step;
+    offered->log_queue = log_queue;
     return 1;
 }
 
@@ -529,6 +556,8 @@ static void release_shared(shared_t *s)
     gil = py.gil_ensure();
     py.decref(s->reals);
     py.decref(s->flag_owner);
+    py.decref(s->do_step);
+    py.decref(s->log_queue);
     py.gil_release(gil);
     s->reals = NULL;
 }
@@ -548,7 +577,8 @@ static void keep_shared(fmi2Component c, shared_t *s)
     release_shared(s);     /* not kept (no memory): pythonfmu answers every call */
 }
 
-static void forget_shared(fmi2Component c)
+/* Drop the instance's entry; *kept (if given) gets its DoStep status, for fmi2Reset to carry over. */
+static void forget_shared(fmi2Component c, shared_t *kept)
 {
     shared_t s = { 0 };
     size_t i;
@@ -560,6 +590,10 @@ static void forget_shared(fmi2Component c)
             break;
         }
     pthread_mutex_unlock(&shared_lock);
+    if (kept != NULL && s.reals != NULL) {
+        kept->last_successful_time = s.last_successful_time;
+        kept->wants_to_terminate = s.wants_to_terminate;
+    }
     release_shared(&s);
 }
 
@@ -606,6 +640,49 @@ static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, 
     }
     py.gil_release(gil);
     return ok;
+}
+
+/* The DoStep status of a shared instance, as pythonfmu's fmi2DoStep records it. */
+static void note_step(fmi2Component c, double last_successful_time, int wants_to_terminate)
+{
+    size_t i;
+    pthread_mutex_lock(&shared_lock);
+    for (i = 0; i < shared_count; i++)
+        if (shared_list[i].component == c) {
+            shared_list[i].last_successful_time = last_successful_time;
+            if (wants_to_terminate) shared_list[i].wants_to_terminate = 1;
+            break;
+        }
+    pthread_mutex_unlock(&shared_lock);
+}
+
+/* 1 if the step was made here (its status in *status); 0: ask pythonfmu. */
+static int shared_do_step(fmi2Component c, double t, double h, fmi2Status *status)
+{
+    shared_t s;
+    int gil, pending = 0;
+    void *t_object, *h_object, *result = NULL;
+    if (!find_shared(c, &s)) return 0;
+    gil = py.gil_ensure();
+    t_object = py.from_double(t);
+    h_object = py.from_double(h);
+    if (t_object != NULL && h_object != NULL) result = py.call(s.do_step, t_object, h_object, NULL);
+    if (t_object != NULL) py.decref(t_object);
+    if (h_object != NULL) py.decref(h_object);
+    if (result == NULL) {
+        /* do_step lets no exception out; this is out of memory or worse. pythonfmu says fmi2Fatal too. */
+        py.err_print();
+        *status = fmi2Fatal;
+    } else {
+        *status = py.is_true(result) == 1 ? fmi2OK : fmi2Discard;
+        py.decref(result);
+    }
+    pending = py.list_size(s.log_queue) > 0;
+    py.gil_release(gil);
+    if (*status == fmi2OK) note_step(c, t + h, 0);
+    else if (*status == fmi2Discard) note_step(c, t, 1);
+    if (pending) (void)((fmi2GetRealTYPE *)forwarded[SLOT_fmi2GetReal])(c, NULL, 0, NULL);   /* flush the log */
+    return 1;
 }
 
 /* 1 if every value was an input and was set; 0 (nothing set): ask pythonfmu. */
@@ -666,6 +743,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         shared_t offer = { 0 };
         fmi2Component c;
+        offer.last_successful_time = NAN;   /* pythonfmu's, before the first step */
         offered = &offer;   /* the slave's constructor may offer its Reals (evesc_share_reals) */
         c = ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
                                                                      fmuResourceLocation, functions, visible,
@@ -680,7 +758,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
 FMI2_Export void fmi2FreeInstance(fmi2Component c)
 {
     if (!loaded) return;
-    forget_shared(c);
+    forget_shared(c, NULL);
     if (is_fatal(c)) {
         forget_fatal(c);
         fprintf(stderr, "evesc FMU loader: fmi2FreeInstance not forwarded: the instance returned fmi2Fatal "
@@ -722,7 +800,8 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
     fmi2Status status;
     if (!loaded) return not_loaded("fmi2Reset");
     if (is_fatal(c)) return refused("fmi2Reset");
-    forget_shared(c);
+    offer.last_successful_time = NAN;
+    forget_shared(c, &offer);   /* pythonfmu keeps its step status over a reset */
     offered = &offer;
     status = ((fmi2ResetTYPE *)forwarded[SLOT_fmi2Reset])(c);
     offered = NULL;
@@ -765,10 +844,37 @@ FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference 
 FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer order[], fmi2Real value[]),
         (c, vr, n, order, value))
-FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+{
+    fmi2Status status;
+    if (!loaded) return not_loaded("fmi2DoStep");
+    if (is_fatal(c)) return refused("fmi2DoStep");
+    if (!shared_do_step(c, t, h, &status))
+        status = ((fmi2DoStepTYPE *)forwarded[SLOT_fmi2DoStep])(c, t, h, noSetPrior);
+    if (status == fmi2Fatal) mark_fatal(c);
+    return status;
+}
 FORWARD(fmi2CancelStep, (fmi2Component c), (c))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (c, s, v))
-FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (c, s, v))
+static int shared_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *v)
+{
+    shared_t s;
+    if (kind != fmi2LastSuccessfulTime || v == NULL || !find_shared(c, &s)) return 0;
+    *v = s.last_successful_time;
+    return 1;
+}
+
+static int shared_boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *v)
+{
+    shared_t s;
+    if (kind != fmi2Terminated || v == NULL || !find_shared(c, &s)) return 0;
+    *v = s.wants_to_terminate ? fmi2True : fmi2False;
+    return 1;
+}
+
+FORWARD_UNLESS(shared_real_status(c, s, v), fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v),
+               (c, s, v))
 FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (c, s, v))
-FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (c, s, v))
+FORWARD_UNLESS(shared_boolean_status(c, s, v), fmi2GetBooleanStatus,
+               (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (c, s, v))
 FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v), (c, s, v))
