@@ -470,7 +470,7 @@ typedef void *(*err_occurred_t)(void);
 typedef void (*err_clear_t)(void);
 typedef void *(*call_t)(void *, ...);
 typedef int (*is_true_t)(void *);
-typedef void (*err_print_t)(void);
+typedef void (*write_unraisable_t)(void *);
 
 static struct {
     gil_ensure_t gil_ensure;
@@ -485,7 +485,7 @@ static struct {
     err_clear_t err_clear;
     call_t call;
     is_true_t is_true;
-    err_print_t err_print;
+    write_unraisable_t write_unraisable;
 } py;
 
 typedef struct {
@@ -521,7 +521,7 @@ static int find_python_api(void)
     API(err_clear, err_clear_t, "PyErr_Clear")
     API(call, call_t, "PyObject_CallFunctionObjArgs")
     API(is_true, is_true_t, "PyObject_IsTrue")
-    API(err_print, err_print_t, "PyErr_Print")
+    API(write_unraisable, write_unraisable_t, "PyErr_WriteUnraisable")
     API(gil_ensure, gil_ensure_t, "PyGILState_Ensure")   /* last: it marks the table complete */
 #undef API
     return 0;
@@ -670,11 +670,15 @@ static int shared_do_step(fmi2Component c, double t, double h, fmi2Status *statu
     if (t_object != NULL) py.decref(t_object);
     if (h_object != NULL) py.decref(h_object);
     if (result == NULL) {
-        /* do_step lets no exception out; this is out of memory or worse. pythonfmu says fmi2Fatal too. */
-        py.err_print();
+        /* do_step lets no exception out: this is out of memory, or an exception raised before its first line
+           (a host's Ctrl-C). pythonfmu says fmi2Fatal too. Printed and cleared: nothing may reach the host's
+           Python, and PyErr_Print would end the process on a SystemExit. */
+        py.write_unraisable(s.do_step);
         *status = fmi2Fatal;
     } else {
-        *status = py.is_true(result) == 1 ? fmi2OK : fmi2Discard;
+        int ok = py.is_true(result);
+        if (ok < 0) py.err_clear();   /* no exception may reach the host's Python: do_step said no step */
+        *status = ok == 1 ? fmi2OK : fmi2Discard;
         py.decref(result);
     }
     pending = py.list_size(s.log_queue) > 0;
