@@ -21,6 +21,9 @@ from typing import Any, Final, NamedTuple
 Derivative = Callable[[float, list[float]], list[float]]
 DerivativeAndOutput = Callable[[float, list[float]], tuple[list[float], Any]]
 
+# math.isfinite bound once: mypyc would look it up in the math module at every call (physics/tyre.py).
+_isfinite: Final = math.isfinite
+
 # Butcher tableau of DOPRI5. Final: constants the compiled build (evesc.native) folds into its code.
 C2: Final = 1 / 5
 C3: Final = 3 / 10
@@ -187,18 +190,19 @@ def error_norm(stages: Stages, h: float, y: list[float], rtol: float, atol: floa
     for i in range(n):
         e = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i])
         m0, m1 = abs(y[i]), abs(y_new[i])
-        err_sq += (e / (atol + rtol * (m0 if m0 >= m1 else m1))) ** 2
+        # math.pow, not **: mypyc compiles ** on floats as a generic boxed power; both call the C pow.
+        err_sq += math.pow(e / (atol + rtol * (m0 if m0 >= m1 else m1)), 2.0)
     err = math.sqrt(err_sq / n)
-    return err if math.isfinite(err) else math.inf
+    return err if _isfinite(err) else math.inf
 
 
 def step_factor(err: float) -> float:
     """What the next step size is, relative to a step of error norm `err`: within [MIN_FACTOR, MAX_FACTOR]."""
     if err == 0.0:
         return MAX_FACTOR
-    if not math.isfinite(err):
+    if not _isfinite(err):
         return MIN_FACTOR
-    return min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** ERROR_EXPONENT))
+    return min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * math.pow(err, ERROR_EXPONENT)))   # pow: see error_norm
 
 
 def dense_output(t: float, h: float, y: list[float], stages: Stages) -> Interpolant:

@@ -26,6 +26,10 @@ from .parameters import TyreParams
 DIRECTION_BLEND_SPEED: Final = 0.05
 # Near rest a deflection beyond the sliding one relaxes to it with this time constant (s).
 SLIDE_RELAXATION_TIME: Final = 0.01
+# mypyc compiles math.hypot and math.atan2 (unlike sqrt, sin, cos) as a look-up in the math module and a
+# Python call: bound once here, the look-up goes (8 % of a right-hand side); the functions are the same.
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
 
 
 def slip_ratio(v_long: float, contact_speed: float, v_min: float) -> float:
@@ -40,7 +44,7 @@ def slip_angle_tan(v_long: float, v_lat: float, v_min: float) -> float:
 
 def slip_angle(v_long: float, v_lat: float, v_min: float) -> float:
     """alpha (rad), the angle of slip_angle_tan, as the plant reports it."""
-    return math.atan2(v_lat, max(abs(v_long), v_min))
+    return _atan2(v_lat, max(abs(v_long), v_min))
 
 
 def friction(mu_peak: float, mu_sliding: float, combined_slip: float, fall_slip: float) -> float:
@@ -87,7 +91,7 @@ def dugoff_forces(sigma: float, tan_alpha: float, fz: float, mu: float,
         return 0.0, 0.0
     kx = c_sigma * sigma
     ky = c_alpha * tan_alpha
-    s = math.hypot(kx, ky)   # no underflow to 0 where a nearly unloaded tyre's stiffnesses are tiny
+    s = _hypot(kx, ky)   # no underflow to 0 where a nearly unloaded tyre's stiffnesses are tiny
     if s == 0.0:
         return 0.0, 0.0
     one_plus = 1.0 + sigma
@@ -159,7 +163,7 @@ def _transient_forward(v_long: float, v_lat: float, contact_speed: float, deflec
         fx += fade * tyre.low_speed_damping * slip_speed
         # The damper cannot push the tyre beyond its friction circle.
         limit = mu * fz
-        total = math.hypot(fx, fy)
+        total = _hypot(fx, fy)
         if total > limit:
             fx, fy = fx * limit / total, fy * limit / total
     return fx, fy, rate

@@ -55,6 +55,9 @@ Corner = tuple[float, float, float, float, float, float, float, float, float]
 
 # Rolling resistance fades to zero below this rolling (contact) speed, so a wheel at rest feels none.
 ROLLING_FADE_SPEED: Final = 0.1  # m/s
+# math.hypot and math.atan2 bound once: mypyc would look them up in the math module at every call (tyre.py).
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
 
 
 def initial_state(speed: float, p: VehicleParams) -> list[float]:
@@ -160,8 +163,8 @@ def _evaluate(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
     power = (0.0 + electrical_power(fl[3], w_fl, motor_p) + electrical_power(fr[3], w_fr, motor_p)
              + electrical_power(rl[3], w_rl, motor_p) + electrical_power(rr[3], w_rr, motor_p))
     signals = (
-        vx, vy, r, ax_kin + g_sin, ay_kin, x, y, psi, math.atan2(vy, vx) if (vx or vy) else 0.0,
-        math.hypot(vx, vy),
+        vx, vy, r, ax_kin + g_sin, ay_kin, x, y, psi, _atan2(vy, vx) if (vx or vy) else 0.0,
+        _hypot(vx, vy),
         w_fl, w_fr, w_rl, w_rr,
         fz_fl, fz_fr, fz_rl, fz_rr,
         fl[4], fr[4], rl[4], rr[4],
