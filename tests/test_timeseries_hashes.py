@@ -2,8 +2,8 @@
 
 A SHA-256 of each run's column names and float64 data, co-simulation and monolithic, for every TOML scenario
 and for the master's other paths on the sine with dwell (Jacobi coupling, extrapolated inputs, the adaptive
-step). A refactoring must leave every hash as it is. A deliberate change of the physics or of the numerics
-changes them: then write the new ones, and say why in the commit,
+step, the plant's dense output). A refactoring must leave every hash as it is. A deliberate change of the
+physics or of the numerics changes them: then write the new ones, and say why in the commit,
 
     .venv/bin/python tests/test_timeseries_hashes.py --write
 
@@ -37,6 +37,7 @@ VARIANTS = {
     "jacobi": ["cosim.coupling=jacobi"],
     "extrapolation_2": ["cosim.extrapolation=2"],
     "adaptive": ["cosim.adaptive=true", "duration=3.0"],
+    "dense_output": ["solver.dense_output=true"],
 }
 
 
