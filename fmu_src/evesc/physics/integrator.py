@@ -209,14 +209,16 @@ def dense_output(t: float, h: float, y: list[float], stages: Stages) -> Interpol
     """The interpolant of the step of size h from (t, y) that `stages` made."""
     k1, _, k3, k4, k5, k6 = stages.k
     k7 = stages.f_new
+    n = len(y)
+    # Indexed, not zip: the compiled build iterates a zip of lists generically, boxing every element.
     return Interpolant(t, h, y, (
         k1,
-        [P1[0] * d1 + P3[0] * d3 + P4[0] * d4 + P5[0] * d5 + P6[0] * d6 + P7[0] * d7
-         for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
-        [P1[1] * d1 + P3[1] * d3 + P4[1] * d4 + P5[1] * d5 + P6[1] * d6 + P7[1] * d7
-         for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)],
-        [P1[2] * d1 + P3[2] * d3 + P4[2] * d4 + P5[2] * d5 + P6[2] * d6 + P7[2] * d7
-         for d1, d3, d4, d5, d6, d7 in zip(k1, k3, k4, k5, k6, k7)]))
+        [P1[0] * k1[i] + P3[0] * k3[i] + P4[0] * k4[i] + P5[0] * k5[i] + P6[0] * k6[i] + P7[0] * k7[i]
+         for i in range(n)],
+        [P1[1] * k1[i] + P3[1] * k3[i] + P4[1] * k4[i] + P5[1] * k5[i] + P6[1] * k6[i] + P7[1] * k7[i]
+         for i in range(n)],
+        [P1[2] * k1[i] + P3[2] * k3[i] + P4[2] * k4[i] + P5[2] * k5[i] + P6[2] * k6[i] + P7[2] * k7[i]
+         for i in range(n)]))
 
 
 def interpolate(dense: Interpolant, t: float) -> list[float]:
@@ -224,7 +226,8 @@ def interpolate(dense: Interpolant, t: float) -> list[float]:
     x = (t - dense.t0) / dense.h
     hx = dense.h * x
     q1, q2, q3, q4 = dense.q
-    return [y0 + hx * (a + x * (b + x * (c + x * d))) for y0, a, b, c, d in zip(dense.y0, q1, q2, q3, q4)]
+    y0 = dense.y0
+    return [y0[i] + hx * (q1[i] + x * (q2[i] + x * (q3[i] + x * q4[i]))) for i in range(len(y0))]
 
 
 # --------------------------------------------------------------------------- the stepper
