@@ -549,6 +549,15 @@ __attribute__((visibility("default"))) int evesc_share_reals(void *reals, void *
     return 1;
 }
 
+/* The entry of instance c in shared_list, or NULL; under shared_lock. */
+static shared_t *entry_of(fmi2Component c)
+{
+    size_t i;
+    for (i = 0; i < shared_count; i++)
+        if (shared_list[i].component == c) return &shared_list[i];
+    return NULL;
+}
+
 static void release_shared(shared_t *s)
 {
     int gil;
@@ -577,18 +586,30 @@ static void keep_shared(fmi2Component c, shared_t *s)
     release_shared(s);     /* not kept (no memory): pythonfmu answers every call */
 }
 
+/* Around a forwarded call in which pythonfmu constructs a slave (fmi2Instantiate, fmi2Reset): the slave's
+   constructor may offer its Reals (evesc_share_reals) into *offer; kept for instance c if the call made one. */
+static void open_offer(shared_t *offer)
+{
+    offer->last_successful_time = NAN;   /* pythonfmu's, before the first step */
+    offered = offer;
+}
+
+static void close_offer(fmi2Component c, int made, shared_t *offer)
+{
+    offered = NULL;
+    if (made && offer->reals != NULL) keep_shared(c, offer);
+    else release_shared(offer);
+}
+
 /* Drop the instance's entry; *kept (if given) gets its DoStep status, for fmi2Reset to carry over. */
 static void forget_shared(fmi2Component c, shared_t *kept)
 {
-    shared_t s = { 0 };
-    size_t i;
+    shared_t s = { 0 }, *e;
     pthread_mutex_lock(&shared_lock);
-    for (i = 0; i < shared_count; i++)
-        if (shared_list[i].component == c) {
-            s = shared_list[i];
-            shared_list[i] = shared_list[--shared_count];
-            break;
-        }
+    if ((e = entry_of(c)) != NULL) {
+        s = *e;
+        *e = shared_list[--shared_count];
+    }
     pthread_mutex_unlock(&shared_lock);
     if (kept != NULL && s.reals != NULL) {
         kept->last_successful_time = s.last_successful_time;
@@ -599,16 +620,11 @@ static void forget_shared(fmi2Component c, shared_t *kept)
 
 static int find_shared(fmi2Component c, shared_t *found)
 {
-    size_t i;
-    int ok = 0;
+    shared_t *e;
     pthread_mutex_lock(&shared_lock);
-    for (i = 0; i < shared_count && !ok; i++)
-        if (shared_list[i].component == c) {
-            *found = shared_list[i];
-            ok = 1;
-        }
+    if ((e = entry_of(c)) != NULL) *found = *e;
     pthread_mutex_unlock(&shared_lock);
-    return ok;
+    return e != NULL;
 }
 
 /* 1 if every value was read from the shared list; 0: ask pythonfmu (v may be partly written). */
@@ -645,14 +661,12 @@ static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, 
 /* The DoStep status of a shared instance, as pythonfmu's fmi2DoStep records it. */
 static void note_step(fmi2Component c, double last_successful_time, int wants_to_terminate)
 {
-    size_t i;
+    shared_t *e;
     pthread_mutex_lock(&shared_lock);
-    for (i = 0; i < shared_count; i++)
-        if (shared_list[i].component == c) {
-            shared_list[i].last_successful_time = last_successful_time;
-            if (wants_to_terminate) shared_list[i].wants_to_terminate = 1;
-            break;
-        }
+    if ((e = entry_of(c)) != NULL) {
+        e->last_successful_time = last_successful_time;
+        if (wants_to_terminate) e->wants_to_terminate = 1;
+    }
     pthread_mutex_unlock(&shared_lock);
 }
 
@@ -747,14 +761,11 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         shared_t offer = { 0 };
         fmi2Component c;
-        offer.last_successful_time = NAN;   /* pythonfmu's, before the first step */
-        offered = &offer;   /* the slave's constructor may offer its Reals (evesc_share_reals) */
+        open_offer(&offer);
         c = ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
                                                                      fmuResourceLocation, functions, visible,
                                                                      loggingOn);
-        offered = NULL;
-        if (c != NULL && offer.reals != NULL) keep_shared(c, &offer);
-        else release_shared(&offer);
+        close_offer(c, c != NULL, &offer);
         return c;
     }
 }
@@ -773,16 +784,15 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
 }
 
 /* Every other function: the wrapper's; fmi2Error before the wrapper is loaded; fmi2Fatal, not forwarded, for an
-   instance that returned fmi2Fatal before. fmi2GetReal and fmi2SetReal first try the slave's shared Reals
-   (`answered`: nonzero if the loader answered the call itself). */
+   instance that returned fmi2Fatal before. Some first try the slave's shared objects: `answered` is nonzero
+   if the loader answered the call itself (with fmi2OK, unless it set `status`). */
 #define FORWARD_UNLESS(answered, name, params, args) \
     FMI2_Export fmi2Status name params \
     { \
-        fmi2Status status; \
+        fmi2Status status = fmi2OK; \
         if (!loaded) return not_loaded(#name); \
         if (is_fatal(c)) return refused(#name); \
-        if (answered) return fmi2OK; \
-        status = ((name##TYPE *)forwarded[SLOT_##name]) args; \
+        if (!(answered)) status = ((name##TYPE *)forwarded[SLOT_##name]) args; \
         if (status == fmi2Fatal) mark_fatal(c); \
         return status; \
     }
@@ -804,13 +814,10 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
     fmi2Status status;
     if (!loaded) return not_loaded("fmi2Reset");
     if (is_fatal(c)) return refused("fmi2Reset");
-    offer.last_successful_time = NAN;
+    open_offer(&offer);
     forget_shared(c, &offer);   /* pythonfmu keeps its step status over a reset */
-    offered = &offer;
     status = ((fmi2ResetTYPE *)forwarded[SLOT_fmi2Reset])(c);
-    offered = NULL;
-    if (status <= fmi2Warning && offer.reals != NULL) keep_shared(c, &offer);
-    else release_shared(&offer);
+    close_offer(c, status <= fmi2Warning, &offer);
     if (status == fmi2Fatal) mark_fatal(c);
     return status;
 }
@@ -848,16 +855,8 @@ FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference 
 FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer order[], fmi2Real value[]),
         (c, vr, n, order, value))
-FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
-{
-    fmi2Status status;
-    if (!loaded) return not_loaded("fmi2DoStep");
-    if (is_fatal(c)) return refused("fmi2DoStep");
-    if (!shared_do_step(c, t, h, &status))
-        status = ((fmi2DoStepTYPE *)forwarded[SLOT_fmi2DoStep])(c, t, h, noSetPrior);
-    if (status == fmi2Fatal) mark_fatal(c);
-    return status;
-}
+FORWARD_UNLESS(shared_do_step(c, t, h, &status), fmi2DoStep,
+               (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
 FORWARD(fmi2CancelStep, (fmi2Component c), (c))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (c, s, v))
 static int shared_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *v)
