@@ -47,7 +47,6 @@ BUILD_OPTIONS = {
 
 
 LOADER_DIR = PACKAGE_DIR / "fmi" / "loader"          # fmu_loader.c and the FMI 2.0 headers it includes
-LOADER_PLATFORM = "linux64"
 WRAPPER_SUFFIX = "_pythonfmu"                 # binaries/linux64/<model>_pythonfmu.so: pythonfmu's wrapper
 
 
@@ -215,8 +214,8 @@ def compile_loader(target: Path, libpython: str | None = None, minor: int | None
 def install_loader(fmu: Path, model: str, loader: Path) -> None:
     """Rewrite the FMU: pythonfmu's binaries/linux64/<model>.so becomes <model>_pythonfmu.so and the loader
     takes its name."""
-    binary = f"binaries/{LOADER_PLATFORM}/{model}.so"
-    wrapper = f"binaries/{LOADER_PLATFORM}/{model}{WRAPPER_SUFFIX}.so"
+    binary = f"binaries/{provenance.LOADER_PLATFORM}/{model}.so"
+    wrapper = f"binaries/{provenance.LOADER_PLATFORM}/{model}{WRAPPER_SUFFIX}.so"
     rewritten = fmu.with_name(fmu.name + ".tmp")
     with zipfile.ZipFile(fmu) as old, zipfile.ZipFile(rewritten, "w", zipfile.ZIP_DEFLATED) as new:
         names = old.namelist()

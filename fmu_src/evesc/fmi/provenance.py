@@ -23,6 +23,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]   # evesc/, above fmi/
 BUILD_INFO_FILE = "evesc_build.json"   # in the FMU's resources/, written by the build
 HASH_VARIABLE = "physics_hash"
 UNKNOWN_HASH = "unknown"                # what a slave reports without build information
+LOADER_PLATFORM = "linux64"             # binaries/<this>/<model>.so is evesc's loader (fmi/loader/)
 
 
 # The modules an FMU runs (its slave script imports exactly these; tests/test_provenance.py checks it):

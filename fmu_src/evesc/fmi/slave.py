@@ -128,8 +128,8 @@ def share_reals(slave: "EvescSlave") -> bool:
     """
     if not (sys.platform.startswith("linux") and slave.resources):
         return False
-    library = os.path.join(os.path.dirname(os.path.abspath(slave.resources)), "binaries", "linux64",
-                           f"{type(slave).__name__}.so")
+    library = os.path.join(os.path.dirname(os.path.abspath(slave.resources)), "binaries",
+                           provenance.LOADER_PLATFORM, f"{type(slave).__name__}.so")
     try:
         # RTLD_NOLOAD: only the copy the host loaded; PyDLL: called with the GIL held (it takes references)
         loader = ctypes.PyDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
