@@ -101,9 +101,9 @@ def machine() -> dict:
 def reference_speed() -> float:
     """ns per iteration of a fixed pure-Python loop, fastest of five: how fast this machine runs Python now.
 
-    Machines of one kind differ (this workplace has seen 0.6-1.1 s for 5 million of these iterations on one
-    machine within a minute, and a compiled right-hand side of 1.06 us in one session against 1.92 us in the
-    next), so the figures of two runs compare only beside their reference speeds.
+    Machines of one kind differ (a compiled right-hand side of 1.06 us in one session, 1.53-1.92 us in the
+    next) and one machine drifts (benchmarks/machine_speed.py times this loop again and again), so the
+    figures of two runs compare only beside their reference speeds.
     """
     import time
     best = float("inf")

@@ -12,10 +12,11 @@ the two to the same numbers); a difference between the two builds is itself a fa
 
 The monolithic runs are pinned by a fingerprint instead (every column's minimum, maximum, mean and last
 value, to 1e-9 of the column's largest magnitude): they go through numpy and scipy (RK45), whose kernels are
-chosen by the CPU at import, so their last bits differ between machines of one kind (pinned on a machine with
-AVX-512, they differed on one without: issue 15's session). A perturbation of the step-size control that
-large gives differences of at most 3e-13 of a column's scale (rtol x (1 + 1e-9), every scenario); a change of
-the physics gives far more.
+chosen by the CPU at import, so their last bits may differ between machines of one kind (the hashes written
+in one session failed on unchanged code in the next, on a machine without AVX-512, while the co-simulation
+hashes held). A perturbation of the step-size control, rtol x (1 + 1e-9), moves no scenario by more than
+3e-13 of a column's scale (`.venv/bin/python benchmarks/mono_fingerprint_margin.py`); a change of the
+physics moves it far more (test_the_mono_fingerprint_sees_a_change_of_the_physics).
 """
 
 from __future__ import annotations
