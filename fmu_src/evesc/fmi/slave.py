@@ -39,6 +39,7 @@ Only the slaves import this module: the physics never imports pythonfmu.
 
 from __future__ import annotations
 
+import _ctypes
 import ctypes
 import functools
 import math
@@ -145,13 +146,7 @@ def share_reals(slave: "EvescSlave") -> bool:
     except AttributeError:
         return False   # the loader of an older evesc
     finally:
-        _ctypes_dlclose(loader)
-
-
-def _ctypes_dlclose(library) -> None:
-    """Give back the reference RTLD_NOLOAD took: the host alone decides when its FMU library is unloaded."""
-    import _ctypes
-    _ctypes.dlclose(library._handle)
+        _ctypes.dlclose(loader._handle)   # the reference RTLD_NOLOAD took: the host decides when to unload
 
 
 # --------------------------------------------------------------------------- the slave base class
