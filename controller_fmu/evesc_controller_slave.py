@@ -8,20 +8,15 @@ its outputs are held until the next sample.
 """
 
 import dataclasses
-from typing import NamedTuple
 
-from evesc.control import esc, schedule
+from evesc.control import esc
+from evesc.fmi import model_steps
 from evesc.fmi.slave import EvescSlave
 from evesc.fmi.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
 from evesc.physics.parameters import EscParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())
 ESC_FIELDS = tuple(f.name for f in dataclasses.fields(EscParams))
-
-
-class Config(NamedTuple):
-    vehicle: VehicleParams   # the ECU's nominal model of the car
-    esc: EscParams
 
 
 class EscController(EvescSlave):
@@ -53,13 +48,11 @@ class EscController(EvescSlave):
     )
 
     def configure(self, values):
-        return Config(VehicleParams.from_flat({n: values[n] for n in VEHICLE_FIELDS}),
-                      EscParams(**{n: values[n] for n in ESC_FIELDS}))
+        return model_steps.EcuConfig(VehicleParams.from_flat({n: values[n] for n in VEHICLE_FIELDS}),
+                                     EscParams(**{n: values[n] for n in ESC_FIELDS}))
 
     def start(self, config, time, inputs):
         return esc.sample(esc.EcuState(), time, inputs, config.vehicle, config.esc)
 
-    def step(self, config, state, time, step_size, inputs):
-        if schedule.sample_due(time, state.last_time, config.esc.sample_time):
-            return esc.sample(state, time, inputs, config.vehicle, config.esc)
-        return state, None   # hold
+    # A sample when a period begins, else the outputs held (compiled with the physics: evesc.fmi.model_steps).
+    step = staticmethod(model_steps.ecu_step)

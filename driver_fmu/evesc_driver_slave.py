@@ -8,17 +8,12 @@ outputs are held until the next sample.
 """
 
 import dataclasses
-from typing import NamedTuple
 
-from evesc.control import driver, schedule
+from evesc.control import driver
+from evesc.fmi import model_steps
 from evesc.fmi.slave import EvescSlave, SlaveError
 from evesc.fmi.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
 from evesc.physics.parameters import DriverParams
-
-
-class Config(NamedTuple):
-    driver: DriverParams
-    table: driver.SteeringTable | None   # maneuver "table" only
 
 
 class Driver(EvescSlave):
@@ -54,12 +49,10 @@ class Driver(EvescSlave):
             table = driver.steering_table(p)
         except ValueError as exc:
             raise SlaveError(f"invalid parameter table_file: {exc}") from None
-        return Config(p, table)
+        return model_steps.DriverConfig(p, table)
 
     def start(self, config, time, inputs):
         return driver.sample(driver.DriverState(), time, inputs, config.driver, config.table)
 
-    def step(self, config, state, time, step_size, inputs):
-        if schedule.sample_due(time, state.last_time, config.driver.sample_time):
-            return driver.sample(state, time, inputs, config.driver, config.table)
-        return state, None   # hold
+    # A sample when a period begins, else the outputs held (compiled with the physics: evesc.fmi.model_steps).
+    step = staticmethod(model_steps.driver_step)

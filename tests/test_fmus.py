@@ -14,6 +14,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
+from evesc import native
 from evesc.control import driver, esc
 from evesc.physics import vehicle
 from evesc.fmi.build import MODELS, build_fmus
@@ -369,18 +370,29 @@ def vehicle_slave():
     return slave
 
 
-def test_solver_failure_names_the_time_and_the_state(vehicle_slave, monkeypatch):
-    from evesc.physics import integrator
+def test_solver_failure_names_the_time_and_the_state():
+    """Brakes 1e20 times quicker than any step the solver can make: the first brake command underflows the
+    step, and the refusal names the time and the state that drove it down."""
+    from evesc.fmi.build import _load_slave_class, slave_script
+    slave = _load_slave_class(slave_script("EvVehicle"), "EvVehicle")(instance_name="direct", resources=None)
+    vr = {var.name: ref for ref, var in slave.vars.items()}
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.set_real([vr["brake_time_constant"]], [1e-20])
+    slave.exit_initialization_mode()
+    slave.set_real([vr["brake_torque_cmd_fl"]], [500.0])
+    assert slave.do_step(0.0, STEP) is False
+    message = slave.log_queue[-1].msg
+    assert "step size underflow at t = 0 s" in message
+    assert "fastest-changing state at t = 0.0 s: brake_torque_fl = 0.0" in message
 
-    def underflow(f, state, t, *rest):
-        raise integrator.IntegrationError("step size underflow at t = 0.0005 s", t, state.y)
-    monkeypatch.setattr(integrator, "integrate", underflow)
-    assert vehicle_slave.do_step(0.0, STEP) is False
-    message = vehicle_slave.log_queue[-1].msg
-    assert "step size underflow" in message and "at t = 0.0 s" in message
-    assert any(f"{name} = " in message for name in vehicle.STATE_NAMES)
 
-
+# The compiled step hook (evesc.fmi.model_steps) calls the compiled integrator directly, past any monkeypatch:
+# this one makes the integrator return a state no real step gives, so it runs where the Python modules do
+# (CI's second pass).
+@pytest.mark.skipif(native.active_build is not None,
+                    reason="replaces the integrator, which the compiled step hook calls natively; runs with "
+                           "EVESC_NATIVE=0")
 def test_non_finite_state_names_the_state(vehicle_slave, monkeypatch):
     from evesc.physics import integrator
     def diverged(f, state, t, t_end, *rest):

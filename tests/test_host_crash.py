@@ -82,15 +82,21 @@ def run_host(fmu_dir, body: str, with_stderr: bool = False) -> str:
 
 def test_a_keyboard_interrupt_inside_do_step_is_a_discard_and_the_host_survives(fmu_dir):
     out = run_host(fmu_dir, """
+        first = initialised("first")   # loads the slave's class
+        original, interrupt = slave_class().step, []
+        def step(*args):
+            if interrupt:
+                raise KeyboardInterrupt
+            return original(*args)
+        slave_class().step = staticmethod(step)   # an instance binds its step hook when it is made
         car = initialised("car")
         car.doStep(0.0, 0.001)
-        original = slave_class().step
-        def interrupted(*args):
-            raise KeyboardInterrupt
-        slave_class().step = interrupted
+        interrupt.append(True)
         print(fails(car.doStep, 0.001, 0.001))
-        slave_class().step = original
+        interrupt.clear()
         car.doStep(0.001, 0.001)   # the instance is still usable
+        slave_class().step = staticmethod(original)
+        first.terminate(); gc.collect(); first.freeInstance(); gc.collect()
         car.terminate(); gc.collect(); car.freeInstance(); gc.collect()
         cycles(20)
     """)

@@ -26,16 +26,16 @@ def interrupted_run(fmu_dir, tmp_path, signum, extra_args=()):
     script = textwrap.dedent(f"""
         import gc, os, sys
         from evesc import cli
-        from evesc.physics import integrator
-        original, calls = integrator.integrate, [0]
-        def integrate(*args, **kwargs):
+        from evesc.fmi import model_steps
+        original, calls = model_steps.vehicle_step, [0]
+        def vehicle_step(*args):
             calls[0] += 1
             if calls[0] == 200:
                 os.kill(os.getpid(), {int(signum)})   # delivered at the next bytecode: inside the slave
             if calls[0] % 50 == 0:
                 gc.collect()
-            return original(*args, **kwargs)
-        integrator.integrate = integrate
+            return original(*args)
+        model_steps.vehicle_step = vehicle_step   # the plant's slave binds it as its step hook when it loads
         sys.exit(cli.main(["run", "scenarios/sine_with_dwell.toml", "--out", sys.argv[2], "--fmu-dir", sys.argv[1],
                            "--set", "duration=2", *sys.argv[3:]]))
     """)

@@ -8,31 +8,16 @@ doStep.
 """
 
 import dataclasses
-from typing import NamedTuple
 
 from evesc.physics import integrator, vehicle
-from evesc.fmi.slave import EvescSlave, SlaveError, first_non_finite
+from evesc.fmi import model_steps
+from evesc.fmi.slave import EvescSlave, SlaveError
 from evesc.fmi.model_description import INPUT, OUTPUT, PARAMETER, Port, parameter_ports, signal_ports
 from evesc.physics.parameters import RoadParams, SolverParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())
 ROAD_FIELDS = tuple(f.name for f in dataclasses.fields(RoadParams))
 SOLVER_FIELDS = tuple(f.name for f in dataclasses.fields(SolverParams))
-
-
-class Config(NamedTuple):
-    vehicle: VehicleParams
-    road: RoadParams
-    solver: SolverParams
-    initial_speed: float
-    step_control: integrator.StepControl   # the solver's tolerances and largest step
-
-
-class Integration(NamedTuple):
-    """Where the plant's integration stands (its state in STATE_NAMES order, evesc.physics.integrator.SolverState),
-    and the inputs its derivative there was evaluated for: the right-hand side stays the same while they do."""
-    solver: integrator.SolverState
-    inputs: list | None = None
 
 
 class EvVehicle(EvescSlave):
@@ -51,7 +36,7 @@ class EvVehicle(EvescSlave):
         "A non-finite input, a solver failure or a non-finite state makes doStep return fmi2Discard with a "
         "logged reason; the instance keeps its state at the start of the failed step.",
     )
-    state_type = Integration
+    state_type = model_steps.Integration
     PORTS = (
         *parameter_ports(f for _, f in VehicleParams.flat_fields().values()),
         *parameter_ports(dataclasses.fields(RoadParams)),
@@ -66,10 +51,9 @@ class EvVehicle(EvescSlave):
         speed = values["initial_speed"]
         if not speed >= 0.0 or speed == float("inf"):
             raise SlaveError(f"invalid parameter initial_speed: {speed!r} m/s; allowed: 0 <= value, finite")
-        solver = SolverParams(**{n: values[n] for n in SOLVER_FIELDS})
-        return Config(VehicleParams.from_flat({n: values[n] for n in VEHICLE_FIELDS}),
-                      RoadParams(**{n: values[n] for n in ROAD_FIELDS}), solver, speed,
-                      integrator.StepControl(solver.rtol, solver.atol, solver.max_step))
+        return model_steps.VehicleConfig(VehicleParams.from_flat({n: values[n] for n in VEHICLE_FIELDS}),
+                                         RoadParams(**{n: values[n] for n in ROAD_FIELDS}),
+                                         SolverParams(**{n: values[n] for n in SOLVER_FIELDS}), speed)
 
     @classmethod
     def decode_state(cls, data):
@@ -78,28 +62,8 @@ class EvVehicle(EvescSlave):
             # q as the tuple Interpolant declares: the compiled interpolate refuses the list a JSON state holds.
             t0, step, y0, q = dense
             dense = integrator.Interpolant(t0, step, y0, tuple(q))
-        return Integration(integrator.SolverState(y, h, dydt, t, dense), inputs)
+        return model_steps.Integration(integrator.SolverState(y, h, dydt, t, dense), inputs)
 
-    def start(self, config, time, inputs):
-        y = vehicle.initial_state(config.initial_speed, config.vehicle)
-        return Integration(integrator.SolverState(y, 0.0, t=time)), self._signals(config, y, inputs)
-
-    def step(self, config, model, time, step_size, inputs):
-        plant = vehicle.Plant(inputs, config.vehicle, config.road)
-        try:
-            run = integrator.integrate(plant.derivatives, model.solver, time, time + step_size, config.step_control,
-                                       config.solver.dense_output, model.inputs == inputs,
-                                       plant.derivatives_and_signals)
-        except integrator.IntegrationError as exc:
-            culprit = integrator.limiting_state(vehicle.STATE_NAMES, exc.y, plant.derivatives(exc.t, exc.y),
-                                                config.step_control.rtol, config.step_control.atol)
-            raise SlaveError(f"{exc}; fastest-changing state at t = {exc.t!r} s: {culprit}") from None
-        bad = first_non_finite(run.state.y, vehicle.STATE_NAMES)
-        if bad:
-            raise SlaveError(f"state {bad} at t = {run.state.t!r} s is not finite")
-        outputs = run.output if run.output is not None else self._signals(config, run.y_end, inputs)
-        return Integration(run.state, inputs), outputs
-
-    @staticmethod
-    def _signals(config, y, inputs):
-        return vehicle.signals(y, inputs, config.vehicle, config.road)
+    # The equations' side of a step (compiled with the physics: evesc.fmi.model_steps).
+    start = staticmethod(model_steps.vehicle_start)
+    step = staticmethod(model_steps.vehicle_step)

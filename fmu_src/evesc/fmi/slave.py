@@ -42,7 +42,6 @@ from __future__ import annotations
 import _ctypes
 import ctypes
 import functools
-import math
 import os
 import sys
 import weakref
@@ -54,8 +53,12 @@ from pythonfmu.enums import Fmi2Status
 
 from .. import __version__
 from . import fmu_state, provenance
-# Every physics module a slave uses, imported with the first FMU a host loads: later FMUs share this `evesc`
-# from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
+# The compiled part of a step (stepping.py); SlaveError, first_non_finite and MAX_STEP_SIZE live there, for the
+# slave scripts and the compiled step hooks alike.
+from .stepping import MAX_STEP_SIZE, SlaveError, Stepping, first_non_finite  # noqa: F401
+# Every physics module a slave uses (and their step hooks), imported with the first FMU a host loads: later
+# FMUs share this `evesc` from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
+from . import model_steps  # noqa: F401
 from ..control import driver, esc, schedule
 from ..physics import integrator, vehicle
 from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port,
@@ -92,13 +95,6 @@ ALLOWED: dict[str, frozenset[Mode]] = {
     "fmi2GetFMUstate": _EVERY_STATE,
     "fmi2SetFMUstate": _EVERY_STATE,
 }
-# The longest communication step a doStep accepts (s): the longest scenario duration. A step beyond it is
-# refused rather than integrated (doStep(0, 1e308) would otherwise run for ever).
-MAX_STEP_SIZE = 3600.0
-
-
-class SlaveError(Exception):
-    """A failure the slave reports to the master with a message (bad input, solver failure, bad file)."""
 
 
 # The evesc package this process runs: the first one imported, which the interpreter keeps for every FMU loaded
@@ -142,7 +138,7 @@ def share_reals(slave: "EvescSlave") -> bool:
         share.argtypes = (ctypes.py_object, ctypes.py_object, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t,
                           ctypes.py_object, ctypes.py_object)
         return share(slave._real, slave._stepping_flag, ctypes.addressof(slave._stepping_flag), slave._in_lo,
-                     slave._in_hi, slave.do_step, slave.log_queue) == 1
+                     slave._in_hi, slave._stepping.do_step, slave.log_queue) == 1
     except AttributeError:
         return False   # the loader of an older evesc
     finally:
@@ -203,18 +199,6 @@ def _reason(exc: BaseException) -> str:
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted (KeyboardInterrupt)"
     return f"{type(exc).__name__}: {exc}"
-
-
-def first_non_finite(values, names) -> str | None:
-    """Name of the first value that is NaN or infinite, else None."""
-    # Fast path (every step, every FMU): a NaN or an infinity makes the sum NaN or infinite. A finite sum
-    # clears them all; an overflowing one is rare and falls through to the search, which then finds nothing.
-    if math.isfinite(sum(values)):
-        return None
-    for value, name in zip(values, names):
-        if not math.isfinite(value):
-            return f"{name} = {value!r}"
-    return None
 
 
 class EvescSlave(Fmi2Slave):
@@ -293,6 +277,9 @@ class EvescSlave(Fmi2Slave):
         # gets a slice instead of a per-variable loop.
         self._all_inputs = list(range(self._in_lo, self._in_hi))
         self._all_outputs = list(range(self._out_lo, self._out_hi))
+        # The records, the model state and the time live here (compiled): the step's own part of the slave.
+        self._stepping = Stepping(self._real, self._in_lo, self._in_hi, self._out_lo, self._out_hi,
+                                  self._input_names, self._output_names, self.step, self._step_failed)
         self._reals_shared = self._hosted and share_reals(self)
         hash_index = self._ranges[str][LOCAL][0]
         self._buffers[str][hash_index] = own = provenance.build_hash(self.resources)
@@ -304,9 +291,6 @@ class EvescSlave(Fmi2Slave):
                 f"(`evesc build`) or run this one in another process")
 
         self._start_time = 0.0
-        self._time = 0.0
-        self._config = None
-        self._model = None
         self._dirty = True
         # The outputs before initialisation: what exitInitializationMode gives with the default parameters.
         self._initial_unknowns()
@@ -375,7 +359,7 @@ class EvescSlave(Fmi2Slave):
                 buffer[index] = value
             if retuned:
                 # New records at once, checked as at initialisation: the ECU's or driver's next sample uses them.
-                self._config = self._configure()
+                self._stepping.config = self._configure()
         except BaseException:
             for index, before in retuned.items():   # nothing half-set: the records and buffers as they were
                 buffer[index] = before
@@ -430,7 +414,7 @@ class EvescSlave(Fmi2Slave):
     @_fmi_call
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         # The tolerance is not used: the vehicle's rtol/atol parameters govern its solver.
-        self._start_time = self._time = float(start_time)
+        self._start_time = self._stepping.time = float(start_time)
         self._dirty = True
 
     @_fmi_call
@@ -441,7 +425,7 @@ class EvescSlave(Fmi2Slave):
     @_fmi_call
     def exit_initialization_mode(self):
         self._initial_unknowns()
-        self._time = self._start_time
+        self._stepping.time = self._start_time
         self._become(STEPPING)
 
     @_fmi_call
@@ -462,46 +446,26 @@ class EvescSlave(Fmi2Slave):
         if bad:
             raise SlaveError(f"input {bad} at t = {self._start_time!r} s is not finite")
         model, outputs = self.start(config, self._start_time, inputs)
-        self._write_outputs(outputs, self._start_time)
-        self._config, self._model, self._dirty = config, model, False
-
-    def _write_outputs(self, outputs, time: float) -> None:
-        if len(outputs) != self._out_hi - self._out_lo:
-            raise SlaveError(f"the physics returned {len(outputs)} outputs, expected {self._out_hi - self._out_lo}")
-        bad = first_non_finite(outputs, self._output_names)
-        if bad:
-            raise SlaveError(f"output {bad} at t = {time!r} s is not finite")
-        self._real[self._out_lo:self._out_hi] = outputs
+        self._stepping.write_outputs(outputs, self._start_time)
+        self._stepping.config, self._stepping.model, self._dirty = config, model, False
 
     def do_step(self, current_time, step_size):
-        """One communication step; False (fmi2Discard) with a logged reason leaves the instance unchanged."""
+        """One communication step (Stepping.do_step, which the loader calls itself while the instance steps);
+        False (fmi2Discard) with a logged reason leaves the instance unchanged."""
         try:
             if self._mode is not STEPPING:
                 self._enter("fmi2DoStep")
-            if not (step_size > 0.0 and math.isfinite(step_size)):
-                raise SlaveError(f"communication step size {step_size!r} s must be positive and finite")
-            if step_size > MAX_STEP_SIZE:
-                raise SlaveError(f"communication step size {step_size!r} s is beyond the maximum "
-                                 f"{MAX_STEP_SIZE:g} s")
-            if abs(current_time - self._time) > 1e-9 * max(1.0, abs(self._time)):
-                raise SlaveError(f"out of time order: this instance is at t = {self._time!r} s")
-            inputs = self._real[self._in_lo:self._in_hi]
-            bad = first_non_finite(inputs, self._input_names)
-            if bad:
-                raise SlaveError(f"input {bad} is not finite")
-            model, outputs = self.step(self._config, self._model, current_time, step_size, inputs)
-            if outputs is not None:
-                self._write_outputs(outputs, current_time + step_size)
-            self._model = model
-            self._time = current_time + step_size
-            return True
+            return self._stepping.do_step(current_time, step_size)
         except BaseException as exc:   # KeyboardInterrupt and SystemExit too: nothing may reach pythonfmu
-            try:
-                self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: "
-                                f"{_reason(exc)}")
-            except BaseException:
-                pass
+            self._step_failed(current_time, step_size, exc)
             return False
+
+    def _step_failed(self, current_time, step_size, exc: BaseException) -> None:
+        """Why a doStep was refused, logged (never raises)."""
+        try:
+            self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: {_reason(exc)}")
+        except BaseException:
+            pass
 
     # -- status and log
     def _log_error(self, message: str) -> None:
@@ -536,8 +500,8 @@ class EvescSlave(Fmi2Slave):
     # -- FMU state: everything that determines the future, JSON-ready (evesc.fmi.fmu_state)
     @_fmi_call
     def _get_fmu_state(self):
-        return fmu_state.capture(self._mode.value, self._start_time, self._time, self._dirty,
-                                 [self._buffers[kind] for kind in TYPES], self._model)
+        return fmu_state.capture(self._mode.value, self._start_time, self._stepping.time, self._dirty,
+                                 [self._buffers[kind] for kind in TYPES], self._stepping.model)
 
     @_fmi_call
     def _set_fmu_state(self, state):
@@ -546,11 +510,11 @@ class EvescSlave(Fmi2Slave):
         for kind, values in zip(TYPES, state["buffers"]):
             self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
         self._become(Mode(state["mode"]))
-        self._start_time, self._time, self._dirty = state["start_time"], state["time"], state["dirty"]
-        self._model = model
+        self._start_time, self._dirty = state["start_time"], state["dirty"]
+        self._stepping.time, self._stepping.model = float(state["time"]), model
         # The records follow from the (fixed) parameters; rebuild them only if those differ.
-        if self._mode is STEPPING and (self._config is None or self.parameter_values() != parameters_before):
-            self._config = self._configure()
+        if self._mode is STEPPING and (self._stepping.config is None or self.parameter_values() != parameters_before):
+            self._stepping.config = self._configure()
 
     def _check_state(self, state):
         """The decoded model state of `state`; refuses anything but an FMU state of this model (before any of

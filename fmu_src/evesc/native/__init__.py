@@ -26,12 +26,13 @@ from importlib.machinery import EXTENSION_SUFFIXES
 # os.path rather than pathlib, sysconfig: this runs at every `import evesc`, FMU hosts included.
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # evesc/, above native/
 
-# Compiled together (one mypyc group): the plant and its solver, the ECU and the driver, and the parameter
-# records they read (native records make every parameter read a field access instead of a lookup).
+# Compiled together (one mypyc group): the plant and its solver, the ECU and the driver, the parameter
+# records they read (native records make every parameter read a field access instead of a lookup), and an
+# FMU's doStep around them (its checks and the three models' step hooks).
 COMPILED_MODULES = ("physics.parameters", "physics.tyre", "physics.body", "physics.motor", "physics.brake",
                     "physics.road", "physics.vehicle", "physics.integrator", "control.schedule", "control.esc",
-                    "control.driver")
-COMPILED_PACKAGES = ("physics", "control")
+                    "control.driver", "fmi.stepping", "fmi.model_steps")
+COMPILED_PACKAGES = ("physics", "control", "fmi")
 
 
 def module_file(name: str, suffix: str = ".py") -> str:

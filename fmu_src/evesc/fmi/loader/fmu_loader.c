@@ -451,8 +451,9 @@ static fmi2Status refused(const char *function)
    state, a parameter, a value reference out of range, an item that is not a number) goes to pythonfmu as
    before.
 
-   fmi2DoStep of such an instance calls the slave's do_step here too, as pythonfmu would (its checks refuse
-   a step in another state), without pythonfmu's PyObject_CallMethod by name and log flush: only when
+   fmi2DoStep of such an instance in the stepping state calls the do_step the slave offered here (its compiled
+   step, evesc/fmi/stepping.py; in another state pythonfmu's call reaches the slave's checks, which refuse
+   it), without pythonfmu's PyObject_CallMethod by name and log flush: only when
    do_step left messages in the slave's log queue is pythonfmu asked to flush them to the host's logger (by
    an fmi2GetReal of no variables, which calls the slave and then flushes). The loader then also keeps what
    pythonfmu's fmi2DoStep keeps for fmi2GetRealStatus (fmi2LastSuccessfulTime) and fmi2GetBooleanStatus
@@ -494,7 +495,7 @@ typedef struct {
     void *flag_owner;             /* the ctypes int holding `stepping` */
     const volatile int *stepping; /* nonzero while the slave is in the stepping state */
     size_t inputs_lo, inputs_hi;  /* the inputs' value references: [lo, hi) */
-    void *do_step;                /* the slave's bound do_step(current_time, step_size) -> bool */
+    void *do_step;                /* the slave's do_step(current_time, step_size) -> bool, while stepping */
     void *log_queue;              /* the slave's list of log messages, which pythonfmu flushes */
     double last_successful_time;  /* as pythonfmu's fmi2DoStep keeps them: NaN before the first step */
     int wants_to_terminate;
@@ -678,6 +679,10 @@ static int shared_do_step(fmi2Component c, double t, double h, fmi2Status *statu
     void *t_object, *h_object, *result = NULL;
     if (!find_shared(c, &s)) return 0;
     gil = py.gil_ensure();
+    if (!*s.stepping) {   /* the offered do_step makes steps only: pythonfmu's refuses out of the stepping state */
+        py.gil_release(gil);
+        return 0;
+    }
     t_object = py.from_double(t);
     h_object = py.from_double(h);
     if (t_object != NULL && h_object != NULL) result = py.call(s.do_step, t_object, h_object, NULL);
