@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from evesc import api
-from evesc.cosim import master, system
+from evesc.cosim import fixed_loop, master, system
 from evesc.fmi import provenance
 from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario
@@ -150,3 +150,43 @@ def test_multirate_stepping_counts_its_doSteps(fmu_dir):
     co = api.run(sine(duration=0.1), mode="cosim", fmu_dir=fmu_dir)
     assert co.extra["decimation"] == {"Driver": 1, "EscController": 10}
     assert co.extra["fmu_steps"] == 100 + 101 + 11
+
+
+# --------------------------------------------------------------------------- the loop in C (fixed_loop.py)
+
+c_loop_only = pytest.mark.skipif(fixed_loop.available() is None,
+                                 reason="no C loop here (EVESC_NATIVE=0 or no C compiler): the Python loop runs")
+
+
+@c_loop_only
+@pytest.mark.parametrize("overrides", [{}, {"driver.sample_time": 0.01, "cosim.step": 0.002},
+                                       {"esc.enabled": False, "road.mu": 0.3}])
+def test_the_c_loop_makes_the_python_loops_run_bit_for_bit(fmu_dir, monkeypatch, overrides):
+    """The same calls in the same order on the same buffers: every recorded value and count the same, with the
+    sampled blocks at their own periods (ECU every 10 ms, the driver every step or every 5 steps)."""
+    ran = []
+    real_run = fixed_loop.run
+    monkeypatch.setattr(fixed_loop, "run", lambda *args: ran.append(True) or real_run(*args))
+    scn = sine(duration=1.3, **overrides)   # 1.3 s: five blocks of steps and a part of one
+    in_c = master.simulate(scn, fmu_dir=fmu_dir)
+    in_python = master.simulate(scn, fmu_dir=fmu_dir, c_loop=False)
+    assert ran == [True]
+    assert in_c.data.shape == in_python.data.shape
+    assert in_c.data.tobytes() == in_python.data.tobytes()
+    assert in_c.extra == in_python.extra
+
+
+@c_loop_only
+def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_dir):
+    """The plant refuses a step its solver cannot make; the error names the FMU, the call and the time, with
+    the FMU's log, from either loop."""
+    # Brakes 1e20 times too quick for any step: the first brake command (the ESC's, at 1.71 s) underflows it.
+    scn = sine(duration=2.0, **{"vehicle.brake_time_constant": 1e-20})
+    messages = []
+    for c_loop in (True, False):
+        with pytest.raises(master.CosimError) as info:
+            master.simulate(scn, fmu_dir=fmu_dir, c_loop=c_loop)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+    assert messages[0].startswith("EvVehicle: fmi2DoStep at t = 1.71 s returned an error")
+    assert "step size underflow at t = 1.71 s" in messages[0] and "brake_torque_fr" in messages[0]

@@ -93,16 +93,15 @@ def test_the_csv_written_during_a_cosimulation_is_the_one_written_after_it(built
 
 def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(built_fmus, tmp_path, monkeypatch):
     from evesc import api
-    from evesc.cosim import coupling
-    calls = [0]
-    original = coupling.GaussSeidel.do_step
+    from evesc.cosim import observers
+    original = observers.CsvStream.observe
 
-    def failing(self, t, h):
-        calls[0] += 1
-        if calls[0] == 700:
+    def failing(self, k, t):
+        # The Python loop shows the stream every step, the C loop (fixed_loop.py) every 256: both reach 700.
+        if k >= 700:
             raise RuntimeError("a fault half-way")
-        return original(self, t, h)
-    monkeypatch.setattr(coupling.GaussSeidel, "do_step", failing)
+        return original(self, k, t)
+    monkeypatch.setattr(observers.CsvStream, "observe", failing)
     scn = api.load_scenario(ROOT / "scenarios" / "sine_with_dwell.toml", ["duration=1.5"])
     with pytest.raises(RuntimeError, match="half-way"):
         api.run_and_write(scn, tmp_path / "out", fmu_dir=built_fmus, make_plots=False)

@@ -14,6 +14,7 @@ import time as wallclock
 from pathlib import Path
 
 from ..support import interrupts
+from . import fixed_loop
 from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
 from ..fmi.build import fmu_paths
@@ -25,12 +26,14 @@ from .system import CONNECTIONS, FMUS, PLANT, decimations, parameter_values
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
              realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None,
-             csv: tuple[Path, int] | None = None) -> Result:
+             csv: tuple[Path, int] | None = None, c_loop: bool = True) -> Result:
     """Co-simulate the scenario; rows at every communication point, as the monolithic run.
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
     csv: (path, every): timeseries.csv written during the run, every n-th row (CsvStream; the adaptive step
     hands its rows over at the end).
+    c_loop: the fixed-step Gauss-Seidel loop runs in C where it can (fixed_loop.py; the same results);
+    False: always in Python.
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu).
     """
@@ -56,7 +59,10 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                                      recorder, scn.duration, pending)
             else:
                 observers = [recorder, *(o for o in (stream, pacer) if o is not None)]
-                extra = run_fixed(coupling, observers, n_steps, scn.cosim.step, pending)
+                # The pacer waits at every step: the C loop, which comes back every few hundred, is not for it.
+                in_c = c_loop and pacer is None and fixed_loop.usable(coupling, comps)
+                extra = run_fixed(coupling, observers, n_steps, scn.cosim.step, pending,
+                                  fixed_loop.available() if in_c else None)
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
                          connections=len(CONNECTIONS), **({"realtime": pacer.report()} if pacer else {}))
@@ -79,12 +85,15 @@ def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, obj
         comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
 
 
-def run_fixed(coupling, observers, n_steps: int, h: float, pending) -> dict:
-    """The fixed step H: the exchange at every point k H, the observers, then the step to the next point."""
+def run_fixed(coupling, observers, n_steps: int, h: float, pending, c_steps=None) -> dict:
+    """The fixed step H: the exchange at every point k H, the observers, then the step to the next point.
+    c_steps: fixed_loop.available(), to make the steps in C (observers[0] is then the recorder)."""
     coupling.communicate(0.0, h)
     for observer in observers:
         observer.observe(0, 0.0)
-    for k in range(n_steps):
+    if c_steps is not None:
+        fixed_loop.run(c_steps, coupling, observers[0], observers[1:], n_steps, h, pending)
+    for k in range(n_steps if c_steps is None else 0):
         pending.check()
         coupling.do_step(k * h, h)
         coupling.communicate((k + 1) * h, h)   # the last point only samples, for the last row

@@ -43,7 +43,8 @@ def warm_imports(mode: str) -> None:
     from .. import api  # noqa: F401
     from ..analysis import criteria  # noqa: F401
     if mode == "cosim":
-        from ..cosim import master  # noqa: F401
+        from ..cosim import fixed_loop, master  # noqa: F401
+        fixed_loop.available()   # compiled (once per source) and loaded before the workers fork
     else:
         from ..cosim import monolithic  # noqa: F401
 

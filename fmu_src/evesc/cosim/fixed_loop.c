@@ -1,0 +1,130 @@
+/* The fixed-step Gauss-Seidel loop of evesc's master in C (cosim/fixed_loop.py loads it with ctypes).
+
+   The same calls, in the same order, on the same buffers as the Python loop (master.run_fixed over
+   coupling.GaussSeidel with zero-order hold and the recorder): for each step k, the plant's inputs routed
+   from the other blocks' outputs, set if they changed, its doStep(k h, h) and its outputs got; then at the
+   communication point (k + 1) h each sampled block due there (its period in steps divides round(t / H))
+   routed, set, stepped over its period and got; then the row [t, outputs of the recorded blocks]. The FMI
+   calls go through the function pointers of the libraries fmpy loaded, with the caller's GIL held, as the
+   Python loop's ctypes calls do: only the interpreter's work between them is gone.
+
+   Standard C99; no Python headers. */
+
+#include <stddef.h>
+#include <string.h>
+#include <math.h>
+
+#define FMI2_WARNING 1   /* fmi2Warning: a status above it is a failed call */
+
+typedef int (*real_access_t)(void *component, const unsigned int vr[], size_t n, double values[]);
+typedef int (*do_step_t)(void *component, double current_time, double step_size, int no_set_prior_state);
+
+/* One FMU instance as the loop sees it (cosim/fixed_loop.py: Block, field for field). */
+typedef struct {
+    void *component;
+    real_access_t set_real, get_real;
+    do_step_t do_step;
+    const unsigned int *in_vr;
+    size_t n_in;
+    double *in_buf;
+    const unsigned int *out_vr;
+    size_t n_out;
+    double *out_buf;
+    const double **sources;   /* n_in: the output each input is routed from */
+    double *pushed;           /* n_in: the inputs last set, valid if has_pushed */
+    int has_pushed;
+    long every;               /* a sampled block steps when its period of `every` steps begins */
+    long steps;               /* doSteps made */
+} evesc_block;
+
+/* Where the loop stopped on a failed call. */
+typedef struct {
+    long k;          /* the step */
+    int block;       /* 0: the plant, 1 + i: sampled[i] */
+    int call;        /* 1: fmi2SetReal, 2: fmi2DoStep, 3: fmi2GetReal */
+    int status;
+    double time;     /* the doStep's current communication point */
+} evesc_failure;
+
+enum { CALL_SET = 1, CALL_STEP = 2, CALL_GET = 3 };
+
+static void route(evesc_block *b)
+{
+    size_t i;
+    for (i = 0; i < b->n_in; i++) b->in_buf[i] = *b->sources[i];
+}
+
+/* fmi2SetReal of the inputs unless they are the bytes set last (an FMU keeps its inputs: FMI 2.0). */
+static int push(evesc_block *b)
+{
+    size_t bytes = b->n_in * sizeof(double);
+    int status;
+    if (b->has_pushed && memcmp(b->pushed, b->in_buf, bytes) == 0) return 0;
+    status = b->set_real(b->component, b->in_vr, b->n_in, b->in_buf);
+    if (status > FMI2_WARNING) return status;
+    memcpy(b->pushed, b->in_buf, bytes);
+    b->has_pushed = 1;
+    return 0;
+}
+
+static int exchange_and_step(evesc_block *b, double t, double h, int *call)
+{
+    int status;
+    route(b);
+    *call = CALL_SET;
+    if ((status = push(b)) != 0) return status;
+    *call = CALL_STEP;
+    b->steps++;
+    if ((status = b->do_step(b->component, t, h, 1)) > FMI2_WARNING) return status;
+    *call = CALL_GET;
+    if ((status = b->get_real(b->component, b->out_vr, b->n_out, b->out_buf)) > FMI2_WARNING) return status;
+    return 0;
+}
+
+/* Python's round(t / step) % every == 0 for t >= 0: nearbyint rounds half to even, as round() does. */
+static int due(long every, double t, double step)
+{
+    return every == 1 || (long long)nearbyint(t / step) % every == 0;
+}
+
+/* Steps k0 <= k < k1 of size h from k h (step: the coupling's H, for the sampled blocks' grid); the rows of
+   the points (k + 1) h, k0 <= k < k1, into rows (width = 1 + the recorded blocks' outputs). 0, or the status
+   of the call that failed (where: *failure; the rows before it are written). */
+__attribute__((visibility("default")))
+int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], size_t n_sampled,
+                             evesc_block *const recorded[], size_t n_recorded, long k0, long k1, double h,
+                             double step, double *rows, evesc_failure *failure)
+{
+    long k;
+    size_t i, j;
+    int status, call = 0;
+    for (k = k0; k < k1; k++) {
+        double t = (double)k * h, t_next = (double)(k + 1) * h, *row;
+        if ((status = exchange_and_step(plant, t, h, &call)) != 0) {
+            failure->block = 0;
+            goto failed;
+        }
+        for (i = 0; i < n_sampled; i++) {
+            evesc_block *b = sampled[i];
+            if (!due(b->every, t_next, step)) continue;
+            if ((status = exchange_and_step(b, t_next, h * (double)b->every, &call)) != 0) {
+                failure->block = (int)(1 + i);
+                t = t_next;
+                goto failed;
+            }
+        }
+        row = rows;
+        *row++ = t_next;
+        for (i = 0; i < n_recorded; i++)
+            for (j = 0; j < recorded[i]->n_out; j++) *row++ = recorded[i]->out_buf[j];
+        rows = row;
+        continue;
+    failed:
+        failure->k = k;
+        failure->call = call;
+        failure->status = status;
+        failure->time = t;
+        return status;
+    }
+    return 0;
+}

@@ -1,0 +1,178 @@
+"""The fixed-step Gauss-Seidel loop in C (fixed_loop.c): the master's own Python off the hot path.
+
+At 1 ms a communication step of the three FMUs costs some 35 us, and about a third of it was the master's
+Python between the FMI calls: routing the outputs to the inputs, the calls through ctypes, the recorder.
+``run`` makes the same calls in the same order on the same buffers as ``master.run_fixed`` over
+``coupling.GaussSeidel`` with zero-order hold (tests/test_cosim.py holds the two to the same bits), in
+blocks of steps, between which it checks for a deferred Ctrl-C, hands the rows to the recorder and lets the
+other observers look (the CSV stream).
+
+The C file is compiled once per source, with the C compiler the FMUs' loader is built with, into the user
+cache (evesc.native.cache_root()/master); where that cannot be done, or with EVESC_NATIVE=0, ``available()``
+is None and the master runs its Python loop, with the same results.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from .. import native
+from .component import CosimError
+
+SOURCE = Path(__file__).with_name("fixed_loop.c")
+BLOCK_STEPS = 256   # steps per call into C: a Ctrl-C waits at most this many (a few ms at 1 ms)
+_CALLS = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
+
+
+class Block(ctypes.Structure):
+    """One FMU instance as the C loop sees it (evesc_block in fixed_loop.c)."""
+
+    _fields_ = [("component", ctypes.c_void_p), ("set_real", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
+                ("do_step", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
+                ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p), ("n_out", ctypes.c_size_t),
+                ("out_buf", ctypes.c_void_p), ("sources", ctypes.c_void_p), ("pushed", ctypes.c_void_p),
+                ("has_pushed", ctypes.c_int), ("every", ctypes.c_long), ("steps", ctypes.c_long)]
+
+
+class Failure(ctypes.Structure):
+    _fields_ = [("k", ctypes.c_long), ("block", ctypes.c_int), ("call", ctypes.c_int), ("status", ctypes.c_int),
+                ("time", ctypes.c_double)]
+
+
+_loaded: list = []   # [the library's step function, or None], once per process
+
+
+def available():
+    """The C loop's entry point, compiled first if needed; None where it cannot be (then a note on stderr,
+    once) or with EVESC_NATIVE=0."""
+    if not _loaded:
+        _loaded.append(_load())
+    return _loaded[0]
+
+
+def _load():
+    if os.environ.get(native.DISABLE_VARIABLE, "1") == "0":
+        return None
+    try:
+        library = ctypes.PyDLL(str(_compiled()))   # PyDLL: called with the GIL held, as the FMUs' slaves want it
+    except (OSError, CosimError) as exc:
+        print(f"note: the master runs its Python loop ({exc})", file=sys.stderr)
+        return None
+    steps = library.evesc_gauss_seidel_steps
+    steps.restype = ctypes.c_int
+    steps.argtypes = (ctypes.POINTER(Block), ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
+                      ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.c_double, ctypes.c_void_p,
+                      ctypes.POINTER(Failure))
+    return steps
+
+
+def _compiled() -> Path:
+    """The shared library of this source, in the user cache; compiled there first if it is not yet."""
+    from ..fmi.build import c_compiler
+    source = SOURCE.read_bytes()
+    key = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:24]
+    target = Path(native.cache_root()) / "master" / key / "fixed_loop.so"
+    if target.is_file():
+        return target
+    compiler = c_compiler()
+    if compiler is None:
+        raise CosimError("no C compiler to build its C loop with")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".fixed_loop.", suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        proc = subprocess.run([*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
+                               "-fvisibility=hidden", "-o", tmp, str(SOURCE), "-lm"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CosimError(f"{compiler[0]} failed on {SOURCE.name}: "
+                             f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
+        os.replace(tmp, target)   # whole or not at all: processes compiling at once each rename their own
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+class _Blocks:
+    """The Block records of the coupling's components, and the buffers they point into (kept alive here)."""
+
+    def __init__(self, coupling):
+        self.components = [coupling.plant, *(block for block, _, _ in coupling.sampled)]
+        every = {block.name: n for block, n, _ in coupling.sampled}
+        self.records, self._keep = [], []
+        for comp in self.components:
+            wiring = coupling.wiring[comp.name]
+            sources = (ctypes.c_void_p * max(1, len(wiring)))()
+            for source, j, i in wiring:
+                sources[i] = ctypes.addressof(source) + j * ctypes.sizeof(ctypes.c_double)
+            pushed = (ctypes.c_double * max(1, len(comp.in_buf)))()
+            if comp._pushed is not None:
+                ctypes.memmove(pushed, comp._pushed, len(comp._pushed))
+            record = Block(comp._component, _address(comp._set_real), _address(comp._get_real),
+                           _address(comp._do_step), ctypes.addressof(comp.in_vr), len(comp.in_buf),
+                           ctypes.addressof(comp.in_buf), ctypes.addressof(comp.out_vr), len(comp.out_buf),
+                           ctypes.addressof(comp.out_buf), ctypes.addressof(sources), ctypes.addressof(pushed),
+                           int(comp._pushed is not None), every.get(comp.name, 1), 0)
+            self.records.append(record)
+            self._keep += [sources, pushed]
+
+    def hand_back(self) -> None:
+        """What the loop changed, back to the components: their doStep counts and the inputs last set."""
+        for comp, record in zip(self.components, self.records):
+            comp.steps += record.steps
+            record.steps = 0
+            if record.has_pushed:
+                comp._pushed = ctypes.string_at(record.pushed, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
+
+
+def _address(function) -> int:
+    return ctypes.cast(function, ctypes.c_void_p).value
+
+
+def usable(coupling, comps) -> bool:
+    """Whether the C loop can run this coupling: Gauss-Seidel with zero-order hold over FMU instances (not the
+    remote ECU's stand-in, whose calls are Python)."""
+    from .component import Component
+    from .coupling import GaussSeidel
+    return (type(coupling) is GaussSeidel and coupling.hold
+            and all(type(comp) is Component for comp in comps.values()))
+
+
+def run(steps_function, coupling, recorder, others, n_steps: int, h: float, pending) -> None:
+    """run_fixed's loop from the first step on (after the exchange and the row at 0): n_steps steps of h,
+    their rows into `recorder`; `others` (observers such as the CSV stream) see each block of steps."""
+    blocks = _Blocks(coupling)
+    plant, sampled = blocks.records[0], blocks.records[1:]
+    sampled_array = (ctypes.POINTER(Block) * max(1, len(sampled)))(*(ctypes.pointer(b) for b in sampled))
+    by_buffer = {ctypes.addressof(comp.out_buf): record for comp, record in zip(blocks.components, blocks.records)}
+    recorded = [by_buffer[ctypes.addressof(b)] for b in recorder.buffers]
+    recorded_array = (ctypes.POINTER(Block) * len(recorded))(*(ctypes.pointer(b) for b in recorded))
+    width = recorder.width
+    row_bytes = width * ctypes.sizeof(ctypes.c_double)
+    rows = (ctypes.c_double * (BLOCK_STEPS * width))()
+    failure = Failure()
+    try:
+        for k0 in range(0, n_steps, BLOCK_STEPS):
+            pending.check()
+            k1 = min(n_steps, k0 + BLOCK_STEPS)
+            status = steps_function(ctypes.byref(plant), ctypes.addressof(sampled_array), len(sampled),
+                                    ctypes.addressof(recorded_array), len(recorded), k0, k1, h, coupling.step,
+                                    ctypes.addressof(rows), ctypes.byref(failure))
+            done = (failure.k if status else k1) - k0
+            raw = ctypes.string_at(rows, done * row_bytes)
+            recorder.rows.extend(raw[i:i + row_bytes] for i in range(0, len(raw), row_bytes))
+            if status:
+                comp = blocks.components[failure.block]
+                what = (f"fmi2DoStep at t = {failure.time:.6g} s returned an error" if failure.call == 2
+                        else f"{_CALLS[failure.call]} returned an error")
+                raise comp.error(what)
+            for observer in others:
+                observer.observe(k1, k1 * h)
+    finally:
+        blocks.hand_back()
