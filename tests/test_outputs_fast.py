@@ -127,3 +127,27 @@ def test_a_helper_that_cannot_draw_fails_the_run_naming_the_folder(tmp_path):
     with pytest.raises(OutputError, match="plots could not be drawn"):
         helper.wait()
     helper.abort()
+
+
+def test_a_csv_helper_that_dies_fails_the_run_and_leaves_nothing(tmp_path):
+    """The run must neither wait for a writer that has stopped (the helper gone, its pipe broken) nor keep a
+    half-written file; the failure names the file."""
+    import signal
+    import struct
+    from types import SimpleNamespace
+    from evesc.cosim.observers import CsvStream
+    from evesc.support.outputs import OutputError
+    recorder = SimpleNamespace(rows=[], width=3)
+    stream = CsvStream(tmp_path / "timeseries.csv", recorder)
+    stream.proc.kill()
+    stream.proc.wait()
+    signal.alarm(30)   # a run that waits for ever fails here instead
+    try:
+        for k in range(CsvStream.BLOCK * (CsvStream.QUEUED + 8)):   # more blocks than may wait
+            recorder.rows.append(struct.pack("3d", k, 1.0, 2.0))
+            stream.observe(k, float(k))
+        with pytest.raises(OutputError, match="timeseries.csv: cannot write"):
+            stream.finish()
+    finally:
+        signal.alarm(0)
+    assert list(tmp_path.iterdir()) == []

@@ -7,8 +7,10 @@ ended at point k to the wall clock.
 
 from __future__ import annotations
 
+import collections
 import os
 import struct
+import threading
 import time as wallclock
 from pathlib import Path
 
@@ -95,13 +97,17 @@ class RealtimePacer:
 class CsvStream:
     """Observer: timeseries.csv written while the co-simulation runs, by a helper process on another core.
 
-    Formatting 6000 rows of 107 floats takes about 0.2 s, as long as the sine with dwell's co-simulation
-    itself; the recorder's raw rows go to the helper in blocks, which turns them into the same text as
-    results.write_csv (support/csv_rows.py, every `every`-th row). The file is made as `replacing` makes files (a temporary
+    Formatting the sine with dwell's 6000 rows takes about 0.2 s, longer than its co-simulation (0.15 s at
+    1 ms); the recorder's raw rows go to the helper in blocks, which turns them into the same text as
+    results.write_csv (support/csv_rows.py, every `every`-th row). A thread of this process writes the blocks
+    into the helper's pipe, so that the run does not wait whenever the pipe is full (only once it is QUEUED
+    blocks ahead). At finish this process formats the blocks still waiting itself, while the helper does the
+    ones it has, and appends them after the helper's. The file is made as `replacing` makes files (a temporary
     file beside it, renamed at finish); abort() stops the helper and removes it.
     """
 
     BLOCK = 256   # rows per write to the helper
+    QUEUED = 64   # blocks (about 8 MB of the plant's rows) the run may be ahead of the helper
 
     def __init__(self, path: Path, recorder: Recorder, every: int = 1):
         import subprocess
@@ -125,6 +131,12 @@ class CsvStream:
             raise
         os.close(fd)
         self.sent = 0   # rows of the recorder handed on (or skipped by the output interval)
+        # Blocks for the writer thread; `closed`: it takes no more (it ends once it has none).
+        self.waiting: collections.deque[bytes] = collections.deque()
+        self.closed = False
+        self.changed = threading.Condition()
+        self.writer = threading.Thread(target=self._write, name="evesc-csv", daemon=True)
+        self.writer.start()
 
     def observe(self, k: int, t: float) -> None:
         if len(self.recorder.rows) - self.sent >= self.BLOCK:
@@ -133,18 +145,61 @@ class CsvStream:
     def _send(self) -> None:
         rows, start = self.recorder.rows, self.sent
         first = -start % self.every   # the first row in the block that lies on the output grid
-        self.proc.stdin.write(b"".join(rows[start + first::self.every]))
+        block = b"".join(rows[start + first::self.every])
         self.sent = len(rows)
+        with self.changed:
+            # A writer that stopped (the helper is gone) takes no more: finish() then says why.
+            self.changed.wait_for(lambda: len(self.waiting) < self.QUEUED or not self.writer.is_alive())
+            self.waiting.append(block)
+            self.changed.notify_all()
+
+    def _write(self) -> None:
+        """The writer thread: the waiting blocks, oldest first, into the helper's pipe, until closed and none
+        is left (or the pipe broke: the helper is gone); then the pipe closed."""
+        try:
+            while True:
+                with self.changed:
+                    self.changed.wait_for(lambda: self.waiting or self.closed)
+                    if not self.waiting:
+                        return
+                    block = self.waiting.popleft()
+                    self.changed.notify_all()
+                self.proc.stdin.write(block)
+        except (OSError, ValueError):
+            pass
+        finally:
+            with self.changed:
+                self.changed.notify_all()   # a run waiting for room sees the writer gone
+            try:
+                self.proc.stdin.close()
+            except (OSError, ValueError):
+                pass
+
+    def _take_back(self) -> list[bytes]:
+        """The blocks the writer has not taken (the last of the rows), and no more for it: it ends after the
+        one it writes."""
+        with self.changed:
+            taken, self.closed = list(self.waiting), True
+            self.waiting.clear()
+            self.changed.notify_all()
+        return taken
 
     def finish(self) -> None:
         """The rest of the rows, then the file in place; OutputError (naming it) if the helper failed."""
+        from array import array
+        from ..support.csv_rows import format_rows
         from ..support.outputs import OutputError, check_target
         try:
             self._send()
-            self.proc.stdin.close()
+            # The helper's share is what it has; this process formats the rest meanwhile.
+            tail = "".join(format_rows(array("d", block).tolist(), self.recorder.width)
+                           for block in self._take_back())
+            self.writer.join()
             error = self.proc.stderr.read().decode("utf-8", "replace").strip()
             if self.proc.wait() != 0:
                 raise OutputError(f"{self.path}: cannot write ({(error.splitlines() or ['failed'])[-1]})")
+            with open(self.tmp, "a", encoding="utf-8", newline="") as handle:
+                handle.write(tail)
             check_target(self.path)
             os.replace(self.tmp, self.path)
         except BaseException:
@@ -156,6 +211,8 @@ class CsvStream:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait()
+        self._take_back()   # the writer ends: after its write, which the killed helper's pipe refuses
+        self.writer.join()
         for stream in (self.proc.stdin, self.proc.stderr):
             try:
                 stream.close()
