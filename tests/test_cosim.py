@@ -3,6 +3,7 @@
 import dataclasses
 import shutil
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,3 +191,62 @@ def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_d
     assert messages[0] == messages[1]
     assert messages[0].startswith("EvVehicle: fmi2DoStep at t = 1.71 s returned an error")
     assert "step size underflow at t = 1.71 s" in messages[0] and "brake_torque_fr" in messages[0]
+
+
+# --------------------------------------------------------------------------- extracted FMUs (component.unzipped)
+
+def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, monkeypatch):
+    """The user cache keeps an FMU's files by their content: the next command (here: the next call, with the
+    process's own memo cleared) uses the same folder, and an FMU with other content gets its own."""
+    from evesc.cosim import component
+    monkeypatch.setenv("EVESC_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(component, "_UNZIPPED", {})
+    fmu = fmu_dir / "Driver.fmu"
+    folder, md = component.unzipped(fmu)
+    assert Path(folder).parent == tmp_path / "cache" / "fmus" and md.modelName == "Driver"
+    (Path(folder) / "marker").write_text("the same folder")
+    component._UNZIPPED.clear()
+    copy = tmp_path / "copy" / "Driver.fmu"    # the same content elsewhere: the same files
+    copy.parent.mkdir()
+    shutil.copy(fmu, copy)
+    assert component.unzipped(copy)[0] == folder
+    other = tmp_path / "other" / "Driver.fmu"   # one member changed: another folder, extracted whole
+    other.parent.mkdir()
+    with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(other, "w") as target:
+        for item in source.infolist():
+            data = source.read(item)
+            target.writestr(item, data + b"\n" if item.filename == "modelDescription.xml" else data)
+    changed = component.unzipped(other)[0]
+    assert changed != folder and (Path(changed) / "modelDescription.xml").read_bytes().endswith(b"\n")
+    assert not (Path(changed) / "marker").exists()
+    assert not [p for p in (tmp_path / "cache" / "fmus").iterdir() if p.name.startswith(".")]   # no staging left
+
+
+def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, monkeypatch):
+    import os
+    import time
+    from evesc.cosim import component
+    monkeypatch.setenv("EVESC_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(component, "_UNZIPPED", {})
+    root = tmp_path / "cache" / "fmus"
+    day = time.time() - 86400
+    for i in range(30):
+        (root / f"old-{i:02d}").mkdir(parents=True)
+        os.utime(root / f"old-{i:02d}", (day + i, day + i))
+    for i in range(5):
+        (root / f"recent-{i}").mkdir()
+    folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
+    left = sorted(p.name for p in root.iterdir())
+    # The new one, the five used within the hour, and the newest old ones up to 16 in all.
+    assert folder.name in left and all(f"recent-{i}" in left for i in range(5))
+    assert len(left) == component.EXTRACTED_KEPT and "old-29" in left and "old-00" not in left
+
+
+def test_an_fmu_runs_from_a_temporary_folder_where_the_cache_cannot_be_written(fmu_dir, tmp_path, monkeypatch):
+    from evesc.cosim import component
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("")
+    monkeypatch.setenv("EVESC_CACHE_DIR", str(blocked))
+    monkeypatch.setattr(component, "_UNZIPPED", {})
+    folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
+    assert (folder / "modelDescription.xml").is_file() and blocked not in folder.parents

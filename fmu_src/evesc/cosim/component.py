@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -45,20 +46,68 @@ class CosimError(RuntimeError):
 
 
 _UNZIPPED: dict[tuple, tuple[str, object]] = {}
+EXTRACTED_KEPT = 16          # extracted FMUs kept in the user cache (the most recently used) ...
+EXTRACTED_MIN_AGE_S = 3600   # ... and any used within the last hour, which a running sweep may still be using
 
 
 def unzipped(path: Path) -> tuple[str, object]:
-    """The FMU extracted once per process (a sweep worker runs many scenarios), with its model description.
+    """The FMU extracted (once per process: a sweep worker runs many scenarios), with its model description.
 
-    Keyed by path, size and modification time, so a rebuilt FMU is extracted anew.
+    Keyed by path, size and modification time, so a rebuilt FMU is extracted anew. The folder is the user
+    cache's copy of this FMU's content (``extracted``), so that the next command finds it extracted; a
+    temporary folder, removed at exit, where the cache cannot be written.
     """
     stat = path.stat()
     key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
     if key not in _UNZIPPED:
-        root = tempfile.mkdtemp(prefix=f"evesc-{path.stem}-")
-        atexit.register(shutil.rmtree, root, True)
-        _UNZIPPED[key] = (extract(str(path), unzipdir=root), read_model_description(str(path)))
+        try:
+            folder = extracted(path)
+        except OSError:
+            folder = tempfile.mkdtemp(prefix=f"evesc-{path.stem}-")
+            atexit.register(shutil.rmtree, folder, True)
+            extract(str(path), unzipdir=folder)
+        _UNZIPPED[key] = (folder, read_model_description(str(path)))
     return _UNZIPPED[key]
+
+
+def extracted(path: Path) -> str:
+    """The folder in the user cache (evesc.native.cache_root()/fmus) that holds this FMU's files, extracted
+    there first if no earlier command did. Named by the FMU's content (every member's name, size and CRC-32,
+    from the zip's directory: no need to read the data), so an FMU built anew from other sources gets its own;
+    made whole or not at all (extracted beside it, then renamed), so commands starting at once agree on it."""
+    import hashlib
+    import zipfile
+
+    from .. import native
+    with zipfile.ZipFile(path) as archive:
+        members = sorted(f"{i.filename}\0{i.file_size}\0{i.CRC}" for i in archive.infolist())
+    identity = hashlib.sha256("\n".join(members).encode()).hexdigest()[:24]
+    root = Path(native.cache_root()) / "fmus"
+    folder = root / f"{path.stem}-{identity}"
+    if not (folder / "modelDescription.xml").is_file():
+        root.mkdir(parents=True, exist_ok=True)
+        staging = tempfile.mkdtemp(prefix=f".{folder.name}.", dir=root)
+        try:
+            extract(str(path), unzipdir=staging)
+            os.rename(staging, folder)
+        except OSError:
+            if not (folder / "modelDescription.xml").is_file():
+                raise
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)   # still there if another command renamed its copy first
+        _prune(root, keep=folder)
+    os.utime(folder)   # recently used: pruning leaves it
+    return str(folder)
+
+
+def _prune(root: Path, keep: Path) -> None:
+    """Remove extracted FMUs beyond the EXTRACTED_KEPT most recently used, unless used within the hour."""
+    import time
+    folders = sorted((f for f in root.iterdir() if f.is_dir() and not f.name.startswith(".") and f != keep),
+                     key=lambda f: f.stat().st_mtime, reverse=True)
+    for folder in folders[EXTRACTED_KEPT - 1:]:
+        if time.time() - folder.stat().st_mtime > EXTRACTED_MIN_AGE_S:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 class Component:

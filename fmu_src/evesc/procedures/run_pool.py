@@ -4,9 +4,9 @@ One local worker runs in this process: no cluster to start or stop, the fastest 
 that crashes the interpreter then ends the command, as `evesc run` would). More local workers are a
 LocalCluster whose worker processes are forked from this one once it has imported what a run needs
 (numpy, scipy, fmpy, evesc): a worker is ready in a tenth of a second instead of importing it all again on
-a core the runs need. Before the first task each worker extracts the FMUs into the pool's scratch folder,
-which is removed when the pool closes. With
-`scheduler` the workers of an existing cluster import and extract on their first task.
+a core the runs need. Before the first task each worker finds the FMUs extracted (component.unzipped: in the
+user cache) and makes its temporary files in the pool's scratch folder, which is removed when the pool
+closes. With `scheduler` the workers of an existing cluster import and extract on their first task.
 
 Runs go as batches of a few items per task, larger first and single ones last, so the scheduler's cost
 is paid per batch and no worker waits long for another at the end.
@@ -60,8 +60,9 @@ def extract_fmus(fmu_dir: str | None) -> None:
 
 
 def _in_scratch(scratch: str | None) -> None:
-    """On a local worker: its temp folders (the unzipped FMUs) go inside the pool's scratch folder, which
-    the pool removes at the end, also when the worker was killed and could not remove its own."""
+    """On a local worker: its temp folders (a run's; an FMU's where the user cache cannot be written) go inside
+    the pool's scratch folder, which the pool removes at the end, also when the worker was killed and could not
+    remove its own."""
     if scratch and os.path.isdir(scratch):
         tempfile.tempdir = scratch
 
