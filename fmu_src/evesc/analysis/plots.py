@@ -27,10 +27,16 @@ def run_plots(runs: dict[str, Result], out_dir: Path, title: str = "", reference
     """Path, speed and radius (the paper's Fig. 11), yaw rate against its reference; one line per run.
     With `reference_path`, the path plot also shows where each run's reference yaw rate would have taken
     the car (the driver's intended path, as in the paper's Fig. 12)."""
+    return [draw() for draw in run_plot_jobs(runs, out_dir, title, reference_path)]
+
+
+def run_plot_jobs(runs: dict[str, Result], out_dir: Path, title: str = "", reference_path: bool = False):
+    """run_plots' three plots, each as a call that draws it and returns its file (the helper process draws
+    them on two cores: analysis/plotter.py)."""
     out_dir = Path(out_dir)
-    return [path_plot(runs, out_dir / "path.png", title, reference_path),
-            speed_radius_plot(runs, out_dir / "speed_radius.png", title),
-            yaw_rate_plot(runs, out_dir / "yaw_rate.png", title)]
+    return [lambda: path_plot(runs, out_dir / "path.png", title, reference_path),
+            lambda: speed_radius_plot(runs, out_dir / "speed_radius.png", title),
+            lambda: yaw_rate_plot(runs, out_dir / "yaw_rate.png", title)]
 
 
 def reference_path(res: Result) -> tuple[np.ndarray, np.ndarray]:

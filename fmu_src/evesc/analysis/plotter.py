@@ -3,18 +3,20 @@
 matplotlib takes about 0.35 s to import and the three run plots about 0.35 s to draw: together longer than
 the sine with dwell's whole co-simulation. `evesc run` starts this process before the run (the import then
 happens on the other core), hands it the results when the run is done, and writes the CSV and the
-criteria while it draws. run_plots is the same function as in the process itself, so the plots are the
-same; a failure in the helper becomes an OutputError with its message.
+criteria while it draws, on both cores (one plot in a forked child). The plots are run_plots' own, so they
+are the same as drawn in the process itself; a failure in the helper becomes an OutputError with its message.
 
     python -m evesc.analysis.plotter OUT_DIR      # reads a pickle of (title, {label: (columns, data, mode)})
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 import signal
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 from ..support.outputs import OutputError
@@ -69,8 +71,39 @@ def main(argv: list[str]) -> int:
     title, payload = pickle.load(sys.stdin.buffer)
     runs = {label: Result(columns=tuple(columns), data=data, mode=mode, wall_time_s=0.0)
             for label, (columns, data, mode) in payload.items()}
-    plots.run_plots(runs, out_dir, title=title)
+    draw_on_two_cores(plots.run_plot_jobs(runs, out_dir, title=title))
     return 0
+
+
+def draw_on_two_cores(jobs) -> None:
+    """The plot jobs, the last one in a child forked from this process (matplotlib already imported), the
+    others here meanwhile: once the run is done both cores are free, and the three plots take 0.35 s one
+    after another. In order here where there is no fork; a failed child fails the helper."""
+    if not hasattr(os, "fork") or len(jobs) < 2:
+        for job in jobs:
+            job()
+        return
+    child = os.fork()
+    if child == 0:   # the child: its one plot, then out without the parent's exit handlers
+        code = 1
+        try:
+            jobs[-1]()
+            code = 0
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            sys.stderr.flush()
+            os._exit(code)
+    try:
+        for job in jobs[:-1]:
+            job()
+        status = os.waitpid(child, 0)[1]
+    except BaseException:   # stopped (SIGTERM: _stop) or failed: the child too, which removes its part-written plot
+        os.kill(child, signal.SIGTERM)
+        os.waitpid(child, 0)
+        raise
+    if status != 0:
+        raise RuntimeError(f"the plot drawn in a child process failed (wait status {status})")
 
 
 if __name__ == "__main__":
