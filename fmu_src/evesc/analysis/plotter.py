@@ -1,12 +1,12 @@
 """A run's plots drawn by a helper process, which imports matplotlib while the run goes on.
 
-matplotlib takes about 0.35 s to import and the three run plots about 0.35 s to draw: together longer than
+matplotlib takes 0.4-0.5 s to import and the three run plots about 0.35 s to draw: together longer than
 the sine with dwell's whole co-simulation. `evesc run` starts this process before the run (the import then
 happens on the other core), hands it the results when the run is done, and writes the CSV and the
 criteria while it draws, on both cores (one plot in a forked child). The plots are run_plots' own, so they
 are the same as drawn in the process itself; a failure in the helper becomes an OutputError with its message.
 
-    python -m evesc.analysis.plotter OUT_DIR      # reads a pickle of (title, {label: (columns, data, mode)})
+    python -m evesc.analysis.plotter OUT_DIR   # stdin: the name of a pickle of (title, {label: (columns, data, mode)})
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import pickle
 import signal
 import subprocess
 import sys
+import tempfile
 import traceback
 from pathlib import Path
 
@@ -29,12 +30,19 @@ class PlotProcess:
         self.out_dir = Path(out_dir)
         self.proc = subprocess.Popen([sys.executable, "-m", __name__, str(self.out_dir)],
                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self.handed_over: str | None = None   # the file of the results, until the helper has read it
 
     def draw(self, runs, title: str = "") -> None:
-        """Hand over the runs ({label: Result}); the helper draws while the caller goes on."""
+        """Hand over the runs ({label: Result}); the helper draws while the caller goes on.
+
+        Through a temporary file whose name goes down the pipe: the pickle of a run is megabytes, and a pipe
+        that takes 64 kB would hold the caller until the helper is done importing matplotlib."""
         payload = (title, {label: (r.columns, r.data, r.mode) for label, r in runs.items()})
+        fd, self.handed_over = tempfile.mkstemp(prefix="evesc-plots-", suffix=".pickle")
+        with os.fdopen(fd, "wb") as handle:
+            pickle.dump(payload, handle, protocol=pickle.HIGHEST_PROTOCOL)
         try:
-            pickle.dump(payload, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.write(os.fsencode(self.handed_over) + b"\n")
             self.proc.stdin.close()
         except BrokenPipeError:
             pass   # the helper failed already: wait() says why
@@ -42,6 +50,7 @@ class PlotProcess:
     def wait(self) -> None:
         error = self.proc.stderr.read().decode("utf-8", "replace").strip()
         self.proc.stderr.close()
+        self._remove_handed_over()
         if self.proc.wait() != 0:
             raise OutputError(f"{self.out_dir}: the plots could not be drawn "
                               f"({(error.splitlines() or ['no message'])[-1]})")
@@ -51,11 +60,21 @@ class PlotProcess:
         if self.proc.poll() is None:
             self.proc.terminate()
         self.proc.wait()
+        self._remove_handed_over()
         for stream in (self.proc.stdin, self.proc.stderr):
             try:
                 stream.close()
             except (OSError, ValueError):
                 pass
+
+    def _remove_handed_over(self) -> None:
+        """The results' file, if the helper did not get as far as removing it."""
+        if self.handed_over is not None:
+            try:
+                os.unlink(self.handed_over)
+            except FileNotFoundError:
+                pass
+            self.handed_over = None
 
 
 def _stop(signum, frame):
@@ -68,7 +87,10 @@ def main(argv: list[str]) -> int:
     out_dir = Path(argv[0])
     from ..cosim.results import Result
     from . import plots   # matplotlib, imported while the run goes on
-    title, payload = pickle.load(sys.stdin.buffer)
+    handed_over = os.fsdecode(sys.stdin.buffer.readline().rstrip(b"\n"))
+    with open(handed_over, "rb") as handle:
+        title, payload = pickle.load(handle)
+    os.unlink(handed_over)
     runs = {label: Result(columns=tuple(columns), data=data, mode=mode, wall_time_s=0.0)
             for label, (columns, data, mode) in payload.items()}
     draw_on_two_cores(plots.run_plot_jobs(runs, out_dir, title=title))
