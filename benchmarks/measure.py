@@ -195,15 +195,22 @@ def build(repeat: int = 1) -> dict:
 
 def first_step(step: float = 0.001) -> dict:
     """From nothing to the first communication step done: hash check, extraction, instantiation,
-    parameters, initialisation and one doStep of each FMU. Cold: first run in this process; warm: the next
-    (FMUs already extracted)."""
+    parameters, initialisation and one doStep of each FMU. Cold: first run in this process, with the FMUs not
+    extracted yet (an empty cache of extracted FMUs, as on a new machine or after a build); warm: the next run
+    in the same process."""
+    import os
     from evesc import api
+    from evesc.cosim import fixed_loop
+    fixed_loop.available()   # the master's C loop, from the user cache, before that is swapped for an empty one
     scn = scenario(step, step)
     figures = {}
-    for label in ("cold", "warm"):
-        start = time.perf_counter()
-        api.run(scn, mode="cosim")
-        figures[f"{label}_s"] = time.perf_counter() - start
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["EVESC_CACHE_DIR"] = cache   # where component.unzipped extracts to (the physics is chosen)
+        for label in ("cold", "warm"):
+            start = time.perf_counter()
+            api.run(scn, mode="cosim")
+            figures[f"{label}_s"] = time.perf_counter() - start
+        del os.environ["EVESC_CACHE_DIR"]
     return {"wall_s": figures["cold_s"], **figures}
 
 
