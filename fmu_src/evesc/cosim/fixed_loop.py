@@ -17,6 +17,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -76,7 +77,7 @@ def _compiled() -> Path:
     """The shared library of this source, in the user cache; compiled there first if it is not yet."""
     from ..fmi.build import c_compiler
     source = SOURCE.read_bytes()
-    key = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:24]
+    key = hashlib.sha256(source + f"{sys.platform} {platform.machine()}".encode()).hexdigest()[:24]
     target = Path(native.cache_root()) / "master" / key / "fixed_loop.so"
     if target.is_file():
         return target
