@@ -129,25 +129,35 @@ def test_a_helper_that_cannot_draw_fails_the_run_naming_the_folder(tmp_path):
     helper.abort()
 
 
-def test_a_csv_helper_that_dies_fails_the_run_and_leaves_nothing(tmp_path):
+def test_a_csv_helper_that_dies_fails_the_run_and_leaves_nothing(tmp_path, monkeypatch):
     """The run must neither wait for a writer that has stopped (the helper gone, its pipe broken) nor keep a
-    half-written file; the failure names the file."""
+    half-written file; the failure names the file. With room for one block the run is waiting for room
+    when the writer stops (a stop it once missed, and waited for ever)."""
     import signal
     import struct
     from types import SimpleNamespace
     from evesc.cosim.observers import CsvStream
     from evesc.support.outputs import OutputError
-    recorder = SimpleNamespace(rows=[], width=3)
-    stream = CsvStream(tmp_path / "timeseries.csv", recorder)
-    stream.proc.kill()
-    stream.proc.wait()
+    monkeypatch.setattr(CsvStream, "QUEUED", 1)
+
+    def waited_for_ever(signum, frame):
+        raise TimeoutError("the run waits for a writer that has stopped")
+    previous = signal.signal(signal.SIGALRM, waited_for_ever)
     signal.alarm(30)   # a run that waits for ever fails here instead
     try:
-        for k in range(CsvStream.BLOCK * (CsvStream.QUEUED + 8)):   # more blocks than may wait
-            recorder.rows.append(struct.pack("3d", k, 1.0, 2.0))
-            stream.observe(k, float(k))
-        with pytest.raises(OutputError, match="timeseries.csv: cannot write"):
-            stream.finish()
+        for attempt in range(5):
+            folder = tmp_path / str(attempt)
+            folder.mkdir()
+            recorder = SimpleNamespace(rows=[], width=3)
+            stream = CsvStream(folder / "timeseries.csv", recorder)
+            stream.proc.kill()
+            stream.proc.wait()
+            for k in range(CsvStream.BLOCK * 8):   # more blocks than may wait
+                recorder.rows.append(struct.pack("3d", k, 1.0, 2.0))
+                stream.observe(k, float(k))
+            with pytest.raises(OutputError, match="timeseries.csv: cannot write"):
+                stream.finish()
+            assert list(folder.iterdir()) == []
     finally:
         signal.alarm(0)
-    assert list(tmp_path.iterdir()) == []
+        signal.signal(signal.SIGALRM, previous)

@@ -131,9 +131,10 @@ class CsvStream:
             raise
         os.close(fd)
         self.sent = 0   # rows of the recorder handed on (or skipped by the output interval)
-        # Blocks for the writer thread; `closed`: it takes no more (it ends once it has none).
+        # Blocks for the writer thread; `closed`: it takes no more (it ends once it has none); `stopped`: it
+        # has ended (set under the condition's lock, so a run waiting for room cannot miss it).
         self.waiting: collections.deque[bytes] = collections.deque()
-        self.closed = False
+        self.closed = self.stopped = False
         self.changed = threading.Condition()
         self.writer = threading.Thread(target=self._write, name="evesc-csv", daemon=True)
         self.writer.start()
@@ -149,7 +150,7 @@ class CsvStream:
         self.sent = len(rows)
         with self.changed:
             # A writer that stopped (the helper is gone) takes no more: finish() then says why.
-            self.changed.wait_for(lambda: len(self.waiting) < self.QUEUED or not self.writer.is_alive())
+            self.changed.wait_for(lambda: len(self.waiting) < self.QUEUED or self.stopped)
             self.waiting.append(block)
             self.changed.notify_all()
 
@@ -169,6 +170,7 @@ class CsvStream:
             pass
         finally:
             with self.changed:
+                self.stopped = True
                 self.changed.notify_all()   # a run waiting for room sees the writer gone
             try:
                 self.proc.stdin.close()
