@@ -160,15 +160,17 @@ c_loop_only = pytest.mark.skipif(fixed_loop.available() is None,
 
 
 @c_loop_only
+@pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
 @pytest.mark.parametrize("overrides", [{}, {"driver.sample_time": 0.01, "cosim.step": 0.002},
                                        {"esc.enabled": False, "road.mu": 0.3}])
-def test_the_c_loop_makes_the_python_loops_run_bit_for_bit(fmu_dir, monkeypatch, overrides):
+def test_the_c_loop_makes_the_python_loops_run_bit_for_bit(fmu_dir, monkeypatch, coupling, overrides):
     """The same calls in the same order on the same buffers: every recorded value and count the same, with the
     sampled blocks at their own periods (ECU every 10 ms, the driver every step or every 5 steps)."""
     ran = []
     real_run = fixed_loop.run
     monkeypatch.setattr(fixed_loop, "run", lambda *args: ran.append(True) or real_run(*args))
-    scn = sine(duration=1.3, **overrides)   # 1.3 s: five blocks of steps and a part of one
+    # 1.3 s: five blocks of steps and a part of one
+    scn = sine(duration=1.3, **{"cosim.coupling": coupling, **overrides})
     in_c = master.simulate(scn, fmu_dir=fmu_dir)
     in_python = master.simulate(scn, fmu_dir=fmu_dir, c_loop=False)
     assert ran == [True]
@@ -178,19 +180,21 @@ def test_the_c_loop_makes_the_python_loops_run_bit_for_bit(fmu_dir, monkeypatch,
 
 
 @c_loop_only
-def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_dir):
+@pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
+def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_dir, coupling):
     """The plant refuses a step its solver cannot make; the error names the FMU, the call and the time, with
     the FMU's log, from either loop."""
     # Brakes 1e20 times too quick for any step: the first brake command (the ESC's, at 1.71 s) underflows it.
-    scn = sine(duration=2.0, **{"vehicle.brake_time_constant": 1e-20})
+    scn = sine(duration=2.0, **{"vehicle.brake_time_constant": 1e-20, "cosim.coupling": coupling})
     messages = []
     for c_loop in (True, False):
         with pytest.raises(master.CosimError) as info:
             master.simulate(scn, fmu_dir=fmu_dir, c_loop=c_loop)
         messages.append(str(info.value))
     assert messages[0] == messages[1]
-    assert messages[0].startswith("EvVehicle: fmi2DoStep at t = 1.71 s returned an error")
-    assert "step size underflow at t = 1.71 s" in messages[0] and "brake_torque_fr" in messages[0]
+    t = {"gauss-seidel": "1.71", "jacobi": "1.711"}[coupling]   # Jacobi: the command a step later
+    assert messages[0].startswith(f"EvVehicle: fmi2DoStep at t = {t} s returned an error")
+    assert f"step size underflow at t = {t} s" in messages[0] and "brake_torque_fr" in messages[0]
 
 
 # --------------------------------------------------------------------------- extracted FMUs (component.unzipped)

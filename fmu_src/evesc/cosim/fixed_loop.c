@@ -1,10 +1,12 @@
-/* The fixed-step Gauss-Seidel loop of evesc's master in C (cosim/fixed_loop.py loads it with ctypes).
+/* The fixed-step loops of evesc's master in C (cosim/fixed_loop.py loads them with ctypes).
 
    The same calls, in the same order, on the same buffers as the Python loop (master.run_fixed over
-   coupling.GaussSeidel with zero-order hold and the recorder): for each step k, the plant's inputs routed
-   from the other blocks' outputs, set if they changed, its doStep(k h, h) and its outputs got; then at the
-   communication point (k + 1) h each sampled block due there (its period in steps divides round(t / H))
-   routed, set, stepped over its period and got; then the row [t, outputs of the recorded blocks]. The FMI
+   coupling.GaussSeidel or coupling.Jacobi with zero-order hold, and the recorder). Gauss-Seidel: for each
+   step k, the plant's inputs routed from the other blocks' outputs, set if they changed, its doStep(k h, h)
+   and its outputs got; then at the communication point (k + 1) h each sampled block due there (its period
+   in steps divides round(t / H)) routed, set, stepped over its period and got. Jacobi: every input routed
+   and set from the outputs at k h (the plant's, then those of the blocks due at k h), every doStep from k h,
+   then every output got. Then the row [t, outputs of the recorded blocks]. The FMI
    calls go through the function pointers of the libraries fmpy loaded, with the caller's GIL held, as the
    Python loop's ctypes calls do: only the interpreter's work between them is gone.
 
@@ -67,6 +69,11 @@ static int push(evesc_block *b)
     return 0;
 }
 
+static int get(evesc_block *b)
+{
+    return b->get_real(b->component, b->out_vr, b->n_out, b->out_buf);
+}
+
 static int exchange_and_step(evesc_block *b, double t, double h, int *call)
 {
     int status;
@@ -87,6 +94,16 @@ static int due(long every, double t, double step)
     return every == 1 || (long long)nearbyint(t / step) % every == 0;
 }
 
+static void write_row(double **rows, double t, evesc_block *const recorded[], size_t n_recorded)
+{
+    size_t i, j;
+    double *row = *rows;
+    *row++ = t;
+    for (i = 0; i < n_recorded; i++)
+        for (j = 0; j < recorded[i]->n_out; j++) *row++ = recorded[i]->out_buf[j];
+    *rows = row;
+}
+
 /* Steps k0 <= k < k1 of size h from k h (step: the coupling's H, for the sampled blocks' grid); the rows of
    the points (k + 1) h, k0 <= k < k1, into rows (width = 1 + the recorded blocks' outputs). 0, or the status
    of the call that failed (where: *failure; the rows before it are written). */
@@ -96,10 +113,10 @@ int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], s
                              double step, double *rows, evesc_failure *failure)
 {
     long k;
-    size_t i, j;
+    size_t i;
     int status, call = 0;
     for (k = k0; k < k1; k++) {
-        double t = (double)k * h, t_next = (double)(k + 1) * h, *row;
+        double t = (double)k * h, t_next = (double)(k + 1) * h;
         if ((status = exchange_and_step(plant, t, h, &call)) != 0) {
             failure->block = 0;
             goto failed;
@@ -113,11 +130,7 @@ int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], s
                 goto failed;
             }
         }
-        row = rows;
-        *row++ = t_next;
-        for (i = 0; i < n_recorded; i++)
-            for (j = 0; j < recorded[i]->n_out; j++) *row++ = recorded[i]->out_buf[j];
-        rows = row;
+        write_row(&rows, t_next, recorded, n_recorded);
         continue;
     failed:
         failure->k = k;
@@ -127,4 +140,53 @@ int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], s
         return status;
     }
     return 0;
+}
+
+/* As evesc_gauss_seidel_steps, in Jacobi order (coupling.Jacobi.do_step with zero-order hold). */
+__attribute__((visibility("default")))
+int evesc_jacobi_steps(evesc_block *plant, evesc_block *const sampled[], size_t n_sampled,
+                       evesc_block *const recorded[], size_t n_recorded, long k0, long k1, double h,
+                       double step, double *rows, evesc_failure *failure)
+{
+    long k;
+    size_t i;
+    int status = 0, call = 0, where = 0;
+    for (k = k0; k < k1; k++) {
+        double t = (double)k * h;
+        route(plant);   /* the others' outputs at t, before any of them steps */
+        for (i = 0; i < n_sampled; i++) {
+            if (!due(sampled[i]->every, t, step)) continue;
+            route(sampled[i]);
+            call = CALL_SET, where = (int)(1 + i);
+            if ((status = push(sampled[i])) != 0) goto failed;
+        }
+        call = CALL_SET, where = 0;
+        if ((status = push(plant)) != 0) goto failed;
+        for (i = 0; i < n_sampled; i++) {
+            if (!due(sampled[i]->every, t, step)) continue;
+            call = CALL_STEP, where = (int)(1 + i);
+            sampled[i]->steps++;
+            status = sampled[i]->do_step(sampled[i]->component, t, h * (double)sampled[i]->every, 1);
+            if (status > FMI2_WARNING) goto failed;
+        }
+        call = CALL_STEP, where = 0;
+        plant->steps++;
+        if ((status = plant->do_step(plant->component, t, h, 1)) > FMI2_WARNING) goto failed;
+        for (i = 0; i < n_sampled; i++) {
+            if (!due(sampled[i]->every, t, step)) continue;
+            call = CALL_GET, where = (int)(1 + i);
+            if ((status = get(sampled[i])) > FMI2_WARNING) goto failed;
+        }
+        call = CALL_GET, where = 0;
+        if ((status = get(plant)) > FMI2_WARNING) goto failed;
+        write_row(&rows, (double)(k + 1) * h, recorded, n_recorded);
+    }
+    return 0;
+failed:
+    failure->k = k;
+    failure->block = where;
+    failure->call = call;
+    failure->status = status;
+    failure->time = (double)k * h;
+    return status;
 }

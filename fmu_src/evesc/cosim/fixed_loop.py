@@ -1,9 +1,10 @@
-"""The fixed-step Gauss-Seidel loop in C (fixed_loop.c): the master's own Python off the hot path.
+"""The fixed-step loops in C (fixed_loop.c): the master's own Python off the hot path.
 
 At 1 ms a communication step of the three FMUs costs some 35 us, and about a third of it was the master's
 Python between the FMI calls: routing the outputs to the inputs, the calls through ctypes, the recorder.
 ``run`` makes the same calls in the same order on the same buffers as ``master.run_fixed`` over
-``coupling.GaussSeidel`` with zero-order hold (tests/test_cosim.py holds the two to the same bits), in
+``coupling.GaussSeidel`` or ``coupling.Jacobi`` with zero-order hold (tests/test_cosim.py holds the two to
+the same bits), in
 blocks of steps, between which it checks for a deferred Ctrl-C, hands the rows to the recorder and lets the
 other observers look (the CSV stream).
 
@@ -46,12 +47,13 @@ class Failure(ctypes.Structure):
                 ("time", ctypes.c_double)]
 
 
-_loaded: list = []   # [the library's step function, or None], once per process
+_loaded: list = []   # [the library's loops by coupling class name, or None], once per process
+_ENTRY_POINTS = {"GaussSeidel": "evesc_gauss_seidel_steps", "Jacobi": "evesc_jacobi_steps"}
 
 
 def available():
-    """The C loop's entry point, compiled first if needed; None where it cannot be (then a note on stderr,
-    once) or with EVESC_NATIVE=0."""
+    """The C loops ({coupling class name: entry point}), compiled first if needed; None where they cannot be
+    (then a note on stderr, once) or with EVESC_NATIVE=0."""
     if not _loaded:
         _loaded.append(_load())
     return _loaded[0]
@@ -65,12 +67,14 @@ def _load():
     except (OSError, CosimError) as exc:
         print(f"note: the master runs its Python loop ({exc})", file=sys.stderr)
         return None
-    steps = library.evesc_gauss_seidel_steps
-    steps.restype = ctypes.c_int
-    steps.argtypes = (ctypes.POINTER(Block), ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
-                      ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.c_double, ctypes.c_void_p,
-                      ctypes.POINTER(Failure))
-    return steps
+    loops = {}
+    for coupling, name in _ENTRY_POINTS.items():
+        steps = loops[coupling] = getattr(library, name)
+        steps.restype = ctypes.c_int
+        steps.argtypes = (ctypes.POINTER(Block), ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
+                          ctypes.c_size_t, ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.c_double,
+                          ctypes.c_void_p, ctypes.POINTER(Failure))
+    return loops
 
 
 def _compiled() -> Path:
@@ -137,17 +141,19 @@ def _address(function) -> int:
 
 
 def usable(coupling, comps) -> bool:
-    """Whether the C loop can run this coupling: Gauss-Seidel with zero-order hold over FMU instances (not the
-    remote ECU's stand-in, whose calls are Python)."""
+    """Whether a C loop can run this coupling: Gauss-Seidel or Jacobi with zero-order hold over FMU instances
+    (not the remote ECU's stand-in, whose calls are Python)."""
     from .component import Component
-    from .coupling import GaussSeidel
-    return (type(coupling) is GaussSeidel and coupling.hold
+    from .coupling import GaussSeidel, Jacobi
+    return (type(coupling) in (GaussSeidel, Jacobi) and coupling.hold
             and all(type(comp) is Component for comp in comps.values()))
 
 
-def run(steps_function, coupling, recorder, others, n_steps: int, h: float, pending) -> None:
+def run(loops, coupling, recorder, others, n_steps: int, h: float, pending) -> None:
     """run_fixed's loop from the first step on (after the exchange and the row at 0): n_steps steps of h,
-    their rows into `recorder`; `others` (observers such as the CSV stream) see each block of steps."""
+    their rows into `recorder`; `others` (observers such as the CSV stream) see each block of steps.
+    loops: available()'s."""
+    steps_function = loops[type(coupling).__name__]
     blocks = _Blocks(coupling)
     plant, sampled = blocks.records[0], blocks.records[1:]
     sampled_array = (ctypes.POINTER(Block) * max(1, len(sampled)))(*(ctypes.pointer(b) for b in sampled))

@@ -32,8 +32,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
     csv: (path, every): timeseries.csv written during the run, every n-th row (CsvStream; the adaptive step
     hands its rows over at the end).
-    c_loop: the fixed-step Gauss-Seidel loop runs in C where it can (fixed_loop.py; the same results);
-    False: always in Python.
+    c_loop: the fixed-step loop runs in C where it can (fixed_loop.py: Gauss-Seidel or Jacobi with zero-order
+    hold; the same results); False: always in Python.
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu).
     """
