@@ -1,10 +1,11 @@
 """Issue 12's stress check, outside the suite: interrupted co-simulation runs and the heap-corruption recipe.
 
-    .venv/bin/python benchmarks/stress_interrupts.py [--runs 200] [--loops 200] [--load 2]
+    .venv/bin/python benchmarks/stress_interrupts.py [--runs 200] [--loops 200] [--load 2] [--duration 10]
 
-1. `--runs` co-simulation runs (the `evesc` program beside this Python, sine with dwell, 2 s), each sent
-   SIGINT at a random instant between 0.2 s and 4 s after its start: each must end with exit 0 (finished
-   first) or 130, never by a signal, and leave nothing in its own TMPDIR and no .part file in its --out.
+1. `--runs` co-simulation runs (the `evesc` program beside this Python, sine with dwell, `--duration` s of
+   it), each sent SIGINT at a random instant between 0.2 s after its start and 1.1 times as long as a whole
+   run takes here (one is timed first): each must end with exit 0 (finished first) or 130, never by a
+   signal, and leave nothing in its own TMPDIR and no .part file in its --out.
 2. `--loops` fresh interpreters (PYTHONMALLOC=debug) that build the FMUs, send a NaN input to EvVehicle
    (fmi2Discard), terminate and free it, then run 50 instantiate / 10 doSteps / terminate / free cycles
    through fmpy's FMU2Slave, gc.collect() between calls: each must exit 0.
@@ -60,17 +61,25 @@ def burn() -> None:
         pass
 
 
-def interrupted_runs(n: int, fmu_dir: str, work: Path) -> list[str]:
+def interrupted_runs(n: int, fmu_dir: str, work: Path, duration: float) -> list[str]:
     problems, codes, reported = [], {}, 0
-    for i in range(n):
+
+    def start(i: int) -> subprocess.Popen:
         temp = work / f"tmp{i}"
         temp.mkdir()
-        proc = subprocess.Popen([str(Path(sys.executable).parent / "evesc"), "run", "scenarios/sine_with_dwell.toml",
-                                 "--set", "duration=2", "--fmu-dir", fmu_dir, "--out", str(work / f"out{i}")],
+        return subprocess.Popen([str(Path(sys.executable).parent / "evesc"), "run", "scenarios/sine_with_dwell.toml",
+                                 "--set", f"duration={duration}", "--fmu-dir", fmu_dir, "--out", str(work / f"out{i}")],
                                 cwd=ROOT, env={**os.environ, "TMPDIR": str(temp), "PYTHONFAULTHANDLER": "1"},
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                 preexec_fn=_default_sigint)
-        delay = random.uniform(0.2, 4.0)
+    started = time.perf_counter()
+    start(-1).communicate(timeout=300)   # how long a whole run takes here: the instants lie within it
+    whole = time.perf_counter() - started
+    print(f"a whole run: {whole:.2f} s", flush=True)
+    for i in range(n):
+        temp = work / f"tmp{i}"
+        proc = start(i)
+        delay = random.uniform(0.2, max(0.3, 1.1 * whole))
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=300)
@@ -114,6 +123,7 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=200)
     parser.add_argument("--loops", type=int, default=200)
     parser.add_argument("--load", type=int, default=2)
+    parser.add_argument("--duration", type=float, default=10.0, help="s of the sine with dwell per run")
     args = parser.parse_args()
     import multiprocessing
     burners = [multiprocessing.Process(target=burn, daemon=True) for _ in range(args.load)]
@@ -125,7 +135,7 @@ def main() -> int:
             from evesc.fmi.build import build_fmus
             fmu_dir = str(work / "fmus")
             build_fmus(fmu_dir)
-            problems = interrupted_runs(args.runs, fmu_dir, work) + recipe_loops(args.loops, work)
+            problems = interrupted_runs(args.runs, fmu_dir, work, args.duration) + recipe_loops(args.loops, work)
     finally:
         for b in burners:
             b.terminate()
