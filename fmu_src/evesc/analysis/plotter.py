@@ -93,40 +93,61 @@ def main(argv: list[str]) -> int:
     os.unlink(handed_over)
     runs = {label: Result(columns=tuple(columns), data=data, mode=mode, wall_time_s=0.0)
             for label, (columns, data, mode) in payload.items()}
-    draw_on_two_cores(plots.run_plot_jobs(runs, out_dir, title=title))
+    draw_in_parallel(plots.run_plot_jobs(runs, out_dir, title=title))
     return 0
 
 
-def draw_on_two_cores(jobs) -> None:
-    """The plot jobs, the last one in a child forked from this process (matplotlib already imported), the
-    others here meanwhile: once the run is done both cores are free, and the three plots take 0.35 s one
-    after another. In order here where there is no fork; a failed child fails the helper."""
+def draw_in_parallel(jobs) -> None:
+    """The plot jobs at once: the first here, each other one in a child forked from this process (matplotlib
+    already imported). Once the run is done both cores are free, and the three plots take 0.35 s one after
+    another. In order here where there is no fork; a failed child fails the helper."""
     if not hasattr(os, "fork") or len(jobs) < 2:
         for job in jobs:
             job()
         return
-    child = os.fork()
-    if child == 0:   # the child: its one plot, then out without the parent's exit handlers
-        code = 1
-        try:
-            jobs[-1]()
-            code = 0
-        except BaseException:
-            traceback.print_exc()
-        finally:
-            sys.stderr.flush()
-            os._exit(code)
+    children = []
     try:
-        for job in jobs[:-1]:
-            job()
-        status = os.waitpid(child, 0)[1]
-    except BaseException:   # stopped (SIGTERM: _stop) or failed: the child too, which removes its part-written plot
-        os.kill(child, signal.SIGTERM)
-        os.waitpid(child, 0)
+        for job in jobs[1:]:
+            child = os.fork()
+            if child == 0:
+                _child(job)
+            children.append(child)
+        jobs[0]()
+        failed = [status for status in (os.waitpid(child, 0)[1] for child in children) if status != 0]
+    except BaseException:   # stopped (SIGTERM: _stop) or failed: the children too, which remove their part-written plots
+        for child in children:
+            try:
+                os.kill(child, signal.SIGTERM)
+                os.waitpid(child, 0)
+            except ChildProcessError:   # already waited for
+                pass
         raise
-    if status != 0:
-        raise RuntimeError(f"the plot drawn in a child process failed (wait status {status})")
+    if failed:
+        raise RuntimeError(f"a plot drawn in a child process failed (wait status {failed[0]})")
+
+
+def _child(job) -> None:
+    """A forked child: its one plot, then out without the parent's exit handlers."""
+    code = 1
+    try:
+        job()
+        code = 0
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    try:
+        code = main(sys.argv[1:])
+    except SystemExit as stopped:   # _stop, at a SIGTERM
+        code = stopped.code if isinstance(stopped.code, int) else 1
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    # Out without the interpreter's teardown of matplotlib and numpy (0.05-0.1 s, which `evesc run` waits
+    # for): the plots are written and closed, and nothing else is left to do.
+    sys.stderr.flush()
+    os._exit(code)
