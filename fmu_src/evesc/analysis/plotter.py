@@ -114,7 +114,7 @@ def draw_in_parallel(jobs) -> None:
             children.append(child)
         jobs[0]()
         failed = [status for status in (os.waitpid(child, 0)[1] for child in children) if status != 0]
-    except BaseException:   # stopped (SIGTERM: _stop) or failed: the children too, which remove their part-written plots
+    except BaseException:   # stopped (SIGTERM: _stop) or failed: so are the children, removing their part plots
         for child in children:
             try:
                 os.kill(child, signal.SIGTERM)

@@ -6,14 +6,15 @@ parameter records' metadata and ``signals.SIGNALS``) and implements three hooks:
 - ``configure(values) -> config``: parameter values by name -> the frozen records;
 - ``start(config, time, inputs) -> (model_state, outputs)``: the state and outputs at the start time;
 - ``step(config, model_state, time, step_size, inputs) -> (model_state, outputs | None)``:
-  one communication step, inputs held; ``None`` holds the previous outputs.
+  one communication step, inputs held; ``None`` holds the previous outputs. An instance binds its hook
+  when it is made; the three evesc slaves' hooks are compiled functions (evesc.fmi.model_steps).
 
-This module is the run-time: value references over one flat buffer per type (the
-per-variable lambdas of pythonfmu are slow, docs/fmi_notes.md), the life cycle with its
-allowed-state table, statuses and log messages, getting and setting the complete
-FMU state (its format and bytes: evesc.fmi.fmu_state) and the build-time physics
-hash. What the model description says of the variables (ports, units, the XML)
-is evesc.fmi.model_description.
+While an instance steps, its doStep is evesc.fmi.stepping (the checks, the hook, the outputs), compiled
+with the physics. This module is the rest of the run-time: value references over one flat buffer per type
+(the per-variable lambdas of pythonfmu are slow, docs/fmi_notes.md), the life cycle with its allowed-state
+table, statuses and log messages, getting and setting the complete FMU state (its format and bytes:
+evesc.fmi.fmu_state) and the build-time physics hash. What the model description says of the variables
+(ports, units, the XML) is evesc.fmi.model_description.
 
 How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper,
 src/pythonfmu/PySlaveInstance.cpp): ``do_step`` returning False is fmi2Discard; any
