@@ -192,6 +192,22 @@ class Component:
             raise self.error("fmi2SetReal returned an error")
         self._pushed = values
 
+    def raw_calls(self) -> tuple[int, int, int, int]:
+        """The fmi2Component and the addresses of its fmi2SetReal, fmi2GetReal and fmi2DoStep, for the master's
+        loop in C (fixed_loop.py), which calls them as push, pull and step do."""
+        def address(function) -> int:
+            return ctypes.cast(function, ctypes.c_void_p).value
+        return self._component, address(self._set_real), address(self._get_real), address(self._do_step)
+
+    @property
+    def pushed(self) -> bytes | None:
+        """The input values last set (None: unknown, set them next time); the C loop reads and hands it back."""
+        return self._pushed
+
+    @pushed.setter
+    def pushed(self, values: bytes | None) -> None:
+        self._pushed = values
+
     def forget_inputs(self) -> None:
         """The FMU's inputs may differ from the last ones set (its state was restored): set them next time."""
         self._pushed = None

@@ -117,13 +117,12 @@ class _Blocks:
             for source, j, i in wiring:
                 sources[i] = ctypes.addressof(source) + j * ctypes.sizeof(ctypes.c_double)
             pushed = (ctypes.c_double * max(1, len(comp.in_buf)))()
-            if comp._pushed is not None:
-                ctypes.memmove(pushed, comp._pushed, len(comp._pushed))
-            record = Block(comp._component, _address(comp._set_real), _address(comp._get_real),
-                           _address(comp._do_step), ctypes.addressof(comp.in_vr), len(comp.in_buf),
+            if comp.pushed is not None:
+                ctypes.memmove(pushed, comp.pushed, len(comp.pushed))
+            record = Block(*comp.raw_calls(), ctypes.addressof(comp.in_vr), len(comp.in_buf),
                            ctypes.addressof(comp.in_buf), ctypes.addressof(comp.out_vr), len(comp.out_buf),
                            ctypes.addressof(comp.out_buf), ctypes.addressof(sources), ctypes.addressof(pushed),
-                           int(comp._pushed is not None), every.get(comp.name, 1), 0)
+                           int(comp.pushed is not None), every.get(comp.name, 1), 0)
             self.records.append(record)
             self._keep += [sources, pushed]
 
@@ -133,11 +132,7 @@ class _Blocks:
             comp.steps += record.steps
             record.steps = 0
             if record.has_pushed:
-                comp._pushed = ctypes.string_at(record.pushed, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
-
-
-def _address(function) -> int:
-    return ctypes.cast(function, ctypes.c_void_p).value
+                comp.pushed = ctypes.string_at(record.pushed, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
 
 
 def usable(coupling, comps) -> bool:
