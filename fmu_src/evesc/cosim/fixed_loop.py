@@ -19,7 +19,6 @@ import ctypes
 import hashlib
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -79,24 +78,18 @@ def _load():
 
 def _compiled() -> Path:
     """The shared library of this source, in the user cache; compiled there first if it is not yet."""
-    from ..fmi.build import c_compiler
-    source = SOURCE.read_bytes()
-    key = hashlib.sha256(source + f"{sys.platform} {platform.machine()}".encode()).hexdigest()[:24]
+    from ..fmi.build import compile_shared_library
+    key = hashlib.sha256(SOURCE.read_bytes() + f"{sys.platform} {platform.machine()}".encode()).hexdigest()[:24]
     target = Path(native.cache_root()) / "master" / key / "fixed_loop.so"
     if target.is_file():
         return target
-    compiler = c_compiler()
-    if compiler is None:
-        raise CosimError("no C compiler to build its C loop with")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".fixed_loop.", suffix=".so", dir=target.parent)
     os.close(fd)
     try:
-        proc = subprocess.run([*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
-                               "-fvisibility=hidden", "-o", tmp, str(SOURCE), "-lm"], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise CosimError(f"{compiler[0]} failed on {SOURCE.name}: "
-                             f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
+        why = compile_shared_library(SOURCE, Path(tmp), libraries=("-lm",))
+        if why is not None:
+            raise CosimError(why)
         os.replace(tmp, target)   # whole or not at all: processes compiling at once each rename their own
     finally:
         if os.path.exists(tmp):

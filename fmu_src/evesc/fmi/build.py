@@ -186,26 +186,37 @@ def build_libpython() -> str:
     return ""
 
 
+def compile_shared_library(source: Path, target: Path, flags: tuple[str, ...] = (),
+                           libraries: tuple[str, ...] = ()) -> str | None:
+    """`source` compiled with c_compiler() into the shared library `target` (C99, warnings on, only what it
+    marks visible exported); None, or why it could not be."""
+    compiler = c_compiler()
+    if compiler is None:
+        return f"no C compiler ({os.environ.get('CC') or sysconfig.get_config_var('CC') or 'cc'}) found"
+    command = [*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wall", "-Wextra", *flags,
+               "-o", str(target), str(source), *libraries]
+    proc = subprocess.run(command, capture_output=True, text=True)
+    if proc.returncode == 0:
+        return None
+    lines = proc.stderr.strip().splitlines() or ["no output"]
+    return f"{compiler[0]} failed on {Path(source).name}: {next((l for l in lines if 'error' in l), lines[-1])}"
+
+
 def compile_loader(target: Path, libpython: str | None = None, minor: int | None = None) -> Path | None:
     """The FMUs' loader compiled for this platform, or None (with a note on stderr) where it cannot be.
 
     libpython, minor: the runtime it tries first and the minor version it tries first by name (default:
     this interpreter's)."""
-    why = None
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "amd64")):
         why = f"the loader is built for Linux x86-64 only, this is {sys.platform} {platform.machine()}"
-    compiler = c_compiler()
-    if why is None and compiler is None:
-        why = f"no C compiler ({os.environ.get('CC') or sysconfig.get_config_var('CC') or 'cc'}) found"
-    if why is None:
-        command = [*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wall", "-Wextra",
-                   f"-I{LOADER_DIR}", f'-DEVESC_BUILD_LIBPYTHON="{build_libpython() if libpython is None else libpython}"',
-                   f"-DEVESC_BUILD_PYTHON_MINOR={sys.version_info.minor if minor is None else minor}",
-                   "-o", str(target), str(LOADER_DIR / "fmu_loader.c"), "-ldl", "-pthread"]
-        proc = subprocess.run(command, capture_output=True, text=True)
-        if proc.returncode == 0:
+    else:
+        why = compile_shared_library(
+            LOADER_DIR / "fmu_loader.c", target,
+            (f"-I{LOADER_DIR}", f'-DEVESC_BUILD_LIBPYTHON="{build_libpython() if libpython is None else libpython}"',
+             f"-DEVESC_BUILD_PYTHON_MINOR={sys.version_info.minor if minor is None else minor}"),
+            ("-ldl", "-pthread"))
+        if why is None:
             return target
-        why = f"{' '.join(command[:1])} failed: {(proc.stderr.strip().splitlines() or ['no output'])[-1]}"
     print(f"note: {why}: the FMUs' binaries are pythonfmu's wrapper alone, so a host that is not a Python "
           f"process must preload libpython (LD_PRELOAD=/path/to/libpython3.X.so.1.0)", file=sys.stderr)
     return None
