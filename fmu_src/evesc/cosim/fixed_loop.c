@@ -71,27 +71,22 @@ static int push(evesc_block *b)
 
 static int get(evesc_block *b)
 {
-    return b->get_real(b->component, b->out_vr, b->n_out, b->out_buf);
+    int status = b->get_real(b->component, b->out_vr, b->n_out, b->out_buf);
+    return status > FMI2_WARNING ? status : 0;
 }
 
-static int exchange_and_step(evesc_block *b, double t, double h, int *call)
+static int step_block(evesc_block *b, double t, double h)
 {
     int status;
-    route(b);
-    *call = CALL_SET;
-    if ((status = push(b)) != 0) return status;
-    *call = CALL_STEP;
     b->steps++;
-    if ((status = b->do_step(b->component, t, h, 1)) > FMI2_WARNING) return status;
-    *call = CALL_GET;
-    if ((status = b->get_real(b->component, b->out_vr, b->n_out, b->out_buf)) > FMI2_WARNING) return status;
-    return 0;
+    status = b->do_step(b->component, t, h, 1);
+    return status > FMI2_WARNING ? status : 0;
 }
 
-/* Python's round(t / step) % every == 0 for t >= 0: nearbyint rounds half to even, as round() does. */
-static int due(long every, double t, double step)
+/* Python's round(t / grid) % every == 0 for t >= 0: nearbyint rounds half to even, as round() does. */
+static int due(long every, double t, double grid)
 {
-    return every == 1 || (long long)nearbyint(t / step) % every == 0;
+    return every == 1 || (long long)nearbyint(t / grid) % every == 0;
 }
 
 static void write_row(double **rows, double t, evesc_block *const recorded[], size_t n_recorded)
@@ -104,89 +99,77 @@ static void write_row(double **rows, double t, evesc_block *const recorded[], si
     *rows = row;
 }
 
-/* Steps k0 <= k < k1 of size h from k h (step: the coupling's H, for the sampled blocks' grid); the rows of
-   the points (k + 1) h, k0 <= k < k1, into rows (width = 1 + the recorded blocks' outputs). 0, or the status
-   of the call that failed (where: *failure; the rows before it are written). */
+static int failed(evesc_failure *failure, long k, int block, int call, int status, double t)
+{
+    failure->k = k;
+    failure->block = block;
+    failure->call = call;
+    failure->status = status;
+    failure->time = t;
+    return status;
+}
+
+/* A call of block `where` (0: the plant, 1 + i: sampled[i]) at time t; on failure, out of the loop with it. */
+#define TRY(call, where, t, expression) \
+    if ((status = (expression)) != 0) return failed(failure, k, (int)(where), (call), status, (t))
+
+/* Steps k0 <= k < k1 of size h from k h (grid: the coupling's H, for the sampled blocks' periods); the rows
+   of the points (k + 1) h, k0 <= k < k1, into rows (width = 1 + the recorded blocks' outputs). 0, or the
+   status of the call that failed (where: *failure; the rows before it are written). */
 __attribute__((visibility("default")))
 int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], size_t n_sampled,
                              evesc_block *const recorded[], size_t n_recorded, long k0, long k1, double h,
-                             double step, double *rows, evesc_failure *failure)
+                             double grid, double *rows, evesc_failure *failure)
 {
     long k;
     size_t i;
-    int status, call = 0;
+    int status;
     for (k = k0; k < k1; k++) {
         double t = (double)k * h, t_next = (double)(k + 1) * h;
-        if ((status = exchange_and_step(plant, t, h, &call)) != 0) {
-            failure->block = 0;
-            goto failed;
-        }
-        for (i = 0; i < n_sampled; i++) {
+        route(plant);
+        TRY(CALL_SET, 0, t, push(plant));
+        TRY(CALL_STEP, 0, t, step_block(plant, t, h));
+        TRY(CALL_GET, 0, t, get(plant));
+        for (i = 0; i < n_sampled; i++) {   /* then each block due at t + h samples the plant's outputs there */
             evesc_block *b = sampled[i];
-            if (!due(b->every, t_next, step)) continue;
-            if ((status = exchange_and_step(b, t_next, h * (double)b->every, &call)) != 0) {
-                failure->block = (int)(1 + i);
-                t = t_next;
-                goto failed;
-            }
+            if (!due(b->every, t_next, grid)) continue;
+            route(b);
+            TRY(CALL_SET, 1 + i, t_next, push(b));
+            TRY(CALL_STEP, 1 + i, t_next, step_block(b, t_next, h * (double)b->every));
+            TRY(CALL_GET, 1 + i, t_next, get(b));
         }
         write_row(&rows, t_next, recorded, n_recorded);
-        continue;
-    failed:
-        failure->k = k;
-        failure->call = call;
-        failure->status = status;
-        failure->time = t;
-        return status;
     }
     return 0;
 }
 
-/* As evesc_gauss_seidel_steps, in Jacobi order (coupling.Jacobi.do_step with zero-order hold). */
+/* As evesc_gauss_seidel_steps, in Jacobi order (coupling.Jacobi.do_step with zero-order hold): every input
+   from the outputs at t, then every doStep from t, then every output. */
 __attribute__((visibility("default")))
 int evesc_jacobi_steps(evesc_block *plant, evesc_block *const sampled[], size_t n_sampled,
                        evesc_block *const recorded[], size_t n_recorded, long k0, long k1, double h,
-                       double step, double *rows, evesc_failure *failure)
+                       double grid, double *rows, evesc_failure *failure)
 {
     long k;
     size_t i;
-    int status = 0, call = 0, where = 0;
+    int status;
     for (k = k0; k < k1; k++) {
         double t = (double)k * h;
         route(plant);   /* the others' outputs at t, before any of them steps */
         for (i = 0; i < n_sampled; i++) {
-            if (!due(sampled[i]->every, t, step)) continue;
+            if (!due(sampled[i]->every, t, grid)) continue;
             route(sampled[i]);
-            call = CALL_SET, where = (int)(1 + i);
-            if ((status = push(sampled[i])) != 0) goto failed;
+            TRY(CALL_SET, 1 + i, t, push(sampled[i]));
         }
-        call = CALL_SET, where = 0;
-        if ((status = push(plant)) != 0) goto failed;
-        for (i = 0; i < n_sampled; i++) {
-            if (!due(sampled[i]->every, t, step)) continue;
-            call = CALL_STEP, where = (int)(1 + i);
-            sampled[i]->steps++;
-            status = sampled[i]->do_step(sampled[i]->component, t, h * (double)sampled[i]->every, 1);
-            if (status > FMI2_WARNING) goto failed;
-        }
-        call = CALL_STEP, where = 0;
-        plant->steps++;
-        if ((status = plant->do_step(plant->component, t, h, 1)) > FMI2_WARNING) goto failed;
-        for (i = 0; i < n_sampled; i++) {
-            if (!due(sampled[i]->every, t, step)) continue;
-            call = CALL_GET, where = (int)(1 + i);
-            if ((status = get(sampled[i])) > FMI2_WARNING) goto failed;
-        }
-        call = CALL_GET, where = 0;
-        if ((status = get(plant)) > FMI2_WARNING) goto failed;
+        TRY(CALL_SET, 0, t, push(plant));
+        for (i = 0; i < n_sampled; i++)
+            if (due(sampled[i]->every, t, grid))
+                TRY(CALL_STEP, 1 + i, t, step_block(sampled[i], t, h * (double)sampled[i]->every));
+        TRY(CALL_STEP, 0, t, step_block(plant, t, h));
+        for (i = 0; i < n_sampled; i++)
+            if (due(sampled[i]->every, t, grid)) TRY(CALL_GET, 1 + i, t, get(sampled[i]));
+        TRY(CALL_GET, 0, t, get(plant));
         write_row(&rows, (double)(k + 1) * h, recorded, n_recorded);
     }
     return 0;
-failed:
-    failure->k = k;
-    failure->block = where;
-    failure->call = call;
-    failure->status = status;
-    failure->time = (double)k * h;
-    return status;
 }
