@@ -93,12 +93,13 @@ def run_fixed(coupling, observers, n_steps: int, h: float, pending, c_steps=None
         observer.observe(0, 0.0)
     if c_steps is not None:
         fixed_loop.run(c_steps, coupling, observers[0], observers[1:], n_steps, h, pending)
-    for k in range(n_steps if c_steps is None else 0):
-        pending.check()
-        coupling.do_step(k * h, h)
-        coupling.communicate((k + 1) * h, h)   # the last point only samples, for the last row
-        for observer in observers:
-            observer.observe(k + 1, (k + 1) * h)
+    else:
+        for k in range(n_steps):
+            pending.check()
+            coupling.do_step(k * h, h)
+            coupling.communicate((k + 1) * h, h)   # the last point only samples, for the last row
+            for observer in observers:
+                observer.observe(k + 1, (k + 1) * h)
     # doSteps made (fmu_steps): the plant at every step, each sampled block at its instants, the final
     # point's sampling included.
     return {"steps": n_steps, "decimation": {"Driver": coupling.driver_every, "EscController": coupling.ecu_every}}
