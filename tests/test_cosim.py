@@ -203,6 +203,7 @@ def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, mon
     """The user cache keeps an FMU's files by their content: the next command (here: the next call, with the
     process's own memo cleared) uses the same folder, and an FMU with other content gets its own."""
     from evesc.cosim import component
+    monkeypatch.delenv(component.EXTRACTED_VARIABLE, raising=False)   # the user cache, here a temporary one
     monkeypatch.setenv("EVESC_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(component, "_UNZIPPED", {})
     fmu = fmu_dir / "Driver.fmu"
@@ -230,9 +231,9 @@ def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, m
     import os
     import time
     from evesc.cosim import component
-    monkeypatch.setenv("EVESC_CACHE_DIR", str(tmp_path / "cache"))
+    root = tmp_path / "fmus"
+    monkeypatch.setenv(component.EXTRACTED_VARIABLE, str(root))
     monkeypatch.setattr(component, "_UNZIPPED", {})
-    root = tmp_path / "cache" / "fmus"
     day = time.time() - 86400
     for i in range(30):
         (root / f"old-{i:02d}").mkdir(parents=True)
@@ -244,13 +245,22 @@ def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, m
     # The new one, the five used within the hour, and the newest old ones up to 16 in all.
     assert folder.name in left and all(f"recent-{i}" in left for i in range(5))
     assert len(left) == component.EXTRACTED_KEPT and "old-29" in left and "old-00" not in left
+    # Used within the hour or not, never more than EXTRACTED_MAX: every build of the FMUs is another.
+    for i in range(2 * component.EXTRACTED_MAX):
+        (root / f"built-{i:03d}").mkdir()
+        os.utime(root / f"built-{i:03d}", (time.time() - i, time.time() - i))
+    component._UNZIPPED.clear()
+    shutil.rmtree(folder)
+    folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
+    left = sorted(p.name for p in root.iterdir())
+    assert len(left) == component.EXTRACTED_MAX and folder.name in left and "built-000" in left
 
 
 def test_an_fmu_runs_from_a_temporary_folder_where_the_cache_cannot_be_written(fmu_dir, tmp_path, monkeypatch):
     from evesc.cosim import component
     blocked = tmp_path / "not-a-folder"
     blocked.write_text("")
-    monkeypatch.setenv("EVESC_CACHE_DIR", str(blocked))
+    monkeypatch.setenv(component.EXTRACTED_VARIABLE, str(blocked / "fmus"))
     monkeypatch.setattr(component, "_UNZIPPED", {})
     folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
     assert (folder / "modelDescription.xml").is_file() and blocked not in folder.parents

@@ -46,8 +46,11 @@ class CosimError(RuntimeError):
 
 
 _UNZIPPED: dict[tuple, tuple[str, object]] = {}
-EXTRACTED_KEPT = 16          # extracted FMUs kept in the user cache (the most recently used) ...
-EXTRACTED_MIN_AGE_S = 3600   # ... and any used within the last hour, which a running sweep may still be using
+# Where extracted FMUs are kept: $EVESC_FMU_CACHE_DIR, else the user cache's fmus/ (evesc.native.cache_root()).
+EXTRACTED_VARIABLE = "EVESC_FMU_CACHE_DIR"
+EXTRACTED_KEPT = 16          # extracted FMUs always kept (the most recently used) ...
+EXTRACTED_MIN_AGE_S = 3600   # ... and beyond them those used within the hour (a running sweep may use them) ...
+EXTRACTED_MAX = 64           # ... up to this many in all: every build is another FMU (pythonfmu's new GUID)
 
 
 def unzipped(path: Path) -> tuple[str, object]:
@@ -71,7 +74,8 @@ def unzipped(path: Path) -> tuple[str, object]:
 
 
 def extracted(path: Path) -> str:
-    """The folder in the user cache (evesc.native.cache_root()/fmus) that holds this FMU's files, extracted
+    """The folder in the user cache (evesc.native.cache_root()/fmus, or $EVESC_FMU_CACHE_DIR) that holds this
+    FMU's files, extracted
     there first if no earlier command did. Named by the FMU's content (every member's name, size and CRC-32,
     from the zip's directory: no need to read the data), so an FMU built anew from other sources gets its own;
     made whole or not at all (extracted beside it, then renamed), so commands starting at once agree on it."""
@@ -82,7 +86,7 @@ def extracted(path: Path) -> str:
     with zipfile.ZipFile(path) as archive:
         members = sorted(f"{i.filename}\0{i.file_size}\0{i.CRC}" for i in archive.infolist())
     identity = hashlib.sha256("\n".join(members).encode()).hexdigest()[:24]
-    root = Path(native.cache_root()) / "fmus"
+    root = Path(os.environ.get(EXTRACTED_VARIABLE) or Path(native.cache_root()) / "fmus")
     folder = root / f"{path.stem}-{identity}"
     if not (folder / "modelDescription.xml").is_file():
         root.mkdir(parents=True, exist_ok=True)
@@ -101,12 +105,14 @@ def extracted(path: Path) -> str:
 
 
 def _prune(root: Path, keep: Path) -> None:
-    """Remove extracted FMUs beyond the EXTRACTED_KEPT most recently used, unless used within the hour."""
+    """Remove extracted FMUs beyond the EXTRACTED_KEPT most recently used, unless used within the hour and
+    among the EXTRACTED_MAX most recent."""
     import time
     folders = sorted((f for f in root.iterdir() if f.is_dir() and not f.name.startswith(".") and f != keep),
                      key=lambda f: f.stat().st_mtime, reverse=True)
-    for folder in folders[EXTRACTED_KEPT - 1:]:
-        if time.time() - folder.stat().st_mtime > EXTRACTED_MIN_AGE_S:
+    for rank, folder in enumerate(folders, start=2):   # `keep` is the first
+        recent = time.time() - folder.stat().st_mtime <= EXTRACTED_MIN_AGE_S
+        if rank > EXTRACTED_MAX or (rank > EXTRACTED_KEPT and not recent):
             shutil.rmtree(folder, ignore_errors=True)
 
 
