@@ -200,17 +200,16 @@ def first_step(step: float = 0.001) -> dict:
     in the same process."""
     import os
     from evesc import api
-    from evesc.cosim import fixed_loop
-    fixed_loop.available()   # the master's C loop, from the user cache, before that is swapped for an empty one
+    from evesc.cosim import component
     scn = scenario(step, step)
     figures = {}
     with tempfile.TemporaryDirectory() as cache:
-        os.environ["EVESC_CACHE_DIR"] = cache   # where component.unzipped extracts to (the physics is chosen)
+        os.environ[component.EXTRACTED_VARIABLE] = cache   # an empty cache of extracted FMUs
         for label in ("cold", "warm"):
             start = time.perf_counter()
             api.run(scn, mode="cosim")
             figures[f"{label}_s"] = time.perf_counter() - start
-        del os.environ["EVESC_CACHE_DIR"]
+        del os.environ[component.EXTRACTED_VARIABLE]
     return {"wall_s": figures["cold_s"], **figures}
 
 
