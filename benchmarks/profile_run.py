@@ -7,6 +7,9 @@
    matplotlib and drawing the three plots.
 2. The co-simulation loop of real `evesc run` commands (summary.json's wall_time_s), with --no-plots and with
    the plot process importing matplotlib beside it, --repeat times each: what the second vCPU is worth.
+3. Where a real `evesc run` with its plots waits, --repeat times: the steps (master.run_fixed), finishing
+   timeseries.csv (CsvStream.finish: the helper's last rows), handing the results to the plot helper
+   (PlotProcess.draw) and waiting for its plots (PlotProcess.wait), and the whole command in-process.
 Printed figures; nothing is asserted.
 """
 
@@ -45,6 +48,10 @@ api.summarize(r, scn); mark("criteria and metrics")
 from evesc.analysis import plots; mark("import matplotlib (analysis.plots)")
 import tempfile; from pathlib import Path
 plots.run_plots({{"x": r}}, Path(tempfile.mkdtemp()), title="t"); mark("draw the three plots")
+from evesc.analysis import plotter
+if hasattr(plotter, "draw_in_parallel"):   # since 97f8a8f
+    plotter.draw_in_parallel(plots.run_plot_jobs({{"x": r}}, Path(tempfile.mkdtemp()), title="t"))
+    mark("draw them at once (the plot helper's way)")
 print(json.dumps(marks))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -62,6 +69,35 @@ def loop_walls(fmu_dir: str, plots: bool, repeat: int) -> list[float]:
     return walls
 
 
+def waits(fmu_dir: str) -> list[tuple[str, float]]:
+    code = f"""
+import time, json, tempfile
+start = time.perf_counter()
+from evesc import cli
+from evesc.analysis import plotter
+from evesc.cosim import master, observers
+took = {{}}
+def timed(owner, name, label):
+    function = getattr(owner, name)
+    def wrapper(*args, **kwargs):
+        begun = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            took[label] = took.get(label, 0.0) + time.perf_counter() - begun
+    setattr(owner, name, wrapper)
+timed(master, "run_fixed", "the steps (master.run_fixed)")
+timed(observers.CsvStream, "finish", "finishing timeseries.csv (CsvStream.finish)")
+timed(plotter.PlotProcess, "draw", "handing the results to the plot helper")
+timed(plotter.PlotProcess, "wait", "waiting for the plots")
+cli.main(["run", {str(SCENARIO)!r}, "--fmu-dir", {fmu_dir!r}, "--out", tempfile.mkdtemp()])
+took["the command in-process (interpreter start excluded)"] = time.perf_counter() - start
+print(json.dumps(sorted(took.items())))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -76,6 +112,11 @@ def main(argv=None) -> int:
             walls = loop_walls(fmu_dir, plots, args.repeat)
             label = "with the plot process beside it" if plots else "--no-plots"
             print(f"co-simulation loop of `evesc run`, {label}: {min(walls):.3f}-{max(walls):.3f} s")
+        runs = [dict(waits(fmu_dir)) for _ in range(args.repeat)]
+        print("where `evesc run` with its plots waits (range over the runs):")
+        for name in runs[0]:
+            values = [run[name] for run in runs]
+            print(f"  {name:48s} {min(values):6.3f}-{max(values):6.3f} s")
     return 0
 
 

@@ -1,6 +1,7 @@
 """Where a co-simulation step's time goes: cProfile over one run of the sine with dwell.
 
     .venv/bin/python benchmarks/profile_step.py [--duration 6] [--step 0.001] [--coupling jacobi] [--dense]
+                                                [--python-loop]
 
 cProfile adds a fixed cost to every Python call, so it exaggerates small functions; for shares without that
 bias, sample the same run with py-spy (`pip install py-spy`):
@@ -30,6 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="cosim", choices=("cosim", "mono"))
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--no-cprofile", action="store_true", help="just run (for an outside sampler)")
+    ap.add_argument("--python-loop", action="store_true",
+                    help="the master's Python loop, not its C one (cosim/fixed_loop.py)")
     args = ap.parse_args(argv)
 
     sys.path.insert(0, str(HERE))
@@ -37,14 +40,15 @@ def main(argv=None) -> int:
 
     from evesc import api
     scn = scenario(args.duration, args.step, args.coupling, args.dense)
-    api.run(scenario(10 * args.step, args.step, args.coupling, args.dense), mode=args.mode)  # imports, extraction
+    options = {"c_loop": False} if args.python_loop and args.mode == "cosim" else {}
+    api.run(scenario(10 * args.step, args.step, args.coupling, args.dense), mode=args.mode, **options)  # imports
     if args.no_cprofile:
-        result = api.run(scn, mode=args.mode)
+        result = api.run(scn, mode=args.mode, **options)
         print(f"wall {result.wall_time_s:.3f} s")
         return 0
     profiler = cProfile.Profile()
     profiler.enable()
-    result = api.run(scn, mode=args.mode)
+    result = api.run(scn, mode=args.mode, **options)
     profiler.disable()
     print(f"{args.mode}, {args.coupling}, H = {args.step * 1000:g} ms, {args.duration:g} s"
           f"{', dense output' if args.dense else ''}: wall {result.wall_time_s:.3f} s under cProfile")
