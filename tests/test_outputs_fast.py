@@ -161,3 +161,33 @@ def test_a_csv_helper_that_dies_fails_the_run_and_leaves_nothing(tmp_path, monke
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
+
+
+def test_stopping_a_plot_helper_that_missed_its_sigterm_does_not_wait_for_ever(tmp_path):
+    """A SIGTERM whose handler runs inside a finaliser is lost (seen once in CI: `evesc run` waited for ever
+    for a helper blocked on its input). abort() also ends the helper's input, so one waiting for its results
+    stops; here a stand-in that ignores SIGTERM and waits for its input as the helper does."""
+    import signal
+    import time
+    from evesc.analysis.plotter import PlotProcess
+    helper = PlotProcess(tmp_path / "out")
+    helper.proc.kill()
+    helper.proc.wait()
+    helper.proc = subprocess.Popen(
+        [sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+                               "print('ready', flush=True); sys.stdin.buffer.readline()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert helper.proc.stdout.readline() == b"ready\n"
+
+    def waited_for_ever(signum, frame):
+        raise TimeoutError("abort() waits for a helper that missed its SIGTERM")
+    previous = signal.signal(signal.SIGALRM, waited_for_ever)
+    signal.alarm(30)
+    try:
+        started = time.perf_counter()
+        helper.abort()
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    helper.proc.stdout.close()
+    assert helper.proc.returncode is not None and time.perf_counter() - started < 5

@@ -23,6 +23,9 @@ from pathlib import Path
 from ..support.outputs import OutputError
 
 
+ABORT_WAIT_S = 10   # how long abort() waits for a stopped helper before it kills it
+
+
 class PlotProcess:
     """The helper: start() before the run, draw(runs) after it, wait() before the report lists the plots."""
 
@@ -56,16 +59,24 @@ class PlotProcess:
                               f"({(error.splitlines() or ['no message'])[-1]})")
 
     def abort(self) -> None:
-        """Stop the helper (it removes the plot it was writing, if any); idempotent."""
+        """Stop the helper (it removes the plot it was writing, if any); idempotent.
+
+        SIGTERM first, then the end of its input, for a helper that was waiting for its results and did not
+        stop: a SIGTERM whose handler runs inside a finaliser is reported there and lost. One that is still
+        there after ABORT_WAIT_S is killed."""
         if self.proc.poll() is None:
             self.proc.terminate()
-        self.proc.wait()
-        self._remove_handed_over()
         for stream in (self.proc.stdin, self.proc.stderr):
             try:
                 stream.close()
             except (OSError, ValueError):
                 pass
+        try:
+            self.proc.wait(timeout=ABORT_WAIT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._remove_handed_over()
 
     def _remove_handed_over(self) -> None:
         """The results' file, if the helper did not get as far as removing it."""
