@@ -135,9 +135,16 @@ def _series(runs: list[dict], key: str):
         yield f"ESC {esc}, {direction}", amplitude, value, dict(color=color, marker=marker, linestyle=style)
 
 
-def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
-    """Yaw-rate ratios and lateral displacement against the steering-wheel amplitude, ESC on and off."""
+def fmvss126_plot_jobs(result: dict, out_dir: Path):
+    """The yaw-rate ratios and the lateral displacement against the steering-wheel amplitude, ESC on and
+    off: each plot as a call that draws it and returns its file (fmvss126.write draws them at once)."""
     out_dir = Path(out_dir)
+    return [lambda: yaw_rate_ratios_plot(result, out_dir / "yaw_rate_ratios.png"),
+            lambda: lateral_displacement_plot(result, out_dir / "lateral_displacement.png")]
+
+
+def yaw_rate_ratios_plot(result: dict, path: Path) -> Path:
+    """FMVSS 126's yaw-rate ratios at COS + 1.00 s and + 1.75 s against the amplitude, with their limits."""
     runs, limits = result["runs"], result["limits"]
     a_deg = result["reference_angle"]["deg"]
     fig = Figure(figsize=(8, 6.5))
@@ -152,8 +159,13 @@ def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
     axes[0].legend(fontsize=8)
     axes[0].set_title(f"FMVSS 126 yaw-rate ratios (A = {a_deg:.1f} deg)")
     axes[1].set_xlabel("steering-wheel amplitude [deg]")
-    written = [_save(fig, out_dir / "yaw_rate_ratios.png", tight=True)]
+    return _save(fig, path, tight=True)
 
+
+def lateral_displacement_plot(result: dict, path: Path) -> Path:
+    """FMVSS 126's lateral displacement at BOS + 1.07 s against the amplitude, and where it is required."""
+    runs, limits = result["runs"], result["limits"]
+    a_deg = result["reference_angle"]["deg"]
     fig = Figure(figsize=(8, 4))
     ax = fig.subplots()
     for name, amp, value, style in _series(runs, "lateral_displacement"):
@@ -168,8 +180,7 @@ def fmvss126_plots(result: dict, out_dir: Path) -> list[Path]:
     ax.set_title("FMVSS 126 responsiveness")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    written.append(_save(fig, out_dir / "lateral_displacement.png", tight=True))
-    return written
+    return _save(fig, path, tight=True)
 
 
 def reference_angle_plot(res: Result, reference: dict, gravity: float, out_dir: Path) -> Path:

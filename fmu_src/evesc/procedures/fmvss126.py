@@ -302,17 +302,21 @@ def markdown(result: dict[str, Any], base: Scenario, out: Path, command: str = "
 def write(result: dict[str, Any], kept: dict[str, Result], base: Scenario, out: Path, command: str = "") -> None:
     """The plots, report.md and fmvss126.json in `out` (the JSON last: it says the procedure finished)."""
     from ..analysis import plots
+    from ..analysis.plotter import draw_in_parallel
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stale = out / "fmvss126.json"
     if stale.exists():
         stale.unlink()
-    plots.fmvss126_plots(result, out)
+    # Four plots of 0.1-0.25 s each (tight_layout draws them twice): on both cores, forked.
+    jobs = plots.fmvss126_plot_jobs(result, out)
     if "sis_left" in kept:
-        plots.reference_angle_plot(kept["sis_left"], result["reference_angle"], base.vehicle.body.gravity, out)
+        jobs.append(lambda: plots.reference_angle_plot(kept["sis_left"], result["reference_angle"],
+                                                       base.vehicle.body.gravity, out))
     swd = {f"ESC {k[4:]}": v for k, v in kept.items() if k.startswith("swd_")}
     if swd:
-        plots.yaw_rate_plot(swd, out / "sine_with_dwell_yaw_rate.png",
-                            title=f"sine with dwell at {result['amplitudes_deg'][-1]:.0f} deg, left")
+        title = f"sine with dwell at {result['amplitudes_deg'][-1]:.0f} deg, left"
+        jobs.append(lambda: plots.yaw_rate_plot(swd, out / "sine_with_dwell_yaw_rate.png", title=title))
+    draw_in_parallel(jobs)
     report.write_report(markdown(result, base, out, command), out)
     write_json(result, out / "fmvss126.json")
