@@ -45,6 +45,8 @@ def warm_imports(mode: str) -> None:
     if mode == "cosim":
         from ..cosim import fixed_loop, master  # noqa: F401
         fixed_loop.available()   # compiled (once per source) and loaded before the workers fork
+        # What the slaves import when an FMU is instantiated (0.02 s of a worker's first run).
+        from ..fmi import model_description, model_steps, slave  # noqa: F401
     else:
         from ..cosim import monolithic  # noqa: F401
 
