@@ -37,7 +37,7 @@ from ..control.driver import completion_of_steer
 from ..control.esc import steady_yaw_rate
 from ..cosim.results import Result, write_json
 from ..cosim.scenario import Scenario
-from .run_pool import ProgressBar, RunPool, importing_meanwhile
+from .run_pool import ProgressBar, RunPool
 
 SIS_RAMP_RATE = math.radians(13.5)        # rad/s steering-wheel rate of the slowly increasing steer
 REFERENCE_LATERAL_ACCELERATION = 0.3      # g: A gives this lateral acceleration
@@ -181,8 +181,7 @@ def run_procedure(base: Scenario, esc_states: Iterable[bool] = (True, False), mo
     in this process, in the same order. `progress`: a bar on stderr."""
     started = wallclock.perf_counter()
     kept: dict[str, Result] = {}
-    with RunPool(workers, scheduler, fmu_dir, mode) as pool, \
-            importing_meanwhile(PLOT_MODULES, when=not pool.in_process):
+    with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=PLOT_MODULES) as pool:
         if reference is None:
             ref, sis_runs = reference_angle(base, mode, fmu_dir, log, pool=pool, progress=progress)
             kept.update({f"sis_{k}": v for k, v in sis_runs.items()})

@@ -8,16 +8,22 @@ a core the runs need. Before the first task each worker finds the FMUs extracted
 user cache) and makes its temporary files in the pool's scratch folder, which is removed when the pool
 closes. With `scheduler` the workers of an existing cluster import and extract on their first task.
 
+Starting the local cluster (importing dask, 0.35 s; the scheduler and the workers, 0.2 s) leaves a core
+idle for as long as two or three runs. A head start, one process forked before dask is imported, runs the
+first items one at a time meanwhile and stops once the cluster is ready (head_start.py); what it has not
+taken goes to the cluster, and an item it was running when it died goes there too.
+
 Runs go as batches of a few items per task, larger first and single ones last, so the scheduler's cost
 is paid per batch and no worker waits long for another at the end.
 """
 
 from __future__ import annotations
 
-import contextlib
+import functools
 import importlib
 import math
 import os
+import queue
 import shutil
 import signal
 import sys
@@ -27,11 +33,13 @@ import time as wallclock
 from typing import Any, Callable, Iterator, Sequence
 
 from ..cosim.scenario import ScenarioError
+from .head_start import HeadStart
 
 SCHEDULER_TIMEOUT_S = 5
 BATCHES_PER_WORKER = 4     # of what is left: batches shrink as the grid ends
 MAX_BATCH = 8              # items per task at most: a killed worker loses no more than this
 RETRIES = 2                # a batch whose worker died runs again elsewhere, this many times
+POLL_S = 0.5               # a wait for results looks up this often (a Ctrl-C is taken within it)
 
 
 class WorkerLost(Exception):
@@ -106,32 +114,46 @@ def batch_sizes(count: int, workers: int) -> list[int]:
 
 class RunPool:
     """`with RunPool(workers, scheduler, fmu_dir, mode) as pool:` then `pool.unordered(task, items)` or
-    `pool.ordered(task, items)`. `task(item)` must be picklable (a module-level function or a partial)."""
+    `pool.ordered(task, items)`. `task(item)` must be picklable (a module-level function or a partial).
+
+    A local cluster starts at the first `unordered` (a head start running its first items meanwhile);
+    `meanwhile`: modules this process needs after the runs (matplotlib for the plots, 0.3-0.5 s), imported
+    in a thread once the workers are ready, while they run (not with one worker in this process, whose
+    runs would share the interpreter with the import)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, fmu_dir: str | None = None,
-                 mode: str = "cosim"):
+                 mode: str = "cosim", meanwhile: Sequence[str] = ()):
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
         self.fmu_dir = None if fmu_dir is None else str(fmu_dir)
         self.mode = mode
+        self.meanwhile = tuple(meanwhile)
         self.in_process = scheduler is None and self.workers == 1
-        self.client = self.cluster = self.scratch = None
+        self.client = self.cluster = self.scratch = self.head_start = None
         self._config = None
-        self.startup_s = 0.0
+        self._importer: threading.Thread | None = None
+        self._entered = 0.0
+        self.startup_s = 0.0        # from entering the pool until its workers were ready
+        self.head_start_items = 0   # items the head start ran while the cluster started
 
     def __enter__(self) -> RunPool:
-        started = wallclock.perf_counter()
+        self._entered = wallclock.perf_counter()
         try:
             if self.in_process:
                 warm_imports(self.mode)
             elif self.scheduler:
                 self._connect()
+                self._ready()
             else:
-                self._start_local()
+                warm_imports(self.mode)   # before the forks: the head start and the workers inherit them
+                self.scratch = tempfile.mkdtemp(prefix="evesc-runs-")
+                # Forked now, while this process has no other thread (dask starts several).
+                self.head_start = HeadStart(functools.partial(_warm_worker, self.scratch, self.fmu_dir, self.mode))
         except BaseException:
             self.close()
             raise
-        self.startup_s = wallclock.perf_counter() - started
+        if self.in_process:
+            self.startup_s = wallclock.perf_counter() - self._entered
         return self
 
     def __exit__(self, *exc) -> None:
@@ -149,8 +171,6 @@ class RunPool:
     def _start_local(self) -> None:
         import dask
         from dask.distributed import Client, LocalCluster
-        warm_imports(self.mode)   # before the fork: the workers inherit them
-        self.scratch = tempfile.mkdtemp(prefix="evesc-runs-")
         # Kept for the pool's life: a worker that replaces a dead one is forked too.
         self._config = dask.config.set({"distributed.worker.multiprocessing-method": "fork"})
         self._config.__enter__()
@@ -158,21 +178,34 @@ class RunPool:
                                     dashboard_address=None)
         self.client = Client(self.cluster)
         self.client.run(_warm_worker, self.scratch, self.fmu_dir, self.mode)
+        self._ready()
+
+    def _ready(self) -> None:
+        self.startup_s = wallclock.perf_counter() - self._entered
+        if self.meanwhile:
+            self._importer = threading.Thread(target=_import_all, args=(self.meanwhile,), name="evesc-imports",
+                                              daemon=True)
+            self._importer.start()
 
     def close(self) -> None:
         try:
+            if self.head_start is not None:
+                self.head_start.close()
             if self.client is not None:
                 self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
         finally:
-            self.client = self.cluster = None
+            self.client = self.cluster = self.head_start = None
             if self._config is not None:
                 self._config.__exit__(None, None, None)
                 self._config = None
             if self.scratch is not None:
                 shutil.rmtree(self.scratch, ignore_errors=True)
                 self.scratch = None
+            if self._importer is not None:   # no import cut short at exit
+                self._importer.join()
+                self._importer = None
 
     def unordered(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         """(index, task(items[index])) as they finish; an exception (the task's, or WorkerLost) in place of
@@ -184,26 +217,67 @@ class RunPool:
                 except Exception as exc:
                     yield index, exc
             return
-        from dask.distributed import as_completed
-        futures, start = {}, 0
-        for size in batch_sizes(len(items), self.workers):
-            indices = range(start, start + size)
-            future = self.client.submit(_run_batch, task, [items[i] for i in indices], self.scratch,
-                                        pure=False, retries=RETRIES)
-            futures[future] = indices
-            start += size
+        items = list(items)
+        arrived: queue.Queue = queue.Queue()   # ("item", index, result), ("lost", index), ("batch", future)
+        futures: dict[Any, list[int]] = {}
+
+        def submit(indices: list[int]) -> None:
+            for size in batch_sizes(len(indices), self.workers):
+                chosen, indices = indices[:size], indices[size:]
+                future = self.client.submit(_run_batch, task, [items[i] for i in chosen], self.scratch,
+                                            pure=False, retries=RETRIES)
+                futures[future] = chosen
+                future.add_done_callback(lambda done: arrived.put(("batch", done)))
+
         try:
-            for future in as_completed(futures):
-                indices = futures[future]
+            if self.client is None:
+                led = self.head_start is not None and self.head_start.lead(task, items, arrived)
                 try:
-                    results = [value for _, value in future.result()]
-                except Exception as exc:  # the worker died more often than the retries allow
-                    lost = WorkerLost(f"worker lost: {type(exc).__name__}: {exc}")
-                    results = [lost] * len(indices)
-                yield from zip(indices, results)
+                    self._start_local()
+                except BaseException:   # interrupted, or no cluster: what the head start has done is not lost
+                    if led:
+                        self.head_start.stop()
+                        yield from _finished(arrived)
+                    raise
+                rest = self.head_start.stop() if led else list(range(len(items)))
+                self.head_start_items += len(items) - len(rest)
+            else:
+                rest = list(range(len(items)))
+            submit(rest)
+            left = len(items)
+            while left:
+                for index, result in self._arrivals(arrived, futures, submit):
+                    left -= 1
+                    yield index, result
         finally:
             for future in futures:   # an interrupted caller leaves nothing running
                 future.cancel()
+            if self.head_start is not None:
+                self.head_start.stop()
+
+    @staticmethod
+    def _arrivals(arrived: queue.Queue, futures: dict, submit) -> list[tuple[int, Any]]:
+        """What the next message brings: one item of the head start, the items of a batch, or nothing (an
+        item the head start died running, handed to the cluster)."""
+        while True:
+            try:
+                message = arrived.get(timeout=POLL_S)
+                break
+            except queue.Empty:
+                continue
+        if message[0] == "item":
+            return [(message[1], message[2])]
+        if message[0] == "lost":
+            submit([message[1]])
+            return []
+        future = message[1]
+        indices = futures[future]
+        try:
+            results = [value for _, value in future.result()]
+        except Exception as exc:  # the worker died more often than the retries allow
+            lost = WorkerLost(f"worker lost: {type(exc).__name__}: {exc}")
+            results = [lost] * len(indices)
+        return list(zip(indices, results))
 
     def ordered(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[Any]:
         """task(item) for every item, in the items' order (those that finish early wait); an exception of
@@ -220,20 +294,15 @@ class RunPool:
                 yield result
 
 
-@contextlib.contextmanager
-def importing_meanwhile(modules: Sequence[str], when: bool = True):
-    """`modules` imported in a thread during the block: matplotlib for the plots at the end (0.3-0.5 s)
-    loads while other processes run, instead of after them. Joined on leaving (no import cut short at
-    exit)."""
-    thread = None
-    if when:
-        thread = threading.Thread(target=_import_all, args=(modules,), name="evesc-imports", daemon=True)
-        thread.start()
-    try:
-        yield
-    finally:
-        if thread is not None:
-            thread.join()
+def _finished(arrived: queue.Queue) -> Iterator[tuple[int, Any]]:
+    """The items already on `arrived`, without waiting for more."""
+    while True:
+        try:
+            message = arrived.get_nowait()
+        except queue.Empty:
+            return
+        if message[0] == "item":
+            yield message[1], message[2]
 
 
 def _import_all(modules: Sequence[str]) -> None:

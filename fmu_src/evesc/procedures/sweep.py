@@ -22,7 +22,7 @@ from typing import Any
 
 from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
-from .run_pool import ProgressBar, RunPool, WorkerLost, importing_meanwhile
+from .run_pool import ProgressBar, RunPool, WorkerLost
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
 MAP_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg")   # robustness_map's
@@ -258,10 +258,9 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         from ..fmi.build import ensure_fmus
         ensure_fmus(fmu_dir)
     draws_map = len([k for k in grid if k != "esc.enabled"]) >= 2
-    with RunPool(workers, scheduler, fmu_dir, mode) as pool, \
-            importing_meanwhile(MAP_MODULES, when=draws_map and not pool.in_process):
+    with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=MAP_MODULES if draws_map else ()) as pool:
         if progress:
-            print(f"sweep: {_where(pool)} ready in {pool.startup_s:.1f} s", file=sys.stderr)
+            print(f"sweep: {_where(pool)}", file=sys.stderr)
         bar = ProgressBar(len(todo), enabled=progress)
         for index, row in pool.unordered(_PointTask(runner, scn, mode, pool.fmu_dir), todo):
             if isinstance(row, BaseException):
@@ -271,6 +270,9 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
             rows.append(row)
             bar.advance()
         elapsed = bar.finish()
+        if progress and pool.head_start_items:
+            print(f"sweep: the cluster was ready after {pool.startup_s:.1f} s; {pool.head_start_items} points ran "
+                  f"meanwhile in a head start", file=sys.stderr)
         if progress:
             print(f"sweep: {len(todo)} points in {elapsed:.1f} s ({60.0 * len(todo) / elapsed:.0f} runs per "
                   f"minute)", file=sys.stderr)
@@ -289,8 +291,12 @@ class _PointTask:
 
 def _where(pool: RunPool) -> str:
     if pool.in_process:
-        return "this process (one worker)"
-    return f"cluster of {pool.workers} worker{'s' if pool.workers > 1 else ''}"
+        return f"runs in this process (one worker), ready in {pool.startup_s:.1f} s"
+    plural = "s" if pool.workers > 1 else ""
+    if pool.scheduler:
+        return (f"runs on the cluster at {pool.scheduler}, {pool.workers} worker{plural}, ready in "
+                f"{pool.startup_s:.1f} s")
+    return f"runs on a local cluster of {pool.workers} worker{plural}, starting (the first points run meanwhile)"
 
 
 def _error_text(exc: BaseException) -> str:
