@@ -147,8 +147,11 @@ class RunPool:
             else:
                 warm_imports(self.mode)   # before the forks: the head start and the workers inherit them
                 self.scratch = tempfile.mkdtemp(prefix="evesc-runs-")
-                # Forked now, while this process has no other thread (dask starts several).
-                self.head_start = HeadStart(functools.partial(_warm_worker, self.scratch, self.fmu_dir, self.mode))
+                # Forked now, while this process has no other thread (dask starts several); where there is
+                # no fork, the cluster runs every item.
+                if hasattr(os, "fork"):
+                    self.head_start = HeadStart(functools.partial(_warm_worker, self.scratch, self.fmu_dir,
+                                                                  self.mode))
         except BaseException:
             self.close()
             raise
