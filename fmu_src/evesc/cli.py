@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 
 from .support import interrupts
@@ -422,6 +423,10 @@ def main(argv: list[str] | None = None) -> int:
         if program:
             interrupts.ignore_from_now()
             interrupts.forget_handled_interrupt()
+            # The interpreter's exit collects every object once more: 0.05 s after `evesc run`, 0.15-0.3 s
+            # once dask and matplotlib are loaded. Nothing left needs the collector (files are closed, temp
+            # folders go by their own code or atexit, which still runs), so the objects there are frozen.
+            gc.freeze()
 
 
 if __name__ == "__main__":  # pragma: no cover
