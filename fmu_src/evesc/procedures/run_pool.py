@@ -134,7 +134,7 @@ class RunPool:
         self._importer: threading.Thread | None = None
         self._entered = 0.0
         self.startup_s = 0.0        # from entering the pool until its workers were ready
-        self.head_start_items = 0   # items the head start ran while the cluster started
+        self.head_start_items = 0   # items the head start took while the cluster started
 
     def __enter__(self) -> RunPool:
         self._entered = wallclock.perf_counter()
