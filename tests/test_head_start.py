@@ -138,3 +138,43 @@ def test_a_cluster_start_cut_short_keeps_what_the_head_start_finished(monkeypatc
             for index, value in pool.unordered(slow_square, list(range(12))):
                 got.append((index, value[0]))   # a sweep writes its row here
     assert got and got == [(i, i * i) for i in range(len(got))]
+
+
+def test_a_ctrl_c_while_the_cluster_starts_ends_the_sweep_cleanly_with_the_rows_done(tmp_path):
+    """`evesc sweep --workers 2` as a program, a terminal's Ctrl-C (SIGINT to the whole process group) while the
+    cluster starts: exit 130, the rows the head start finished in runs.csv, no process of the group left and no
+    temp folder."""
+    import subprocess
+    import textwrap
+    script = textwrap.dedent("""
+        import os, signal, sys, time
+        from evesc import cli
+        from evesc.procedures.run_pool import RunPool
+        original = RunPool._start_local
+        def start_late(pool):
+            time.sleep(1.0)                        # the head start finishes a few 0.2 s runs meanwhile
+            os.killpg(0, signal.SIGINT)            # a terminal's Ctrl-C: the whole group
+            time.sleep(30.0)
+            return original(pool)
+        RunPool._start_local = start_late
+        sys.argv = ["evesc", "sweep", "scenarios/sine_with_dwell.toml", "--mode", "mono", "--set", "duration=1",
+                    "--grid", "road.mu=" + ",".join(str(0.3 + 0.02 * k) for k in range(30)), "--workers", "2",
+                    "--no-progress",
+                    "--out", sys.argv[1]]
+        sys.exit(cli.main())
+    """)
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "out")], cwd=root, start_new_session=True,
+                            env={**os.environ, "TMPDIR": str(temp)}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-3000:]
+    assert err.strip().splitlines()[-1] == "evesc: interrupted"
+    rows = (tmp_path / "out" / "runs.csv").read_text().splitlines()[1:]
+    assert 1 <= len(rows) < 30                           # what the head start finished, kept
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):              # nothing of the command's group is left
+        os.killpg(proc.pid, 0)
+    assert [p.name for p in temp.iterdir()] == []
