@@ -37,7 +37,7 @@ class HeadStart:
         self._next = self._count = 0
         self._given_back: list[int] = []
         self._running: int | None = None
-        self.usable = self.alive = True   # usable: it takes items; alive: its process is there
+        self.usable = True   # it takes items (not once its process died or an item could not travel)
 
     def lead(self, task: Callable[[Any], Any], items: Sequence[Any], arrived: queue.Queue) -> bool:
         """Items 0, 1, ... run there one at a time until `stop()`; each result (or the exception in its place)
@@ -70,7 +70,7 @@ class HeadStart:
             busy = self._running is not None
         if busy and self.process.is_alive():
             self.process.kill()
-        elif self.alive:
+        elif self.process.is_alive():
             try:
                 self._conn.send_bytes(STOP)
             except OSError:
@@ -98,13 +98,13 @@ class HeadStart:
             try:
                 message = cloudpickle.dumps((task, items[index]))
             except Exception:   # it cannot travel: the cluster says so, as without a head start
-                self._give_back(index, arrived, died=False)
+                self._give_back(index, arrived)
                 return
             try:
                 self._conn.send_bytes(message)
                 result = cloudpickle.loads(self._conn.recv_bytes())
             except (EOFError, OSError):   # the process died (killed, or its run crashed the interpreter)
-                self._give_back(index, arrived, died=True)
+                self._give_back(index, arrived)
                 return
             arrived.put(("item", index, result))
         try:   # led: the process leaves at once, not at close()
@@ -112,12 +112,11 @@ class HeadStart:
         except OSError:
             pass
 
-    def _give_back(self, index: int, arrived: queue.Queue, died: bool) -> None:
+    def _give_back(self, index: int, arrived: queue.Queue) -> None:
         """It takes no more items; `index` goes to the cluster: with the rest if the cluster is still starting
         (stop() returns it), as ("lost", index) if it is running."""
         with self._lock:
             self.usable, self._running = False, None
-            self.alive = self.alive and not died
             if self._open:
                 self._given_back.append(index)
                 return
