@@ -178,3 +178,27 @@ def test_a_ctrl_c_while_the_cluster_starts_ends_the_sweep_cleanly_with_the_rows_
     with pytest.raises(ProcessLookupError):              # nothing of the command's group is left
         os.killpg(proc.pid, 0)
     assert [p.name for p in temp.iterdir()] == []
+
+
+class Unreadable:
+    """Pickles in the head start; reading it back raises."""
+
+    def __reduce__(self):
+        return (_refuse, ())
+
+
+def _refuse():
+    raise ValueError("cannot be read back")
+
+
+def unreadable_ahead(item):
+    return Unreadable() if in_head_start() else item
+
+
+def test_a_result_that_cannot_be_read_back_is_its_items_error_not_a_hang():
+    with RunPool(2, mode="mono") as pool:
+        found = dict(pool.unordered(unreadable_ahead, list(range(3))))
+    assert sorted(found) == [0, 1, 2]
+    assert isinstance(found[0], ValueError) and "cannot be read back" in str(found[0])
+    # The head start took item 0 at once, and perhaps the others before the cluster was ready.
+    assert all(found[i] == i or isinstance(found[i], ValueError) for i in (1, 2))

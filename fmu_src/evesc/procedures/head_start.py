@@ -102,10 +102,14 @@ class HeadStart:
                 return
             try:
                 self._conn.send_bytes(message)
-                result = cloudpickle.loads(self._conn.recv_bytes())
+                reply = self._conn.recv_bytes()
             except (EOFError, OSError):   # the process died (killed, or its run crashed the interpreter)
                 self._give_back(index, arrived)
                 return
+            try:
+                result = cloudpickle.loads(reply)
+            except Exception as exc:   # a result this process cannot read is its item's error, not a lost item
+                result = exc
             arrived.put(("item", index, result))
         try:   # led: the process leaves at once, not at close()
             self._conn.send_bytes(STOP)
