@@ -271,8 +271,8 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
             bar.advance()
         elapsed = bar.finish()
         if progress and pool.head_start_items:
-            print(f"sweep: the cluster was ready after {pool.startup_s:.1f} s; {pool.head_start_items} points ran "
-                  f"meanwhile in a head start", file=sys.stderr)
+            print(f"sweep: the cluster was ready after {pool.startup_s:.1f} s; the head start took "
+                  f"{pool.head_start_items} points meanwhile", file=sys.stderr)
         if progress:
             print(f"sweep: {len(todo)} points in {elapsed:.1f} s ({60.0 * len(todo) / elapsed:.0f} runs per "
                   f"minute)", file=sys.stderr)
