@@ -39,17 +39,20 @@ def slow_square(item):
     return item * item, os.getpid(), in_head_start()
 
 
+ITEMS = 20   # 4 s of them one after another: far longer than a cluster takes to start, even on a slow machine
+
+
 def test_the_head_start_runs_the_first_items_and_the_cluster_the_rest():
     with RunPool(2, mode="mono") as pool:
-        found = dict(pool.unordered(slow_square, list(range(12))))
+        found = dict(pool.unordered(slow_square, list(range(ITEMS))))
         ran_ahead = pool.head_start_items
-    assert sorted(found) == list(range(12))
-    assert [found[i][0] for i in range(12)] == [i * i for i in range(12)]
-    ahead = [i for i in range(12) if found[i][2]]
+    assert sorted(found) == list(range(ITEMS))
+    assert [found[i][0] for i in range(ITEMS)] == [i * i for i in range(ITEMS)]
+    ahead = [i for i in range(ITEMS) if found[i][2]]
     # The first items, one process; the cluster (0.2 s at least to start) ran the others on its workers.
     assert ahead == list(range(len(ahead))) and len(ahead) == ran_ahead >= 1
     assert len({found[i][1] for i in ahead}) == 1
-    assert len(ahead) < 12 and not any(found[i][2] for i in range(len(ahead), 12))
+    assert len(ahead) < ITEMS and not any(found[i][2] for i in range(len(ahead), ITEMS))
 
 
 def test_a_second_call_runs_on_the_cluster_only():
@@ -116,7 +119,7 @@ def test_an_interrupted_pool_kills_the_head_start_instead_of_waiting_for_its_run
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_a_task_that_cannot_travel_is_its_items_error(workers):
+def test_a_task_that_cannot_travel_runs_in_process_and_is_refused_by_dask_not_ahead(workers):
     unpicklable = lambda item, lock=__import__("threading").Lock(): item   # noqa: E731
     with RunPool(workers, mode="mono") as pool:
         if workers == 1:   # in this process nothing travels
@@ -152,7 +155,7 @@ def test_a_ctrl_c_while_the_cluster_starts_ends_the_sweep_cleanly_with_the_rows_
         from evesc.procedures.run_pool import RunPool
         original = RunPool._start_local
         def start_late(pool):
-            time.sleep(1.0)                        # the head start finishes a few 0.2 s runs meanwhile
+            time.sleep(2.0)                        # the head start finishes a few 0.2 s runs meanwhile
             os.killpg(0, signal.SIGINT)            # a terminal's Ctrl-C: the whole group
             time.sleep(30.0)
             return original(pool)
