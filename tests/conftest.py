@@ -24,6 +24,37 @@ def extracted_fmus_in_a_temporary_folder(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def dask_scheduler():
+    """The address of a Dask cluster of two worker processes (what `--scheduler` connects to), for the
+    session: its workers import evesc on their first task, as a remote cluster's would. It runs in a process
+    of its own, as an existing cluster does, so that no thread of it runs inside the tests' process."""
+    import os
+    import subprocess
+    import sys
+    script = ("import sys\n"
+              "from dask.distributed import LocalCluster\n"
+              "with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:\n"
+              "    print(c.scheduler_address, flush=True)\n"
+              "    sys.stdin.read()\n")
+    # The tests' own modules importable there too, as a user's are on the cluster they use.
+    tests = os.path.dirname(os.path.abspath(__file__))
+    path = os.pathsep.join(filter(None, [tests, os.environ.get("PYTHONPATH")]))
+    cluster = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                               text=True, env={**os.environ, "PYTHONPATH": path})
+    try:
+        address = cluster.stdout.readline().strip()
+        assert address.startswith("tcp://"), f"no Dask scheduler started: {address!r}"
+        yield address
+    finally:
+        cluster.stdin.close()   # the cluster closes and its process ends
+        try:
+            cluster.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            cluster.kill()
+            cluster.wait()
+
+
+@pytest.fixture(scope="session")
 def built_fmus(tmp_path_factory):
     """The three FMUs, built once for the tests that only run them (never change this folder)."""
     from evesc.fmi.build import build_fmus

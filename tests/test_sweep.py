@@ -1,4 +1,5 @@
-"""evesc sweep on a local Dask cluster of two workers: rows equal single runs, failures are rows, resumable."""
+"""evesc sweep on two local worker processes (and on a Dask cluster): rows equal single runs, failures are rows,
+resumable, a killed worker loses no row."""
 
 import csv
 import functools
@@ -103,7 +104,8 @@ def kill_worker_once(marker, scn, point, mode, fmu_dir):
     os._exit(17)
 
 
-def test_a_killed_worker_loses_no_row(fmus, tmp_path):
+@pytest.mark.parametrize("where", ["local", "dask"])
+def test_a_killed_worker_loses_no_row(fmus, tmp_path, where, request):
     import functools
     import sys
 
@@ -112,8 +114,8 @@ def test_a_killed_worker_loses_no_row(fmus, tmp_path):
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.0})
     grid = parse_grid(["road.mu=0.5,0.7,0.9"])
     runner = functools.partial(kill_worker_once, str(tmp_path / "killed"))
-    rows = sweep(scn, grid, tmp_path / "out", workers=2, mode="mono", fmu_dir=fmus, progress=False,
-                 runner=runner)
+    pool = {"workers": 2} if where == "local" else {"scheduler": request.getfixturevalue("dask_scheduler")}
+    rows = sweep(scn, grid, tmp_path / "out", mode="mono", fmu_dir=fmus, progress=False, runner=runner, **pool)
     assert (tmp_path / "killed").exists()                 # a worker really died
     on_disk = read_rows(tmp_path / "out" / "runs.csv")
     assert len(rows) == len(on_disk) == 3

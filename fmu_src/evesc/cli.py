@@ -341,7 +341,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/compare")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("sweep", help="a grid of runs on Dask (a local cluster by default)")
+    p = sub.add_parser("sweep", help="a grid of runs on local worker processes or a Dask cluster")
     _add_scenario_options(p)
     p.add_argument("--grid", action="append", metavar="SECTION.KEY=V1,V2,...", help="a grid axis (repeatable)")
     _add_pool_options(p)

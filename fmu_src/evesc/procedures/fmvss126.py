@@ -17,7 +17,8 @@
 The standard judges the car with its ESC: ``passed["overall"]`` is the verdict of the
 ESC-on runs (of the ESC-off runs when only those ran); the ESC-off series shows what
 the controller does. Runs are independent: one after another in this process, or
-on Dask workers (run_pool.py) with the same results in the same order.
+on local worker processes or Dask workers (run_pool.py) with the same results in
+the same order.
 """
 
 from __future__ import annotations
@@ -176,8 +177,9 @@ def run_procedure(base: Scenario, esc_states: Iterable[bool] = (True, False), mo
     """The whole procedure. `amplitudes` (multiples of A) replaces the standard series (a reduced series);
     `reference` (rad) skips the slowly increasing steer. Returns the report and a few runs to plot.
 
-    The runs are independent: with `workers` > 1 or a `scheduler` they run on Dask (run_pool.py), the two
-    slowly increasing steers at once, then the series; results, report and log are those of one worker
+    The runs are independent: with `workers` > 1 on local worker processes, with a `scheduler` on Dask
+    (run_pool.py), the two slowly increasing steers at once, then the series; results, report and log are
+    those of one worker
     in this process, in the same order. `progress`: a bar on stderr."""
     started = wallclock.perf_counter()
     kept: dict[str, Result] = {}

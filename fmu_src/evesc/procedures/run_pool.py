@@ -1,20 +1,15 @@
-"""Where the runs of a sweep or of the FMVSS 126 procedure run: in this process, or on Dask workers.
+"""Where the runs of a sweep or of the FMVSS 126 procedure run: in this process, on local worker processes,
+or on the workers of a Dask cluster.
 
-One local worker runs in this process: no cluster to start or stop, the fastest way for one core (a run
-that crashes the interpreter then ends the command, as `evesc run` would). More local workers are a
-LocalCluster whose worker processes are forked from this one once it has imported what a run needs
-(numpy, scipy, fmpy, evesc): a worker is ready in a tenth of a second instead of importing it all again on
-a core the runs need. Before the first task each worker finds the FMUs extracted (component.unzipped: in the
-user cache) and makes its temporary files in the pool's scratch folder, which is removed when the pool
-closes. With `scheduler` the workers of an existing cluster import and extract on their first task.
+One local worker runs in this process: nothing to start or stop, the fastest way for one core (a run that
+crashes the interpreter then ends the command, as `evesc run` would). More local workers are processes forked
+from this one once it has imported what a run needs (numpy, fmpy, evesc) and extracted the FMUs
+(local_workers.py): ready in milliseconds, each fed one item at a time. Their temporary files go in the pool's
+scratch folder, which is removed when the pool closes, also of a worker that was killed.
 
-Starting the local cluster (importing dask, 0.35 s; the scheduler and the workers, 0.2 s) leaves a core
-idle for as long as two or three runs. A head start, one process forked before dask is imported, runs the
-first items one at a time meanwhile and stops once the cluster is ready (head_start.py); what it has not
-taken goes to the cluster, and an item it was running when it died goes there too.
-
-Runs go as batches of a few items per task, larger first and single ones last, so the scheduler's cost
-is paid per batch and no worker waits long for another at the end.
+With `scheduler` the runs go to the workers of an existing Dask cluster (beyond this machine), which import
+and extract on their first task; they go as batches of a few items per task, larger first and single ones
+last, so the scheduler's cost is paid per batch and no worker waits long for another at the end.
 """
 
 from __future__ import annotations
@@ -33,7 +28,7 @@ import time as wallclock
 from typing import Any, Callable, Iterator, Sequence
 
 from ..cosim.scenario import ScenarioError
-from .head_start import HeadStart
+from .local_workers import LocalWorkers, WorkerLost
 
 SCHEDULER_TIMEOUT_S = 5
 BATCHES_PER_WORKER = 4     # of what is left: batches shrink as the grid ends
@@ -41,9 +36,7 @@ MAX_BATCH = 8              # items per task at most: a killed worker loses no mo
 RETRIES = 2                # a batch whose worker died runs again elsewhere, this many times
 POLL_S = 0.5               # a wait for results looks up this often (a Ctrl-C is taken within it)
 
-
-class WorkerLost(Exception):
-    """An item's worker died more often than the retries allow."""
+__all__ = ["RunPool", "ProgressBar", "WorkerLost", "batch_sizes"]
 
 
 def warm_imports(mode: str) -> None:
@@ -78,9 +71,9 @@ def _in_scratch(scratch: str | None) -> None:
 
 
 def _warm_worker(scratch: str | None, fmu_dir: str | None, mode: str) -> None:
-    """On each local worker before the first task: the scratch folder, Ctrl-C left to the client (which
-    closes the cluster), the FMUs extracted. A worker that replaces a dead one gets the scratch folder from
-    its first batch and extracts the FMUs at its first run."""
+    """On each local worker (one that replaces a dead one too) before its first item: the scratch folder,
+    Ctrl-C left to the command (which ends the workers), the FMUs extracted (a forked worker finds them
+    extracted already)."""
     _in_scratch(scratch)
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -116,10 +109,9 @@ class RunPool:
     """`with RunPool(workers, scheduler, fmu_dir, mode) as pool:` then `pool.unordered(task, items)` or
     `pool.ordered(task, items)`. `task(item)` must be picklable (a module-level function or a partial).
 
-    A local cluster starts at the first `unordered` (a head start running its first items meanwhile);
-    `meanwhile`: modules this process needs after the runs (matplotlib for the plots, 0.3-0.5 s), imported
-    in a thread once the workers are ready, while they run (not with one worker in this process, whose
-    runs would share the interpreter with the import)."""
+    `meanwhile`: modules this process needs after the runs (matplotlib for the plots, 0.2-0.5 s), imported in
+    a thread once the workers are started, while they run (not with one worker in this process, whose runs
+    would share the interpreter with the import)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, fmu_dir: str | None = None,
                  mode: str = "cosim", meanwhile: Sequence[str] = ()):
@@ -129,34 +121,32 @@ class RunPool:
         self.mode = mode
         self.meanwhile = tuple(meanwhile)
         self.in_process = scheduler is None and self.workers == 1
-        self.client = self.cluster = self.scratch = self.head_start = None
-        self._config = None
+        self.client = self.local = self.scratch = None
         self._importer: threading.Thread | None = None
         self._entered = 0.0
         self.startup_s = 0.0        # from entering the pool until its workers were ready
-        self.head_start_items = 0   # items the head start took while the cluster started
 
     def __enter__(self) -> RunPool:
         self._entered = wallclock.perf_counter()
         try:
             if self.in_process:
                 warm_imports(self.mode)
+                self.startup_s = wallclock.perf_counter() - self._entered
             elif self.scheduler:
                 self._connect()
                 self._ready()
             else:
-                warm_imports(self.mode)   # before the forks: the head start and the workers inherit them
+                # Before the forks: the workers inherit the modules and the extracted FMUs.
+                warm_imports(self.mode)
+                if self.mode == "cosim":
+                    extract_fmus(self.fmu_dir)
                 self.scratch = tempfile.mkdtemp(prefix="evesc-runs-")
-                # Forked now, while this process has no other thread (dask starts several); where there is
-                # no fork, the cluster runs every item.
-                if hasattr(os, "fork"):
-                    self.head_start = HeadStart(functools.partial(_warm_worker, self.scratch, self.fmu_dir,
-                                                                  self.mode))
+                self.local = LocalWorkers(self.workers, functools.partial(_warm_worker, self.scratch,
+                                                                          self.fmu_dir, self.mode))
+                self._ready()
         except BaseException:
             self.close()
             raise
-        if self.in_process:
-            self.startup_s = wallclock.perf_counter() - self._entered
         return self
 
     def __exit__(self, *exc) -> None:
@@ -171,18 +161,6 @@ class RunPool:
                                 f"{SCHEDULER_TIMEOUT_S} s ({type(exc).__name__})") from None
         self.workers = max(1, len(self.client.scheduler_info()["workers"]))
 
-    def _start_local(self) -> None:
-        import dask
-        from dask.distributed import Client, LocalCluster
-        # Kept for the pool's life: a worker that replaces a dead one is forked too.
-        self._config = dask.config.set({"distributed.worker.multiprocessing-method": "fork"})
-        self._config.__enter__()
-        self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                    dashboard_address=None)
-        self.client = Client(self.cluster)
-        self.client.run(_warm_worker, self.scratch, self.fmu_dir, self.mode)
-        self._ready()
-
     def _ready(self) -> None:
         self.startup_s = wallclock.perf_counter() - self._entered
         if self.meanwhile:
@@ -192,17 +170,12 @@ class RunPool:
 
     def close(self) -> None:
         try:
-            if self.head_start is not None:
-                self.head_start.close()
+            if self.local is not None:
+                self.local.close()
             if self.client is not None:
                 self.client.close()
-            if self.cluster is not None:
-                self.cluster.close()
         finally:
-            self.client = self.cluster = self.head_start = None
-            if self._config is not None:
-                self._config.__exit__(None, None, None)
-                self._config = None
+            self.client = self.local = None
             if self.scratch is not None:
                 shutil.rmtree(self.scratch, ignore_errors=True)
                 self.scratch = None
@@ -220,67 +193,39 @@ class RunPool:
                 except Exception as exc:
                     yield index, exc
             return
-        items = list(items)
-        arrived: queue.Queue = queue.Queue()   # ("item", index, result), ("lost", index), ("batch", future)
-        futures: dict[Any, list[int]] = {}
+        if self.local is not None:
+            yield from self.local.run(task, items)
+            return
+        yield from self._on_cluster(task, list(items))
 
-        def submit(indices: list[int]) -> None:
-            for size in batch_sizes(len(indices), self.workers):
+    def _on_cluster(self, task: Callable[[Any], Any], items: list[Any]) -> Iterator[tuple[int, Any]]:
+        arrived: queue.Queue = queue.Queue()   # the futures of batches as they finish
+        futures: dict[Any, list[int]] = {}
+        indices = list(range(len(items)))
+        try:
+            for size in batch_sizes(len(items), self.workers):
                 chosen, indices = indices[:size], indices[size:]
                 future = self.client.submit(_run_batch, task, [items[i] for i in chosen], self.scratch,
                                             pure=False, retries=RETRIES)
                 futures[future] = chosen
-                future.add_done_callback(lambda done: arrived.put(("batch", done)))
-
-        try:
-            if self.client is None:
-                led = self.head_start is not None and self.head_start.lead(task, items, arrived)
-                try:
-                    self._start_local()
-                except BaseException:   # interrupted, or no cluster: what the head start has done is not lost
-                    if led:
-                        self.head_start.stop()
-                        yield from _finished(arrived)
-                    raise
-                rest = self.head_start.stop() if led else list(range(len(items)))
-                self.head_start_items += len(items) - len(rest)
-            else:
-                rest = list(range(len(items)))
-            submit(rest)
+                future.add_done_callback(arrived.put)
             left = len(items)
             while left:
-                for index, result in self._arrivals(arrived, futures, submit):
-                    left -= 1
-                    yield index, result
+                try:
+                    future = arrived.get(timeout=POLL_S)
+                except queue.Empty:
+                    continue
+                chosen = futures[future]
+                try:
+                    results = [value for _, value in future.result()]
+                except Exception as exc:  # the worker died more often than the retries allow
+                    lost = WorkerLost(f"worker lost: {type(exc).__name__}: {exc}")
+                    results = [lost] * len(chosen)
+                left -= len(chosen)
+                yield from zip(chosen, results)
         finally:
             for future in futures:   # an interrupted caller leaves nothing running
                 future.cancel()
-            if self.head_start is not None:
-                self.head_start.stop()
-
-    @staticmethod
-    def _arrivals(arrived: queue.Queue, futures: dict, submit) -> list[tuple[int, Any]]:
-        """What the next message brings: one item of the head start, the items of a batch, or nothing (an
-        item the head start died running, handed to the cluster)."""
-        while True:
-            try:
-                message = arrived.get(timeout=POLL_S)
-                break
-            except queue.Empty:
-                continue
-        if message[0] == "item":
-            return [(message[1], message[2])]
-        if message[0] == "lost":
-            submit([message[1]])
-            return []
-        future = message[1]
-        indices = futures[future]
-        try:
-            results = [value for _, value in future.result()]
-        except Exception as exc:  # the worker died more often than the retries allow
-            lost = WorkerLost(f"worker lost: {type(exc).__name__}: {exc}")
-            results = [lost] * len(indices)
-        return list(zip(indices, results))
 
     def ordered(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[Any]:
         """task(item) for every item, in the items' order (those that finish early wait); an exception of
@@ -295,17 +240,6 @@ class RunPool:
                 if isinstance(result, BaseException):
                     raise result
                 yield result
-
-
-def _finished(arrived: queue.Queue) -> Iterator[tuple[int, Any]]:
-    """The items already on `arrived`, without waiting for more."""
-    while True:
-        try:
-            message = arrived.get_nowait()
-        except queue.Empty:
-            return
-        if message[0] == "item":
-            yield message[1], message[2]
 
 
 def _import_all(modules: Sequence[str]) -> None:

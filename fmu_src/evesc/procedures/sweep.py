@@ -1,8 +1,9 @@
-"""`evesc sweep`: a grid of runs on Dask distributed.
+"""`evesc sweep`: a grid of runs on local worker processes or on a Dask cluster.
 
 Local worker processes by default (the FMUs share one interpreter per process,
-so threads would not run in parallel; one worker is this process), or an existing
-cluster (run_pool.py: workers forked warm, FMUs extracted once per worker, batches).
+so threads would not run in parallel; one worker is this process), or the workers
+of an existing Dask cluster with `--scheduler` (run_pool.py: local workers forked
+warm with the FMUs extracted; batches on a cluster).
 ``runs.csv`` grows as results arrive, one row per grid point; a failing run is a
 row with its error, never the end of the sweep; running the same sweep into the
 same directory again skips the points already done.
@@ -235,10 +236,11 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     """Run every grid point (skipping those runs.csv already holds); returns all rows, old and new.
 
     `runner(scn, point, mode, fmu_dir) -> row` runs one point on a worker (run_point unless a caller
-    wraps it). One local worker runs the points in this process; more run them on Dask (run_pool.py). A
-    worker that dies is replaced and its batch retried. Rows already in runs.csv are reused only if
-    sweep.json says they were made by the same scenario, mode and physics code; otherwise the sweep is
-    refused naming what differs (`fresh`: start over).
+    wraps it). One local worker runs the points in this process; more are local worker processes, and
+    `scheduler` the workers of an existing Dask cluster (run_pool.py). A worker that dies is replaced and
+    its points retried. Rows already in runs.csv are reused only if sweep.json says they were made by the
+    same scenario, mode and physics code; otherwise the sweep is refused naming what differs (`fresh`:
+    start over).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -270,9 +272,6 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
             rows.append(row)
             bar.advance()
         elapsed = bar.finish()
-        if progress and pool.head_start_items:
-            print(f"sweep: the cluster was ready after {pool.startup_s:.1f} s; the head start took "
-                  f"{pool.head_start_items} points meanwhile", file=sys.stderr)
         if progress:
             print(f"sweep: {len(todo)} points in {elapsed:.1f} s ({60.0 * len(todo) / elapsed:.0f} runs per "
                   f"minute)", file=sys.stderr)
@@ -296,7 +295,7 @@ def _where(pool: RunPool) -> str:
     if pool.scheduler:
         return (f"runs on the cluster at {pool.scheduler}, {pool.workers} worker{plural}, ready in "
                 f"{pool.startup_s:.1f} s")
-    return f"runs on a local cluster of {pool.workers} worker{plural}, starting (the first points run meanwhile)"
+    return f"runs on {pool.workers} local worker processes, ready in {pool.startup_s:.1f} s"
 
 
 def _error_text(exc: BaseException) -> str:

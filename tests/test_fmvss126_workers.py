@@ -1,5 +1,6 @@
-"""The FMVSS 126 procedure on Dask workers (run_pool.py) gives the serial procedure's results bit for bit, in
-its order; the pool's batches cover every item once, and a failing item is its own result, not the end."""
+"""The FMVSS 126 procedure on local worker processes and on a Dask cluster (run_pool.py) gives the serial
+procedure's results bit for bit, in its order; the batches sent to a cluster cover every item once, and a
+failing item is its own result, not the end."""
 
 import json
 import re
@@ -20,15 +21,18 @@ def without_timings(value):
     return value
 
 
-def test_two_workers_give_the_serial_procedure_bit_for_bit(built_fmus):
+@pytest.mark.parametrize("where", ["local", "dask"])
+def test_two_workers_give_the_serial_procedure_bit_for_bit(built_fmus, where, request):
     base = fmvss126.base_scenario()
     outcomes = {}
-    for workers in (1, 2):
+    pools = {"serial": {"workers": 1}, "pooled": {"workers": 2} if where == "local" else
+             {"scheduler": request.getfixturevalue("dask_scheduler")}}
+    for name, pool in pools.items():
         lines = []
         report, kept = fmvss126.run_procedure(base, mode="cosim", fmu_dir=built_fmus, amplitudes=[5, 6],
-                                              workers=workers, log=lines.append)
-        outcomes[workers] = (report, kept, [re.sub(r"[0-9.]+ s wall", "", line) for line in lines])
-    (serial, serial_kept, serial_log), (pooled, pooled_kept, pooled_log) = outcomes[1], outcomes[2]
+                                              log=lines.append, **pool)
+        outcomes[name] = (report, kept, [re.sub(r"[0-9.]+ s wall", "", line) for line in lines])
+    (serial, serial_kept, serial_log), (pooled, pooled_kept, pooled_log) = outcomes["serial"], outcomes["pooled"]
     # bitwise: JSON keeps every digit of a float
     assert json.dumps(without_timings(pooled)) == json.dumps(without_timings(serial))
     assert pooled_log == serial_log and len(serial_log) == 2 + 1 + 8
@@ -51,10 +55,11 @@ def fails_on_three(item):
     return item * item
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_a_failing_item_is_its_result_and_the_order_is_kept(workers):
-    with RunPool(workers, mode="mono") as pool:
-        assert pool.in_process is (workers == 1)
+@pytest.mark.parametrize("where", ["in process", "local", "dask"])
+def test_a_failing_item_is_its_result_and_the_order_is_kept(where, request):
+    scheduler = request.getfixturevalue("dask_scheduler") if where == "dask" else None
+    with RunPool(1 if where == "in process" else 2, scheduler, mode="mono") as pool:
+        assert pool.in_process is (where == "in process")
         found = dict(pool.unordered(fails_on_three, list(range(6))))
         ordered = pool.ordered(fails_on_three, list(range(6)))
         assert [next(ordered) for _ in range(3)] == [0, 1, 4]

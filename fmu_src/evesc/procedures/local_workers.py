@@ -1,0 +1,243 @@
+"""Local worker processes for the runs of a sweep or of the FMVSS 126 procedure (run_pool.py).
+
+The workers are forked from this process once it has imported what a run needs (numpy, fmpy, evesc) and
+extracted the FMUs, so each is ready in milliseconds and starts with all of it; where there is no fork
+(Windows) they are spawned and import it themselves. A thread of this process per worker hands it one item at
+a time over a pipe and puts the result where the caller collects them, so a worker never waits for a batch of
+another and the last items end together. Items, task and results travel by cloudpickle, as Dask sends them,
+so what runs on a Dask worker runs here.
+
+Why not a Dask LocalCluster on one machine: on two cores its fixed cost, importing distributed (0.24 s) and
+the scheduler's, nannies' and workers' event loops, is about 0.5 s of CPU for a 16-point sweep of 0.09 s runs
+(benchmarks/NOTES.md), CPU the runs need; and it does nothing here that these few lines do not. Dask is for
+runs that go beyond this machine (`--scheduler`). As there, an item whose worker dies running it runs again
+on a replacement, RETRIES times, and then is WorkerLost; a caller that leaves (a Ctrl-C, an error) kills the
+workers that are running an item instead of waiting for it.
+"""
+
+from __future__ import annotations
+
+import collections
+import functools
+import itertools
+import multiprocessing
+import queue
+import threading
+from typing import Any, Callable, Iterator, Sequence
+
+STOP = b""            # to a worker: exit
+TASK, ITEM = b"T", b"I"   # the first byte of a message: the task of the items that follow, or an item
+JOIN_S = 5.0          # a worker told to stop that is still there after this is killed
+RETRIES = 2           # an item whose worker died runs again on a replacement, this many times
+POLL_S = 0.5          # a wait for results looks up this often (a Ctrl-C is taken within it)
+NAME = "evesc-worker"
+
+
+class WorkerLost(Exception):
+    """An item's worker died more often than the retries allow."""
+
+
+def start_method() -> str:
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+class _Worker:
+    """One process and this end of its pipe; `task_id`: the task it holds, `running`: the item it runs."""
+
+    def __init__(self, context, prepare: Callable[[], None], name: str, others: Sequence[_Worker]):
+        self.conn, child = context.Pipe()
+        # A forked worker gets copies of this process's pipe ends, its own and the other workers': it closes
+        # them first, or it would not see its pipe end (and exit) when this process dies.
+        inherited = (self.conn, *(w.conn for w in others)) if context.get_start_method() == "fork" else ()
+        self.process = context.Process(target=_serve, args=(child, prepare, inherited), name=name, daemon=True)
+        self.process.start()
+        child.close()
+        self.task_id: int | None = None
+        self.running: int | None = None
+
+    def stop(self) -> None:
+        try:
+            self.conn.send_bytes(STOP)
+        except OSError:   # gone already
+            pass
+
+    def end(self) -> None:
+        self.process.join(JOIN_S)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.conn.close()
+
+
+class _Call:
+    """One `run()`: the items, which are left (`todo`), how often each one's worker died, and where the
+    results go."""
+
+    def __init__(self, call_id: int, task: bytes, items: list[Any]):
+        self.id, self.task, self.items = call_id, task, items
+        self.todo = collections.deque(range(len(items)))
+        self.deaths: collections.Counter = collections.Counter()
+        self.results: queue.Queue = queue.Queue()   # (index, result or the exception in its place)
+        self.open = True                            # False once the caller has left
+
+
+class LocalWorkers:
+    """`LocalWorkers(count, prepare)` starts the processes (`prepare()` runs in each first: temp folder,
+    signals); `run(task, items)` yields (index, task(items[index])) as they finish; `close()` ends them."""
+
+    def __init__(self, count: int, prepare: Callable[[], None]):
+        self._context = multiprocessing.get_context(start_method())
+        self._prepare = prepare
+        self._lock = threading.Lock()
+        self._calls = itertools.count()
+        self._workers: list[_Worker] = []
+        self.replaced = 0   # workers started in place of one that died
+        try:
+            for slot in range(count):
+                self._workers.append(self._start(slot))
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, slot: int) -> _Worker:
+        return _Worker(self._context, self._prepare, f"{NAME}-{slot + 1}", self._workers)
+
+    def run(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        """Each item once, in the order they finish; an exception (the task's, WorkerLost, or the one that
+        kept an item or its result from travelling) in place of its result. A task that cannot be pickled
+        is refused here, before anything runs."""
+        import cloudpickle
+        call = _Call(next(self._calls), TASK + cloudpickle.dumps(task), list(items))
+        if not call.items:
+            return
+        for slot, worker in enumerate(self._workers):   # one killed when an earlier caller left
+            if not worker.process.is_alive():
+                worker.end()
+                self._workers[slot] = self._start(slot)
+        feeders = [threading.Thread(target=self._feed, args=(slot, call), name=f"{NAME}-feed-{slot + 1}",
+                                    daemon=True) for slot in range(len(self._workers))]
+        for feeder in feeders:
+            feeder.start()
+        try:
+            for _ in range(len(call.items)):
+                while True:
+                    try:
+                        yield call.results.get(timeout=POLL_S)
+                        break
+                    except queue.Empty:
+                        continue
+        finally:
+            with self._lock:
+                call.open = False
+                busy = [w for w in self._workers if w.running is not None]
+            for worker in busy:   # the caller left: nothing keeps running (its feeder sees the pipe end)
+                worker.process.kill()
+            for feeder in feeders:
+                feeder.join()
+
+    def _feed(self, slot: int, call: _Call) -> None:
+        """Hands the items to the worker of `slot`, one at a time, until none is left; replaces the worker
+        if it dies."""
+        import cloudpickle
+        while True:
+            with self._lock:
+                if not call.open or not call.todo:
+                    return
+                index = call.todo.popleft()
+                worker = self._workers[slot]
+                worker.running = index
+            try:
+                message = ITEM + cloudpickle.dumps(call.items[index])
+            except Exception as exc:   # this item cannot travel: its error, not the end of the others
+                self._finished(worker, call, index, exc)
+                continue
+            try:
+                if worker.task_id != call.id:
+                    worker.conn.send_bytes(call.task)
+                    worker.task_id = call.id
+                worker.conn.send_bytes(message)
+                reply = worker.conn.recv_bytes()
+            except (EOFError, OSError):   # the worker died (killed, or its run crashed the interpreter)
+                if not self._replace(slot, worker, call, index):
+                    return
+                continue
+            try:
+                result = cloudpickle.loads(reply)
+            except Exception as exc:   # a result this process cannot read is its item's error
+                result = exc
+            self._finished(worker, call, index, result)
+
+    def _finished(self, worker: _Worker, call: _Call, index: int, result: Any) -> None:
+        with self._lock:
+            worker.running = None
+        call.results.put((index, result))
+
+    def _replace(self, slot: int, worker: _Worker, call: _Call, index: int) -> bool:
+        """After `worker` died running `index`: the item runs again (first of those left) or, after RETRIES,
+        is WorkerLost; a new worker takes the slot. False if the caller has left (it killed the worker)."""
+        worker.process.join(JOIN_S)
+        with self._lock:
+            worker.running = None
+            if not call.open:
+                return False
+            call.deaths[index] += 1
+            if call.deaths[index] > RETRIES:
+                call.results.put((index, WorkerLost(f"worker lost: it died running this item {RETRIES + 1} "
+                                                    f"times (last exit code {worker.process.exitcode})")))
+            else:
+                call.todo.appendleft(index)
+        worker.end()
+        replacement = self._start(slot)
+        with self._lock:
+            self._workers[slot] = replacement
+            self.replaced += 1
+        return True
+
+    def close(self) -> None:
+        """Every worker ended: told to stop (killed if it is running an item, or still there after JOIN_S)."""
+        with self._lock:
+            workers, self._workers = self._workers, []
+        for worker in workers:
+            if worker.running is not None:
+                worker.process.kill()
+            else:
+                worker.stop()
+        for worker in workers:
+            worker.end()
+
+
+def _raise(exc: BaseException, item: Any) -> Any:
+    raise exc
+
+
+def _serve(conn, prepare: Callable[[], None], inherited: Sequence[Any]) -> None:
+    """In a worker: items until told to stop or this process's end of the pipe is gone; each result, or the
+    exception in its place."""
+    for other in inherited:
+        other.close()
+    import cloudpickle
+    prepare()
+    task: Callable[[Any], Any] = functools.partial(_raise, RuntimeError("no task was sent before the item"))
+    while True:
+        try:
+            message = conn.recv_bytes()
+        except EOFError:
+            return
+        if message == STOP:
+            return
+        kind, body = message[:1], message[1:]
+        if kind == TASK:
+            try:
+                task = cloudpickle.loads(body)
+            except Exception as exc:   # every item of this task gets the reason
+                task = functools.partial(_raise, exc)
+            continue
+        try:
+            result = task(cloudpickle.loads(body))
+        except Exception as exc:
+            result = exc
+        try:
+            reply = cloudpickle.dumps(result)
+        except Exception as exc:
+            reply = cloudpickle.dumps(RuntimeError(f"the result could not be pickled: {type(exc).__name__}: {exc}"))
+        conn.send_bytes(reply)
