@@ -9,6 +9,7 @@ Wall times are time.perf_counter(); cpu_s is the process's CPU time (less sensit
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import tempfile
@@ -102,28 +103,34 @@ def libcosim(duration: float, step: float, repeat: int = 1, dense: bool = False)
         return _best(once, repeat)
 
 
-def sweep(workers: int, points: int, duration: float) -> dict:
-    """evesc.procedures.sweep.sweep on a local Dask cluster of `workers` processes: runs per minute.
+def sweep(workers: int, points: int, duration: float, on: str = "dask") -> dict:
+    """evesc.procedures.sweep.sweep over `points` runs: runs per minute.
 
-    The cluster is started first and its workers import evesc (what a long sweep pays once); the sweep then
-    runs on it through its scheduler address, so `runs_per_minute` is the throughput of the runs themselves
-    (FMU extraction per worker, scheduling, summaries and runs.csv included) and `startup_s` is apart.
+    `on="dask"`: on a Dask LocalCluster of `workers` processes, what `--scheduler` connects to. The cluster is
+    started first and its workers import evesc (what a long sweep pays once); the sweep then runs on it through
+    its scheduler address, so `runs_per_minute` is the throughput of the runs themselves (FMU extraction per
+    worker, scheduling, summaries and runs.csv included) and `startup_s` is apart. `on="local"`: what
+    `--workers` does, local worker processes (in this process for one), their start included.
     """
-    from dask.distributed import Client, LocalCluster
-
     from evesc.procedures import sweep as sweeper
     scn = scenario(duration)
     amplitudes = [round(2.0 + 3.0 * i / max(1, points // 2 - 1), 3) for i in range(max(1, points // 2))]
     grid = {"esc.enabled": [True, False], "driver.amplitude": amplitudes}
     n = len(sweeper.grid_points(grid))
-    start = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
-        client.run(_warm_up)
-        startup = time.perf_counter() - start
+    startup = 0.0
+    with contextlib.ExitStack() as stack:
+        pool = {"workers": workers}
+        if on == "dask":
+            from dask.distributed import Client, LocalCluster
+            start = time.perf_counter()
+            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                       dashboard_address=None))
+            stack.enter_context(Client(cluster)).run(_warm_up)
+            startup = time.perf_counter() - start
+            pool = {"scheduler": cluster.scheduler_address}
         with tempfile.TemporaryDirectory(prefix="evesc-bench-sweep-") as tmp:
             start = time.perf_counter()
-            rows = sweeper.sweep(scn, grid, Path(tmp), scheduler=cluster.scheduler_address, progress=False)
+            rows = sweeper.sweep(scn, grid, Path(tmp), progress=False, **pool)
             wall = time.perf_counter() - start
     failed = [r for r in rows if r.get("error")]
     return {"wall_s": wall, "startup_s": startup, "points": n, "failed": len(failed),

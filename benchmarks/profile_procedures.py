@@ -3,9 +3,9 @@ round): a timeline of each command run in this process, and the interpreter's ex
 
     .venv/bin/python benchmarks/profile_procedures.py [--workers 2] [--plots-in-turn]
 
-1. Timeline (seconds from the command's start): the pool entered (with two or more workers the head start is
-   forked then), the workers ready, the first result, how many items the head start took, FMVSS 126's reference
-   angle, the runs' end, and the plots (the sweep's map; FMVSS 126's four, drawn at once, or one after another
+1. Timeline (seconds from the command's start): the pool entered (with two or more workers they are forked
+   then), the workers ready, the first result (a tree of the fifth round: how many items its head start took
+   while the cluster started), FMVSS 126's reference angle, the runs' end, and the plots (the sweep's map; FMVSS 126's four, drawn at once, or one after another
    with --plots-in-turn).
 2. The exit: each command run as the program in a subprocess, from its return to the process's end (the
    interpreter's teardown), three times.
@@ -59,15 +59,17 @@ def timeline(command: list[str], workers: int, plots_in_turn: bool) -> list[tupl
 
     def first_result(original):
         def unordered(pool, task, items):
-            first, ahead = True, lambda: getattr(pool, "head_start_items", 0)
+            # Trees of the fifth round counted the items their head start took while the cluster started.
+            first, ahead = True, lambda: (f"; {pool.head_start_items} taken by the head start"
+                                          if hasattr(pool, "head_start_items") else "")
             try:
                 for pair in original(pool, task, items):
                     if first:
-                        mark(f"first result ({ahead()} items taken by the head start so far)")
+                        mark(f"first result{ahead()}")
                         first = False
                     yield pair
             finally:   # the caller may stop asking once it has every item (fmvss126 zips the plan with them)
-                mark(f"the runs done ({len(items)} items; {ahead()} taken by the head start in all)")
+                mark(f"the runs done ({len(items)} items{ahead()})")
         return unordered
 
     def in_turn(jobs) -> None:

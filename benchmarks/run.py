@@ -65,6 +65,8 @@ def plan(quick: bool, repeat: int) -> list[tuple[str, str, dict]]:
     points = 4 if quick else 8
     for workers in (1, 2):
         jobs.append((f"sweep/{workers}", "sweep", {"workers": workers, "points": points, "duration": 6.0}))
+        jobs.append((f"sweep/local/{workers}", "sweep", {"workers": workers, "points": points, "duration": 6.0,
+                                                          "on": "local"}))
     for name in ("sweep", "fmvss126"):
         for workers in (1, 2):
             jobs.append((f"procedure/{name}/{workers}", "procedure", {"name": name, "workers": workers,
@@ -179,10 +181,15 @@ def figures(results: dict) -> list[tuple[str, float | None, str, str]]:
     rows.append(("libcosim / evesc jacobi wall time, H = 1ms, both with solver.dense_output",
                  lib / ours if lib and ours else None, "x", f">= {TARGET_LIBCOSIM_RATIO:g}"))
     for workers in (1, 2):
-        rows.append((f"sweep throughput, {workers} worker{'s' if workers > 1 else ''} "
-                     f"({get(f'sweep/{workers}', 'points')} runs of 6 s, H = 1 ms)",
+        rows.append((f"sweep throughput, {workers} worker{'s' if workers > 1 else ''} on a Dask cluster (--scheduler; "
+                     f"{get(f'sweep/{workers}', 'points')} runs of 6 s, H = 1 ms)",
                      get(f"sweep/{workers}", "runs_per_minute"), "runs/min", ""))
     rows.append(("  Dask cluster start-up, 2 workers (not in the throughput)", get("sweep/2", "startup_s"), "s", ""))
+    for workers in (1, 2):
+        where = "local worker processes, their start included" if workers > 1 else "in-process"
+        rows.append((f"sweep throughput, {workers} worker{'s' if workers > 1 else ''} ({where}; "
+                     f"{get(f'sweep/local/{workers}', 'points')} runs)",
+                     get(f"sweep/local/{workers}", "runs_per_minute"), "runs/min", ""))
     for name, label, target in (("sweep", "evesc sweep, 16 points of the 6 s sine with dwell", TARGET_SWEEP_SPEEDUP),
                                 ("fmvss126", "evesc fmvss126, the whole procedure", TARGET_FMVSS126_SPEEDUP)):
         one, two = get(f"procedure/{name}/1", "wall_s"), get(f"procedure/{name}/2", "wall_s")
