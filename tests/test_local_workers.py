@@ -58,11 +58,11 @@ def test_every_item_once_on_both_workers():
 class _workers:
     """LocalWorkers as a context manager, closed at the end."""
 
-    def __init__(self, count):
-        self.count = count
+    def __init__(self, count, before_fork=None):
+        self.count, self.before_fork = count, before_fork
 
     def __enter__(self):
-        self.workers = LocalWorkers(self.count, prepare)
+        self.workers = LocalWorkers(self.count, prepare, self.before_fork)
         return self.workers
 
     def __exit__(self, *exc):
@@ -92,9 +92,10 @@ def die_once(marker, item):
 
 
 def test_an_item_whose_worker_dies_runs_again_on_a_replacement(tmp_path):
-    with _workers(2) as workers:
+    asked = []   # the replacement is forked once the caller's threads allow it (an import finished)
+    with _workers(2, before_fork=lambda: asked.append(time.perf_counter())) as workers:
         found = dict(workers.run(functools.partial(die_once, str(tmp_path / "died")), range(6)))
-        assert (tmp_path / "died").exists() and workers.replaced == 1
+        assert (tmp_path / "died").exists() and workers.replaced == len(asked) == 1
         again = dict(workers.run(square_where, range(20)))
     assert found == {i: i for i in range(6)}
     assert [again[i][0] for i in range(20)] == [i * i for i in range(20)]

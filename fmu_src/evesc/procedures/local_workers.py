@@ -83,11 +83,16 @@ class _Call:
 
 class LocalWorkers:
     """`LocalWorkers(count, prepare)` starts the processes (`prepare()` runs in each first: temp folder,
-    signals); `run(task, items)` yields (index, task(items[index])) as they finish; `close()` ends them."""
+    signals); `run(task, items)` yields (index, task(items[index])) as they finish; `close()` ends them.
 
-    def __init__(self, count: int, prepare: Callable[[], None]):
+    The first workers are forked before this process starts any thread of its own; one that replaces a dead
+    worker is forked while the feeding threads run. `before_fork()` is called first then: the caller's own
+    threads (an import under way, whose module locks a child would inherit held) finish there."""
+
+    def __init__(self, count: int, prepare: Callable[[], None], before_fork: Callable[[], None] | None = None):
         self._context = multiprocessing.get_context(start_method())
         self._prepare = prepare
+        self._before_fork = before_fork
         self._lock = threading.Lock()
         self._calls = itertools.count()
         self._workers: list[_Worker] = []
@@ -102,6 +107,12 @@ class LocalWorkers:
     def _start(self, slot: int) -> _Worker:
         return _Worker(self._context, self._prepare, f"{NAME}-{slot + 1}", self._workers)
 
+    def _restart(self, slot: int) -> _Worker:
+        """A worker in place of one that is gone, forked once the caller's threads allow it."""
+        if self._before_fork is not None:
+            self._before_fork()
+        return self._start(slot)
+
     def run(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         """Each item once, in the order they finish; an exception (the task's, WorkerLost, or the one that
         kept an item or its result from travelling) in place of its result. A task that cannot be pickled
@@ -113,7 +124,7 @@ class LocalWorkers:
         for slot, worker in enumerate(self._workers):   # one killed when an earlier caller left
             if not worker.process.is_alive():
                 worker.end()
-                self._workers[slot] = self._start(slot)
+                self._workers[slot] = self._restart(slot)
         feeders = [threading.Thread(target=self._feed, args=(slot, call), name=f"{NAME}-feed-{slot + 1}",
                                     daemon=True) for slot in range(len(self._workers))]
         for feeder in feeders:
@@ -187,7 +198,7 @@ class LocalWorkers:
             else:
                 call.todo.appendleft(index)
         worker.end()
-        replacement = self._start(slot)
+        replacement = self._restart(slot)
         with self._lock:
             self._workers[slot] = replacement
             self.replaced += 1

@@ -142,7 +142,8 @@ class RunPool:
                     extract_fmus(self.fmu_dir)
                 self.scratch = tempfile.mkdtemp(prefix="evesc-runs-")
                 self.local = LocalWorkers(self.workers, functools.partial(_warm_worker, self.scratch,
-                                                                          self.fmu_dir, self.mode))
+                                                                          self.fmu_dir, self.mode),
+                                          before_fork=self._imports_done)
                 self._ready()
         except BaseException:
             self.close()
@@ -167,6 +168,10 @@ class RunPool:
             self._importer = threading.Thread(target=_import_all, args=(self.meanwhile,), name="evesc-imports",
                                               daemon=True)
             self._importer.start()
+
+    def _imports_done(self) -> None:
+        if self._importer is not None:
+            self._importer.join()
 
     def close(self) -> None:
         try:
