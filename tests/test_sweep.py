@@ -160,3 +160,11 @@ def test_a_sweep_removes_its_workers_temp_folders_even_of_a_killed_one(fmus, tmp
     assert (tmp_path / "died").exists()                   # a worker really died after unzipping its FMUs
     assert proc.stdout.split() == ["3", "0"]
     assert [p.name for p in temp.iterdir() if p.name.startswith("evesc-")] == []
+
+
+def test_no_more_local_workers_than_points(fmus, tmp_path, capsys):
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 0.2})
+    sweep(scn, parse_grid(["road.mu=0.5"]), tmp_path / "one", workers=4, mode="mono", fmu_dir=fmus)
+    assert "sweep: runs in this process (one worker)" in capsys.readouterr().err
+    sweep(scn, parse_grid(["road.mu=0.5,0.7,0.9"]), tmp_path / "three", workers=8, mode="mono", fmu_dir=fmus)
+    assert "sweep: runs on 3 local worker processes" in capsys.readouterr().err

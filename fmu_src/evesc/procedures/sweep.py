@@ -260,6 +260,8 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         from ..fmi.build import ensure_fmus
         ensure_fmus(fmu_dir)
     draws_map = len([k for k in grid if k != "esc.enabled"]) >= 2
+    if scheduler is None:   # no idle local workers: one point runs in this process
+        workers = min(workers or os.cpu_count() or 1, len(todo))
     with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=MAP_MODULES if draws_map else ()) as pool:
         if progress:
             print(f"sweep: {_where(pool)}", file=sys.stderr)
