@@ -9,6 +9,10 @@
 2. `--loops` fresh interpreters (PYTHONMALLOC=debug) that build the FMUs, send a NaN input to EvVehicle
    (fmi2Discard), terminate and free it, then run 50 instantiate / 10 doSteps / terminate / free cycles
    through fmpy's FMU2Slave, gc.collect() between calls: each must exit 0.
+3. `--sweeps` two-worker sweeps (16 points of the 6 s sine with dwell, `evesc sweep --workers 2`), each sent a
+   signal at a random instant of its run, in turn: SIGINT to its whole process group (a terminal's Ctrl-C),
+   SIGTERM to the group, SIGINT and SIGTERM to the command alone: each must end with exit 0, 130 or 143, leave
+   no process of its group, nothing in its TMPDIR, and a runs.csv that reads whole (the rows done).
 `--load N` keeps N busy-looping processes (nice 19) running meanwhile: the "under full CPU load" of the issue.
 """
 
@@ -99,6 +103,70 @@ def interrupted_runs(n: int, fmu_dir: str, work: Path, duration: float) -> list[
     return problems
 
 
+SWEEP_SIGNALS = (("group", signal.SIGINT), ("group", signal.SIGTERM), ("command", signal.SIGINT),
+                 ("command", signal.SIGTERM))
+
+
+def interrupted_sweeps(n: int, fmu_dir: str, work: Path) -> list[str]:
+    import csv
+    problems, codes = [], {}
+
+    def start(i: int) -> subprocess.Popen:
+        temp = work / f"sweep-tmp{i}"
+        temp.mkdir()
+        return subprocess.Popen([str(Path(sys.executable).parent / "evesc"), "sweep", "scenarios/sine_with_dwell.toml",
+                                 "--grid", "road.mu=0.5,0.7,0.9,1.0", "--grid", "driver.amplitude=2,2.5,3,3.5",
+                                 "--workers", "2", "--no-progress", "--fmu-dir", fmu_dir,
+                                 "--out", str(work / f"sweep{i}")],
+                                cwd=ROOT, env={**os.environ, "TMPDIR": str(temp), "PYTHONFAULTHANDLER": "1"},
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True, preexec_fn=_default_sigint)
+    started = time.perf_counter()
+    start(-1).communicate(timeout=300)
+    whole = time.perf_counter() - started
+    print(f"a whole sweep: {whole:.2f} s", flush=True)
+    for i in range(n):
+        where, sig = SWEEP_SIGNALS[i % len(SWEEP_SIGNALS)]
+        proc = start(i)
+        delay = random.uniform(0.05, 1.1 * whole)
+        time.sleep(delay)
+        try:
+            (os.killpg if where == "group" else os.kill)(proc.pid, sig)
+        except ProcessLookupError:   # it had finished
+            pass
+        what = f"sweep {i} ({signal.Signals(sig).name} to the {where} at {delay:.3f} s)"
+        try:
+            _, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            _, err = proc.communicate()
+            problems.append(f"{what}: still running after 120 s: {err.strip()[-3000:]}")
+            continue
+        codes[proc.returncode] = codes.get(proc.returncode, 0) + 1
+        if proc.returncode not in (0, 130, 143):
+            problems.append(f"{what}: exit {proc.returncode}: {err.strip()[-3000:]}")
+        time.sleep(0.3)
+        try:
+            os.killpg(proc.pid, 0)
+            problems.append(f"{what}: a process of its group is left")
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        left = sorted(p.name for p in (work / f"sweep-tmp{i}").iterdir())
+        if left:
+            problems.append(f"{what}: left {left} in its TMPDIR")
+        runs = work / f"sweep{i}" / "runs.csv"
+        if runs.exists():
+            with open(runs, newline="") as handle:
+                rows = list(csv.DictReader(handle))
+            if any(None in row or None in row.values() for row in rows):
+                problems.append(f"{what}: runs.csv has a row cut short")
+    for problem in problems:
+        print(problem, flush=True)
+    print(f"interrupted sweeps: {n}, exit codes {dict(sorted(codes.items()))}", flush=True)
+    return problems
+
+
 def _default_sigint() -> None:
     # A process started in the background by a shell without job control inherits SIGINT ignored, and a
     # Python started so keeps it ignored: the runs would never be interrupted.
@@ -124,6 +192,7 @@ def main() -> int:
     parser.add_argument("--loops", type=int, default=200)
     parser.add_argument("--load", type=int, default=2)
     parser.add_argument("--duration", type=float, default=10.0, help="s of the sine with dwell per run")
+    parser.add_argument("--sweeps", type=int, default=40)
     args = parser.parse_args()
     import multiprocessing
     burners = [multiprocessing.Process(target=burn, daemon=True) for _ in range(args.load)]
@@ -135,7 +204,8 @@ def main() -> int:
             from evesc.fmi.build import build_fmus
             fmu_dir = str(work / "fmus")
             build_fmus(fmu_dir)
-            problems = interrupted_runs(args.runs, fmu_dir, work, args.duration) + recipe_loops(args.loops, work)
+            problems = (interrupted_runs(args.runs, fmu_dir, work, args.duration) + recipe_loops(args.loops, work)
+                        + interrupted_sweeps(args.sweeps, fmu_dir, work))
     finally:
         for b in burners:
             b.terminate()
