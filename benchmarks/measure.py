@@ -143,7 +143,7 @@ def _warm_up():
 
 
 def procedure(name: str, workers: int, repeat: int = 1) -> dict:
-    """The wall time of a whole `evesc` command as a user types it, interpreter and cluster start-up, FMU
+    """The wall time of a whole `evesc` command as a user types it, interpreter and worker start-up, FMU
     extraction, the runs and the files included: `sweep` over 16 points of the 6 s sine with dwell, or the
     whole FMVSS 126 procedure (co-simulation)."""
     import subprocess

@@ -50,7 +50,7 @@ def test_an_error_first_keeps_every_later_column(tmp_path):
 def test_a_resume_over_other_runs_is_refused_naming_what_differs(tmp_path, changed, mode, message):
     runs = RunsFile(tmp_path / "runs.csv", GRID, sweep_identity(BASE, "cosim"))
     runs.append(good("0.001"))
-    with pytest.raises(ScenarioError) as error:   # before any cluster starts
+    with pytest.raises(ScenarioError) as error:   # before any worker starts
         sweep(BASE.with_overrides(changed), parse_grid(["cosim.step=0.001"]), tmp_path, mode=mode, progress=False)
     text = str(error.value)
     assert text.startswith(f"{tmp_path / 'runs.csv'}: holds runs of another sweep (")

@@ -245,7 +245,7 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = grid_points(grid)
-    for point in points:  # a bad key or value fails here, before any cluster starts
+    for point in points:  # a bad key or value fails here, before any worker starts
         scn.with_overrides(point)
     runs = RunsFile(out / "runs.csv", list(grid), sweep_identity(scn, mode), fresh=fresh)
     todo = [p for p in points if point_key(p) not in runs.done]
