@@ -243,3 +243,22 @@ def test_a_ctrl_c_ends_the_sweep_cleanly_with_the_rows_done(tmp_path):
     with pytest.raises(ProcessLookupError):              # nothing of the command's group is left
         os.killpg(proc.pid, 0)
     assert [p.name for p in temp.iterdir()] == []
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity here")
+def test_by_default_as_many_workers_as_cores_this_process_may_run_on():
+    script = textwrap.dedent("""
+        import os
+        from evesc.procedures.run_pool import RunPool
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})   # as `taskset -c 0` or a container's cpuset
+        pool = RunPool()
+        print(pool.workers, pool.in_process)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.stdout.split() == ["1", "True"], proc.stderr[-2000:]
+
+
+def test_workers_are_forked_only_on_linux(monkeypatch):
+    for platform, method in (("linux", "fork"), ("darwin", "spawn"), ("win32", "spawn")):
+        monkeypatch.setattr(sys, "platform", platform)
+        assert local_workers.start_method() == method

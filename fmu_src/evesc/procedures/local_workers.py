@@ -1,8 +1,8 @@
 """Local worker processes for the runs of a sweep or of the FMVSS 126 procedure (run_pool.py).
 
 The workers are forked from this process once it has imported what a run needs (numpy, fmpy, evesc) and
-extracted the FMUs, so each is ready in milliseconds and starts with all of it; where there is no fork
-(Windows) they are spawned and import it themselves. A thread of this process per worker hands it one item at
+extracted the FMUs, so each is ready in milliseconds and starts with all of it; off Linux (macOS, Windows)
+they are spawned and import it themselves (start_method). A thread of this process per worker hands it one item at
 a time over a pipe and puts the result where the caller collects them, so a worker never waits for a batch of
 another and the last items end together. Items, task and results travel by cloudpickle, as Dask sends them,
 so what runs on a Dask worker runs here.
@@ -21,7 +21,9 @@ import collections
 import functools
 import itertools
 import multiprocessing
+import os
 import queue
+import sys
 import threading
 from typing import Any, Callable, Iterator, Sequence
 
@@ -38,7 +40,19 @@ class WorkerLost(Exception):
 
 
 def start_method() -> str:
-    return "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    """Fork on Linux; spawn where there is no fork (Windows) or where a forked child may crash in the system's
+    libraries (macOS: Python spawns there by default, and numpy's Accelerate is not fork-safe)."""
+    if sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return "spawn"
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity: `taskset`, a container's cpuset), not the machine's."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):   # no affinity here (macOS, Windows)
+        return os.cpu_count() or 1
 
 
 class _Worker:

@@ -28,7 +28,7 @@ import time as wallclock
 from typing import Any, Callable, Iterator, Sequence
 
 from ..cosim.scenario import ScenarioError
-from .local_workers import LocalWorkers, WorkerLost
+from .local_workers import LocalWorkers, WorkerLost, available_cores
 
 SCHEDULER_TIMEOUT_S = 5
 BATCHES_PER_WORKER = 4     # of what is left: batches shrink as the grid ends
@@ -115,7 +115,7 @@ class RunPool:
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, fmu_dir: str | None = None,
                  mode: str = "cosim", meanwhile: Sequence[str] = ()):
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = workers or available_cores()
         self.scheduler = scheduler
         self.fmu_dir = None if fmu_dir is None else str(fmu_dir)
         self.mode = mode
