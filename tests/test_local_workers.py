@@ -92,10 +92,14 @@ def die_once(marker, item):
 
 
 def test_an_item_whose_worker_dies_runs_again_on_a_replacement(tmp_path):
-    asked = []   # the replacement is forked once the caller's threads allow it (an import finished)
-    with _workers(2, before_fork=lambda: asked.append(time.perf_counter())) as workers:
+    import threading
+    # The replacement is forked by the caller's thread (never by a feeding one, whose fork would hand the child
+    # the locks the caller's thread holds), once the caller's other threads allow it (an import finished).
+    asked = []
+    with _workers(2, before_fork=lambda: asked.append(threading.current_thread())) as workers:
         found = dict(workers.run(functools.partial(die_once, str(tmp_path / "died")), range(6)))
-        assert (tmp_path / "died").exists() and workers.replaced == len(asked) == 1
+        assert (tmp_path / "died").exists() and workers.replaced == 1
+        assert asked == [threading.main_thread()]
         again = dict(workers.run(square_where, range(20)))
     assert found == {i: i for i in range(6)}
     assert [again[i][0] for i in range(20)] == [i * i for i in range(20)]
@@ -111,11 +115,11 @@ def always_die(item):
 def test_an_item_that_kills_every_worker_is_worker_lost_and_no_other_is():
     with _workers(2) as workers:
         found = dict(workers.run(always_die, range(5)))
-        assert workers.replaced == RETRIES + 1
-        again = dict(workers.run(square_where, range(4)))
+        again = dict(workers.run(square_where, range(20)))   # the last dead worker is replaced by now
     assert isinstance(found[1], WorkerLost) and f"{RETRIES + 1} times" in str(found[1])
     assert {i: found[i] for i in (0, 2, 3, 4)} == {0: 0, 2: 2, 3: 3, 4: 4}
-    assert [again[i][0] for i in range(4)] == [0, 1, 4, 9]
+    assert [again[i][0] for i in range(20)] == [i * i for i in range(20)]
+    assert len({again[i][1] for i in again}) == 2
 
 
 def sleep_on_zero(item):

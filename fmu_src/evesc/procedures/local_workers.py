@@ -91,17 +91,30 @@ class _Call:
         self.id, self.task, self.items = call_id, task, items
         self.todo = collections.deque(range(len(items)))
         self.deaths: collections.Counter = collections.Counter()
-        self.results: queue.Queue = queue.Queue()   # (index, result or the exception in its place)
+        # (index, result or the exception in its place), or a feeder's _Replacement request
+        self.results: queue.Queue = queue.Queue()
+        self.waiting: list[_Replacement] = []       # requests not answered yet
         self.open = True                            # False once the caller has left
+
+
+class _Replacement:
+    """A feeder's request: a new worker for `slot`, forked by the caller's thread; `ready` once it is there
+    (or the caller has left)."""
+
+    def __init__(self, slot: int):
+        self.slot = slot
+        self.ready = threading.Event()
 
 
 class LocalWorkers:
     """`LocalWorkers(count, prepare)` starts the processes (`prepare()` runs in each first: temp folder,
     signals); `run(task, items)` yields (index, task(items[index])) as they finish; `close()` ends them.
 
-    The first workers are forked before this process starts any thread of its own; one that replaces a dead
-    worker is forked while the feeding threads run. `before_fork()` is called first then: the caller's own
-    threads (an import under way, whose module locks a child would inherit held) finish there."""
+    Every worker is forked by the thread that runs `run()` (the caller's, which also prints and writes the
+    rows), never by a feeding thread: a child inherits the locks other threads hold at the fork, and those of
+    the caller's thread are free then. The first workers are forked before the caller starts any thread; for
+    a worker that replaces a dead one, `before_fork()` is called first, for the caller's other threads (an
+    import under way, whose module locks a child would inherit held) to finish."""
 
     def __init__(self, count: int, prepare: Callable[[], None], before_fork: Callable[[], None] | None = None):
         self._context = multiprocessing.get_context(start_method())
@@ -144,21 +157,41 @@ class LocalWorkers:
         for feeder in feeders:
             feeder.start()
         try:
-            for _ in range(len(call.items)):
-                while True:
-                    try:
-                        yield call.results.get(timeout=POLL_S)
-                        break
-                    except queue.Empty:
-                        continue
+            left = len(call.items)
+            while left:
+                try:
+                    message = call.results.get(timeout=POLL_S)
+                except queue.Empty:
+                    continue
+                if isinstance(message, _Replacement):
+                    self._replace(message, call)
+                    continue
+                left -= 1
+                yield message
         finally:
             with self._lock:
                 call.open = False
                 busy = [w for w in self._workers if w.running is not None]
+                waiting, call.waiting = call.waiting, []
             for worker in busy:   # the caller left: nothing keeps running (its feeder sees the pipe end)
                 worker.process.kill()
+            for request in waiting:   # a feeder waiting for a replacement finds the caller gone
+                request.ready.set()
             for feeder in feeders:
                 feeder.join()
+
+    def _replace(self, request: _Replacement, call: _Call) -> None:
+        """In the caller's thread: a new worker in the slot of one that died."""
+        try:
+            replacement = self._restart(request.slot)
+            with self._lock:
+                self._workers[request.slot] = replacement
+                self.replaced += 1
+        finally:
+            with self._lock:
+                if request in call.waiting:
+                    call.waiting.remove(request)
+            request.ready.set()
 
     def _feed(self, slot: int, call: _Call) -> None:
         """Hands the items to the worker of `slot`, one at a time, until none is left; replaces the worker
@@ -183,7 +216,7 @@ class LocalWorkers:
                 worker.conn.send_bytes(message)
                 reply = worker.conn.recv_bytes()
             except (EOFError, OSError):   # the worker died (killed, or its run crashed the interpreter)
-                if not self._replace(slot, worker, call, index):
+                if not self._lost(slot, worker, call, index):
                     return
                 continue
             try:
@@ -197,9 +230,10 @@ class LocalWorkers:
             worker.running = None
         call.results.put((index, result))
 
-    def _replace(self, slot: int, worker: _Worker, call: _Call, index: int) -> bool:
+    def _lost(self, slot: int, worker: _Worker, call: _Call, index: int) -> bool:
         """After `worker` died running `index`: the item runs again (first of those left) or, after RETRIES,
-        is WorkerLost; a new worker takes the slot. False if the caller has left (it killed the worker)."""
+        is WorkerLost; this feeder waits for the caller's thread to fork a new worker into the slot. False if
+        the caller has left (it killed the worker, or leaves before the new one is there)."""
         worker.process.join(JOIN_S)
         with self._lock:
             worker.running = None
@@ -211,12 +245,13 @@ class LocalWorkers:
                                                     f"times (last exit code {worker.process.exitcode})")))
             else:
                 call.todo.appendleft(index)
+            request = _Replacement(slot)
+            call.waiting.append(request)
         worker.end()
-        replacement = self._restart(slot)
+        call.results.put(request)
+        request.ready.wait()
         with self._lock:
-            self._workers[slot] = replacement
-            self.replaced += 1
-        return True
+            return call.open
 
     def close(self) -> None:
         """Every worker ended: told to stop (killed if it is running an item, or still there after JOIN_S)."""
