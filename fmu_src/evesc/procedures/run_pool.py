@@ -28,15 +28,12 @@ import time as wallclock
 from typing import Any, Callable, Iterator, Sequence
 
 from ..cosim.scenario import ScenarioError
-from .local_workers import LocalWorkers, WorkerLost, available_cores
+from .local_workers import POLL_S, LocalWorkers, WorkerLost, available_cores
 
 SCHEDULER_TIMEOUT_S = 5
 BATCHES_PER_WORKER = 4     # of what is left: batches shrink as the grid ends
 MAX_BATCH = 8              # items per task at most: a killed worker loses no more than this
 RETRIES = 2                # a batch whose worker died runs again elsewhere, this many times
-POLL_S = 0.5               # a wait for results looks up this often (a Ctrl-C is taken within it)
-
-__all__ = ["RunPool", "ProgressBar", "WorkerLost", "batch_sizes"]
 
 
 def warm_imports(mode: str) -> None:
@@ -62,19 +59,13 @@ def extract_fmus(fmu_dir: str | None) -> None:
             unzipped(path)
 
 
-def _in_scratch(scratch: str | None) -> None:
-    """On a local worker: its temp folders (a run's; an FMU's where the user cache cannot be written) go inside
-    the pool's scratch folder, which the pool removes at the end, also when the worker was killed and could not
-    remove its own."""
+def _warm_worker(scratch: str | None, fmu_dir: str | None, mode: str) -> None:
+    """On each local worker (one that replaces a dead one too) before its first item: its temp folders (a
+    run's; an FMU's where the user cache cannot be written) inside the pool's scratch folder, which the pool
+    removes at the end, also of a worker that was killed; Ctrl-C left to the command (which ends the workers);
+    the FMUs extracted (a forked worker finds them extracted already)."""
     if scratch and os.path.isdir(scratch):
         tempfile.tempdir = scratch
-
-
-def _warm_worker(scratch: str | None, fmu_dir: str | None, mode: str) -> None:
-    """On each local worker (one that replaces a dead one too) before its first item: the scratch folder,
-    Ctrl-C left to the command (which ends the workers), the FMUs extracted (a forked worker finds them
-    extracted already)."""
-    _in_scratch(scratch)
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:   # not the worker's main thread
@@ -83,9 +74,9 @@ def _warm_worker(scratch: str | None, fmu_dir: str | None, mode: str) -> None:
         extract_fmus(fmu_dir)
 
 
-def _run_batch(task: Callable[[Any], Any], items: Sequence[Any], scratch: str | None) -> list[tuple[bool, Any]]:
-    """On a worker: (True, task(item)) or (False, its exception) per item; one failing item loses no other."""
-    _in_scratch(scratch)
+def _run_batch(task: Callable[[Any], Any], items: Sequence[Any]) -> list[tuple[bool, Any]]:
+    """On a Dask worker: (True, task(item)) or (False, its exception) per item; one failing item loses no
+    other."""
     out = []
     for item in items:
         try:
@@ -204,14 +195,15 @@ class RunPool:
         yield from self._on_cluster(task, list(items))
 
     def _on_cluster(self, task: Callable[[Any], Any], items: list[Any]) -> Iterator[tuple[int, Any]]:
+        """unordered() on a Dask cluster: guided batches, each retried where its worker died."""
         arrived: queue.Queue = queue.Queue()   # the futures of batches as they finish
         futures: dict[Any, list[int]] = {}
         indices = list(range(len(items)))
         try:
             for size in batch_sizes(len(items), self.workers):
                 chosen, indices = indices[:size], indices[size:]
-                future = self.client.submit(_run_batch, task, [items[i] for i in chosen], self.scratch,
-                                            pure=False, retries=RETRIES)
+                future = self.client.submit(_run_batch, task, [items[i] for i in chosen], pure=False,
+                                            retries=RETRIES)
                 futures[future] = chosen
                 future.add_done_callback(arrived.put)
             left = len(items)
