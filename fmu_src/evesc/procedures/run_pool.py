@@ -100,13 +100,15 @@ class RunPool:
     """`with RunPool(workers, scheduler, fmu_dir, mode) as pool:` then `pool.unordered(task, items)` or
     `pool.ordered(task, items)`. `task(item)` must be picklable (a module-level function or a partial).
 
-    `meanwhile`: modules this process needs after the runs (matplotlib for the plots, 0.2-0.5 s), imported in
-    a thread once the workers are started, while they run (not with one worker in this process, whose runs
-    would share the interpreter with the import)."""
+    `workers`: local workers, by default one per core this process may run on, never more than `at_most`
+    (the items there will be: no idle worker; one runs in this process). `meanwhile`: modules this process
+    needs after the runs (matplotlib for the plots, 0.2-0.5 s), imported in a thread once the workers are
+    started, while they run (not with one worker in this process, whose runs would share the interpreter with
+    the import)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, fmu_dir: str | None = None,
-                 mode: str = "cosim", meanwhile: Sequence[str] = ()):
-        self.workers = workers or available_cores()
+                 mode: str = "cosim", meanwhile: Sequence[str] = (), at_most: int | None = None):
+        self.workers = min(workers or available_cores(), at_most or math.inf)
         self.scheduler = scheduler
         self.fmu_dir = None if fmu_dir is None else str(fmu_dir)
         self.mode = mode

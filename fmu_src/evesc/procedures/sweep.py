@@ -23,7 +23,6 @@ from typing import Any
 
 from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
-from .local_workers import available_cores
 from .run_pool import ProgressBar, RunPool, WorkerLost
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
@@ -261,9 +260,8 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         from ..fmi.build import ensure_fmus
         ensure_fmus(fmu_dir)
     draws_map = len([k for k in grid if k != "esc.enabled"]) >= 2
-    if scheduler is None:   # no idle local workers: one point runs in this process
-        workers = min(workers or available_cores(), len(todo))
-    with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=MAP_MODULES if draws_map else ()) as pool:
+    with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=MAP_MODULES if draws_map else (),
+                 at_most=len(todo)) as pool:
         if progress:
             print(f"sweep: {_where(pool)}", file=sys.stderr)
         bar = ProgressBar(len(todo), enabled=progress)
