@@ -46,6 +46,10 @@ def square_where(item):
     return item * item, os.getpid(), multiprocessing.current_process().name
 
 
+def _workers(count, before_fork=None):
+    return LocalWorkers(count, prepare, before_fork)
+
+
 def test_every_item_once_on_both_workers():
     with _workers(2) as workers:
         found = dict(workers.run(square_where, range(20)))
@@ -53,20 +57,6 @@ def test_every_item_once_on_both_workers():
     assert [found[i][0] for i in range(20)] == [i * i for i in range(20)]
     assert len({found[i][1] for i in found}) == 2 and os.getpid() not in {found[i][1] for i in found}
     assert {found[i][2] for i in found} == {"evesc-worker-1", "evesc-worker-2"}
-
-
-class _workers:
-    """LocalWorkers as a context manager, closed at the end."""
-
-    def __init__(self, count, before_fork=None):
-        self.count, self.before_fork = count, before_fork
-
-    def __enter__(self):
-        self.workers = LocalWorkers(self.count, prepare, self.before_fork)
-        return self.workers
-
-    def __exit__(self, *exc):
-        self.workers.close()
 
 
 def slow_first(item):
@@ -185,6 +175,8 @@ def test_spawned_workers_where_there_is_no_fork(monkeypatch):
     monkeypatch.setattr(local_workers, "start_method", lambda: "spawn")
     with _workers(2) as workers:
         found = dict(workers.run(square_where, range(6)))
+        spawned = {type(w.process).__name__ for w in workers._workers}
+    assert spawned == {"SpawnProcess"}   # not forked ones that happen to give the same results
     assert [found[i][0] for i in range(6)] == [i * i for i in range(6)]
 
 

@@ -108,7 +108,8 @@ class _Replacement:
 
 class LocalWorkers:
     """`LocalWorkers(count, prepare)` starts the processes (`prepare()` runs in each first: temp folder,
-    signals); `run(task, items)` yields (index, task(items[index])) as they finish; `close()` ends them.
+    signals); `run(task, items)` yields (index, task(items[index])) as they finish; `close()` (or leaving a
+    `with` block) ends them.
 
     Every worker is forked by the thread that runs `run()` (the caller's, which also prints and writes the
     rows), never by a feeding thread: a child inherits the locks other threads hold at the fork, and those of
@@ -130,6 +131,12 @@ class LocalWorkers:
         except BaseException:
             self.close()
             raise
+
+    def __enter__(self) -> LocalWorkers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def _start(self, slot: int) -> _Worker:
         return _Worker(self._context, self._prepare, f"{NAME}-{slot + 1}", self._workers)
