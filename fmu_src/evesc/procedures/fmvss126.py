@@ -179,8 +179,7 @@ def run_procedure(base: Scenario, esc_states: Iterable[bool] = (True, False), mo
 
     The runs are independent: with `workers` > 1 on local worker processes, with a `scheduler` on Dask
     (run_pool.py), the two slowly increasing steers at once, then the series; results, report and log are
-    those of one worker
-    in this process, in the same order. `progress`: a bar on stderr."""
+    those of one worker in this process, in the same order. `progress`: a bar on stderr."""
     started = wallclock.perf_counter()
     kept: dict[str, Result] = {}
     with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=PLOT_MODULES) as pool:
