@@ -61,9 +61,10 @@ def beta_model(r: float, ay: float, vx: float, p: VehicleParams) -> float:
     return b.lr * r / vx - b.mass * ay * b.lf / (2.0 * c_r * b.wheelbase)
 
 
-def model_weight(ay: float, p_esc: EscParams) -> float:
-    """1 up to |ay| = 0.5 mu g, sideslip_model_weight_min from 0.8 mu g on, linear between."""
-    usage = abs(ay) / (p_esc.mu_estimate * G)
+def model_weight(ay: float, p_esc: EscParams, ax: float = 0.0) -> float:
+    """1 up to a utilisation hypot(ax, ay) = 0.5 mu g, sideslip_model_weight_min from 0.8 mu g on, linear
+    between (the tyres' friction circle: braking or driving uses grip the linear model counts on)."""
+    usage = math.hypot(ax, ay) / (p_esc.mu_estimate * G)
     w_min = p_esc.sideslip_model_weight_min
     if usage <= 0.5:
         return 1.0
@@ -80,7 +81,7 @@ def kinematic_rate(beta: float, ay: float, ax: float, r: float, vx: float) -> fl
 def observer_rate(beta: float, ay: float, ax: float, r: float, vx: float, p: VehicleParams,
                   p_esc: EscParams) -> float:
     return (kinematic_rate(beta, ay, ax, r, vx)
-            + model_weight(ay, p_esc) * (beta_model(r, ay, vx, p) - beta) / p_esc.sideslip_model_time)
+            + model_weight(ay, p_esc, ax) * (beta_model(r, ay, vx, p) - beta) / p_esc.sideslip_model_time)
 
 
 def drift_sensors(vx: float, r: float, beta: float) -> tuple[float, float]:
@@ -92,6 +93,20 @@ def wheel_y(p: VehicleParams) -> tuple[float, float, float, float]:
     """Lateral position of each wheel (fl, fr, rl, rr): left at +t/2."""
     half = 0.5 * p.body.track_width
     return (half, -half, half, -half)
+
+
+def acting_bound(p: VehicleParams, p_esc: EscParams) -> float:
+    """Where the sideslip term starts: sideslip_margin below the eq. 10 bound atan(0.02 mu g)."""
+    return (1.0 - p_esc.sideslip_margin) * math.atan(p_esc.sideslip_bound_factor * p_esc.mu_estimate * G)
+
+
+def ebd_brakes(p: VehicleParams, demand: float, ax: float = 0.0, mu: float = 0.8) -> list[float]:
+    """The brake demand shared by the axle loads at the deceleration the car makes or the pedal asks for
+    (at most mu g): front load (m g l_r + m h a) / L of m g."""
+    b = p.body
+    decel = min(max(-ax, demand / (p.wheel.wheel_radius * b.mass)), mu * G)
+    share = (b.lr + b.cg_height * decel / G) / b.wheelbase
+    return [0.5 * share * demand] * 2 + [0.5 * (1.0 - share) * demand] * 2
 
 
 def drive_split(drive: float, p_esc: EscParams) -> list[float]:
@@ -284,7 +299,9 @@ def test_understeer_dead_band_is_narrower_than_the_oversteer_one(params, esc_par
 
 def test_understeer_correction_fades_out_as_the_sideslip_nears_its_bound(params, esc_params):
     """Turning an understeering car in must not make it drift: at half the sideslip bound half the moment, at
-    the bound none (the oversteer side keeps its full correction)."""
+    the bound none (the oversteer side keeps its full correction). Without the sideslip margin, so that the
+    sideslip term stays silent up to the bound."""
+    esc_params = EscParams(sideslip_margin=0.0)
     bound = math.atan(esc_params.sideslip_bound_factor * esc_params.mu_estimate * params.body.gravity)
     k, under = esc_params.yaw_moment_gain, esc_params.understeer_dead_band
     r_ref, error = 0.3, 0.05
@@ -333,7 +350,7 @@ def test_oversteer_in_left_turn_gives_clockwise_moment(params, esc_params):
 
 def test_rear_sliding_out_of_left_turn_gives_clockwise_moment(params, esc_params):
     """Yaw rate on target but the sideslip past its bound (beta < 0 in a left turn): correct it, no dead band."""
-    bound = esc.sideslip_bound(params, esc_params)
+    bound = acting_bound(params, esc_params)
     k, xi = esc_params.yaw_moment_gain, esc_params.sideslip_weight
     moment = esc.corrective_yaw_moment(0.3, 0.3, -(bound + 0.01), 20.0, params, esc_params)
     assert moment == pytest.approx(-k * xi * 0.01, rel=1e-9)
@@ -349,7 +366,7 @@ def test_rear_sliding_out_of_left_turn_gives_clockwise_moment(params, esc_params
 @pytest.mark.parametrize("r", [0.3, -0.3, 0.0])
 def test_sideslip_term_acts_immediately_past_its_bound(params, esc_params, r):
     """beta 0.001 rad past its bound, zero yaw error: a moment -K xi (beta - bound), not held by a dead band."""
-    bound = esc.sideslip_bound(params, esc_params)
+    bound = acting_bound(params, esc_params)
     k, xi = esc_params.yaw_moment_gain, esc_params.sideslip_weight
     assert k * xi * 0.001 < k * esc_params.understeer_dead_band   # a yaw error this small would be ignored
     out = esc.corrective_yaw_moment(r, r, -(bound + 0.001), 20.0, params, esc_params)
@@ -361,7 +378,7 @@ def test_sideslip_term_acts_immediately_past_its_bound(params, esc_params, r):
 
 
 def test_yaw_error_and_sideslip_excess_add(params, esc_params):
-    bound = esc.sideslip_bound(params, esc_params)
+    bound = acting_bound(params, esc_params)
     k, xi = esc_params.yaw_moment_gain, esc_params.sideslip_weight
     m = esc.corrective_yaw_moment(0.35, 0.3, -(bound + 0.02), 20.0, params, esc_params)
     assert m == pytest.approx(-k * ((0.05 - esc_params.dead_band) + xi * 0.02), rel=1e-9)
@@ -538,8 +555,11 @@ def test_allocation_without_moment_passes_demand_split_front_rear(params, esc_pa
     assert esc_params.drive_front_share == 0.55
     assert motors == pytest.approx([0.5 * 0.55 * 1200.0] * 2 + [0.5 * 0.45 * 1200.0] * 2, rel=1e-12)
     assert sum(motors) == pytest.approx(1200.0, rel=1e-12)
-    share = esc_params.brake_front_share
-    assert brakes == pytest.approx([0.5 * share * 2000.0] * 2 + [0.5 * (1 - share) * 2000.0] * 2)
+    assert brakes == pytest.approx(ebd_brakes(params, 2000.0), rel=1e-12)
+    # Braking at 7 m/s^2 moves more of the load, and of the brake, to the front.
+    _, harder = esc.allocate(0.0, 0.1, 1.0, rolling_omegas(params), 0.0, 2000.0, params, esc_params, 0.8, -7.0)
+    assert harder == pytest.approx(ebd_brakes(params, 2000.0, -7.0), rel=1e-12)
+    assert harder[0] > brakes[0] and harder[2] < brakes[2]
     all_rear = EscParams(drive_front_share=0.0)
     motors, _ = esc.allocate(0.0, 0.1, 1.0, rolling_omegas(params), 1200.0, 0.0, params, all_rear)
     assert motors == pytest.approx([0.0, 0.0, 600.0, 600.0], rel=1e-12)
@@ -804,7 +824,7 @@ def test_evaluate_ignores_a_yaw_lag_with_grip_to_spare(params, esc_params, sign)
 def test_sideslip_term_previews_a_growing_drift(params, esc_params, sign):
     """beta_est inside its bound but growing fast at the limit: the ECU acts on beta + T_preview d(beta)/dt."""
     vx = 20.0
-    bound = esc.sideslip_bound(params, esc_params)
+    bound = acting_bound(params, esc_params)
     beta = -sign * 0.9 * bound
     r = sign * 0.39                       # on the reference (within the bound mu g / Vx): no yaw-rate error
     delta = delta_for_wish(r, vx, params)
@@ -838,9 +858,8 @@ def test_disabled_esc_passes_demand_but_computes_references(params):
     out = dict(zip(esc.OUTPUT_NAMES, outputs))
     assert [out[f"motor_torque_cmd_{w}"] for w in vehicle.WHEELS] == pytest.approx(
         [275.0, 275.0, 225.0, 225.0], rel=1e-12)
-    share = p_off.brake_front_share
-    assert [out[f"brake_torque_cmd_{w}"] for w in vehicle.WHEELS] == pytest.approx(
-        [0.5 * share * 1500.0] * 2 + [0.5 * (1 - share) * 1500.0] * 2)
+    assert [out[f"brake_torque_cmd_{w}"] for w in vehicle.WHEELS] == pytest.approx(ebd_brakes(params, 1500.0),
+                                                                                   rel=1e-12)
     assert out["yaw_moment_cmd"] == 0.0 and out["esc_active"] == 0.0
     assert out["vx_est"] == pytest.approx(vx, rel=1e-12)
     assert out["beta_est"] == beta
@@ -877,8 +896,8 @@ def test_ecu_sample_integrates_the_estimator_between_samples(params, esc_params)
     vx, r, ay = 20.0, 0.2, 2.0
     sensors = ecu_sensors(params, 0.0, r, ay, vx=vx)   # ay / Vx - r = -0.1, linear range
 
-    def rate(beta):
-        return observer_rate(beta, ay, 0.0, r, vx, params, esc_params)
+    def rate(beta, speed=vx):
+        return observer_rate(beta, ay, 0.0, r, speed, params, esc_params)
 
     state, _ = esc.sample(esc.EcuState(), 0.0, sensors, params, esc_params)
     assert state.beta_est == 0.0
@@ -888,8 +907,12 @@ def test_ecu_sample_integrates_the_estimator_between_samples(params, esc_params)
     assert state.beta_est == pytest.approx(beta_1, rel=1e-12)
     assert dict(zip(esc.OUTPUT_NAMES, outputs))["beta_est"] == state.beta_est
     # An uneven interval: forward Euler over the 20 ms since the previous sample.
+    # (The rate at beta_1 is the observer's at the speed the ECU then estimated: its prediction turns the
+    # sideslip into a lateral velocity, Vx tan(beta) r.)
+    speed_1 = dict(zip(esc.OUTPUT_NAMES, outputs))["vx_est"]
+    assert speed_1 == pytest.approx(vx, rel=1e-5)
     state, outputs = esc.sample(state, 0.03, sensors, params, esc_params)
-    assert state.beta_est == pytest.approx(beta_1 + 0.02 * rate(beta_1), rel=1e-12)
+    assert state.beta_est == pytest.approx(beta_1 + 0.02 * rate(beta_1, speed_1), rel=1e-12)
     assert state.last_time == 0.03
 
 

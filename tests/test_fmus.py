@@ -162,9 +162,16 @@ def test_controller_alone_passes_the_demand_through_when_disabled(fmus):
     # The drive demand split by the static load share (0.55 front), half to each wheel of an axle.
     for w, torque in zip(vehicle.WHEELS, (110.0, 110.0, 90.0, 90.0)):
         assert np.allclose(off[f"motor_torque_cmd_{w}"], torque, rtol=1e-12)
-    assert np.allclose(off["brake_torque_cmd_fl"], 300.0) and np.allclose(off["brake_torque_cmd_rr"], 200.0)
+    # The brake demand shared by the axle loads at the deceleration it asks for, 1000 / (r m) = 2.41 m/s^2 (EBD):
+    # the front share (l_r + h a / g) / L = 0.5867. (At the first sample: a yaw rate without lateral
+    # acceleration is a car sliding on no grip, and the friction estimate, which caps that deceleration, falls.)
+    assert off["brake_torque_cmd_fl"][0] == pytest.approx(293.36, rel=1e-4)
+    assert off["brake_torque_cmd_rr"][0] == pytest.approx(206.64, rel=1e-4)
+    assert np.allclose(off["brake_torque_cmd_fl"] + off["brake_torque_cmd_rl"], 500.0, rtol=1e-12)
     assert np.all(off["yaw_moment_cmd"] == 0.0) and np.all(off["esc_active"] == 0.0)
-    assert np.allclose(off["vx_est"], 22.22)
+    # Braked wheels only bound the speed from below: the estimate is the accelerometer's (zero) integral, with
+    # the small Vy r the sideslip estimate makes of a yaw without lateral acceleration.
+    assert np.allclose(off["vx_est"], 22.22, rtol=2e-3)
     on = simulate_fmu(str(fmus["EscController"]), input=signals, output=outputs, stop_time=0.1,
                       step_size=STEP, output_interval=STEP)
     assert np.all(on["esc_active"] == 1.0) and np.all(on["yaw_moment_cmd"] < 0.0)   # clockwise

@@ -6,6 +6,7 @@ import pytest
 
 from evesc import cli
 from evesc.cosim.scenario import Scenario, ScenarioError, load
+from evesc.physics.parameters import EscParams
 
 GOOD = """\
 name = "t"
@@ -29,9 +30,9 @@ def write(tmp_path, text, name="s.toml"):
 def test_defaults_fill_in_and_derive(tmp_path):
     scn = load(write(tmp_path, GOOD))
     assert scn.road.mu == 0.5
-    # sliding friction keeps the paper surface's ratio, the ECU assumes the road's peak friction
+    # sliding friction keeps the paper surface's ratio; the ECU is not told the road's friction (its prior)
     assert scn.road.mu_sliding == pytest.approx(0.5 * 0.75 / 0.8)
-    assert scn.esc.mu_estimate == 0.5
+    assert scn.esc.mu_estimate == EscParams().mu_estimate
     assert scn.vehicle.body.mass == 1480.0 and scn.vehicle.tyre.c_alpha == 80000.0
 
 
@@ -40,7 +41,7 @@ def test_toml_integers_for_floats_resolve_to_floats_and_derive(tmp_path):
     assert scn.vehicle.body.mass == 1500.0 and isinstance(scn.vehicle.body.mass, float)
     assert scn.road.mu == 1.0 and isinstance(scn.road.mu, float)
     assert scn.road.mu_sliding == pytest.approx(0.75 / 0.8) and isinstance(scn.road.mu_sliding, float)
-    assert scn.esc.mu_estimate == 1.0 and isinstance(scn.esc.mu_estimate, float)
+    assert scn.esc.mu_estimate == EscParams().mu_estimate
     assert isinstance(scn.driver.speed, float) and isinstance(scn.duration, float)
     assert scn.with_overrides(["road.mu=1"]) == scn   # an integer override gives the same scenario
     with pytest.raises(ScenarioError, match="given twice"):
@@ -75,9 +76,10 @@ def test_unit_suffix_and_surface(tmp_path):
 
 def test_overrides_rederive_dependent_defaults(tmp_path):
     scn = load(write(tmp_path, GOOD), ["road.mu=0.3", "esc.enabled=false", "duration=3"])
-    assert scn.road.mu == 0.3 and scn.esc.mu_estimate == 0.3 and not scn.esc.enabled and scn.duration == 3.0
+    assert scn.road.mu == 0.3 and not scn.esc.enabled and scn.duration == 3.0
+    assert scn.esc.mu_estimate == EscParams().mu_estimate      # the road's friction does not reach the ECU
     again = scn.with_overrides(["road.mu=0.9"])
-    assert again.road.mu_sliding == pytest.approx(0.9 * 0.75 / 0.8) and again.esc.mu_estimate == 0.9
+    assert again.road.mu_sliding == pytest.approx(0.9 * 0.75 / 0.8)
 
 
 @pytest.mark.parametrize("text, expected", [

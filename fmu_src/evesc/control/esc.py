@@ -28,6 +28,7 @@ import math
 from typing import Final, NamedTuple
 
 from ..physics import motor
+from . import estimation
 from ..physics.body import WHEEL_SIDE, axle_loads, wheel_loads
 from ..physics.parameters import EscParams, VehicleParams
 from ..physics.tyre import cornering_stiffness
@@ -41,7 +42,7 @@ INPUT_NAMES = (
 OUTPUT_NAMES = (
     "motor_torque_cmd_fl", "motor_torque_cmd_fr", "motor_torque_cmd_rl", "motor_torque_cmd_rr",
     "brake_torque_cmd_fl", "brake_torque_cmd_fr", "brake_torque_cmd_rl", "brake_torque_cmd_rr",
-    "yaw_rate_ref", "beta_ref", "yaw_moment_cmd", "esc_active", "beta_est", "vx_est",
+    "yaw_rate_ref", "beta_ref", "yaw_moment_cmd", "esc_active", "beta_est", "vx_est", "mu_est",
 )
 
 # Below this estimated speed the sideslip integrator and the references rest.
@@ -73,22 +74,27 @@ def steady_yaw_rate(delta: float, vx: float, vehicle: VehicleParams) -> float:
     return vx * delta / (vehicle.body.wheelbase + understeer_gradient(vehicle) * vx * vx)
 
 
-def desired_yaw_rate(delta: float, vx: float, vehicle: VehicleParams, esc: EscParams) -> float:
+def desired_yaw_rate(delta: float, vx: float, vehicle: VehicleParams, esc: EscParams, mu: float = -1.0) -> float:
     """Paper eq. 9: r_des = Vx delta / (L + K_v Vx^2), bounded by factor mu g / Vx (rad/s): what the driver asks
-    for, as far as the road can give it."""
+    for, as far as the road can give it. mu: the ECU's friction estimate (by default its initial value)."""
     if vx < _REFERENCE_MIN_SPEED:
         return 0.0
     r = steady_yaw_rate(delta, vx, vehicle)
-    bound = esc.yaw_rate_bound_factor * esc.mu_estimate * vehicle.body.gravity / vx
+    bound = esc.yaw_rate_bound_factor * _mu(mu, esc) * vehicle.body.gravity / vx
     return max(-bound, min(bound, r))
 
 
-def sideslip_bound(vehicle: VehicleParams, esc: EscParams) -> float:
+def _mu(mu: float, esc: EscParams) -> float:
+    """The friction estimate given, or the initial one where none is (mu < 0)."""
+    return mu if mu >= 0.0 else esc.mu_estimate
+
+
+def sideslip_bound(vehicle: VehicleParams, esc: EscParams, mu: float = -1.0) -> float:
     """|beta| <= atan(factor mu g) (rad)."""
-    return math.atan(esc.sideslip_bound_factor * esc.mu_estimate * vehicle.body.gravity)
+    return math.atan(esc.sideslip_bound_factor * _mu(mu, esc) * vehicle.body.gravity)
 
 
-def desired_sideslip(delta: float, vx: float, vehicle: VehicleParams, esc: EscParams) -> float:
+def desired_sideslip(delta: float, vx: float, vehicle: VehicleParams, esc: EscParams, mu: float = -1.0) -> float:
     """Paper eq. 10: beta_des = (l_r - l_f m Vx^2 / (2 C_a,r L)) delta / (L + K_v Vx^2), bounded (rad)."""
     if vx < _REFERENCE_MIN_SPEED:
         return 0.0
@@ -97,31 +103,15 @@ def desired_sideslip(delta: float, vx: float, vehicle: VehicleParams, esc: EscPa
     c_rear = static_cornering_stiffnesses(vehicle)[1]
     beta = ((b.lr - b.lf * b.mass * vx * vx / (2.0 * c_rear * length)) * delta
             / (length + understeer_gradient(vehicle) * vx * vx))
-    bound = sideslip_bound(vehicle, esc)
+    bound = sideslip_bound(vehicle, esc, mu)
     return max(-bound, min(bound, beta))
 
 
-def _wheel_vx(omega: float, x_wheel: float, y_wheel: float, delta: float, yaw_rate: float, tan_beta: float,
-              radius: float) -> float:
-    """The car's Vx a free-rolling wheel at (x_wheel, y_wheel), steered by delta, implies: its rolling speed is
-    the velocity of its centre along the wheel plane, (Vx - r y) cos delta + (Vx tan beta + r x) sin delta."""
-    cos_d, sin_d = math.cos(delta), math.sin(delta)
-    return (omega * radius + yaw_rate * (y_wheel * cos_d - x_wheel * sin_d)) / (cos_d + tan_beta * sin_d)
-
-
 def speed_estimate(omegas, delta: float, yaw_rate: float, beta_est: float, vehicle: VehicleParams) -> float:
-    """Vx estimate (m/s) from the four wheel speeds, each turned into the Vx it implies (its position, the
-    steering angle, the measured yaw rate and the sideslip estimate), then the mean of the middle two: a braked
-    or spinning wheel is the slowest or the fastest and drops out."""
-    b = vehicle.body
-    radius, half, tan_beta = vehicle.wheel.wheel_radius, 0.5 * b.track_width, math.tan(beta_est)
-    w0 = _wheel_vx(omegas[0], b.lf, half, delta, yaw_rate, tan_beta, radius)
-    w1 = _wheel_vx(omegas[1], b.lf, -half, delta, yaw_rate, tan_beta, radius)
-    w2 = _wheel_vx(omegas[2], -b.lr, half, 0.0, yaw_rate, tan_beta, radius)
-    w3 = _wheel_vx(omegas[3], -b.lr, -half, 0.0, yaw_rate, tan_beta, radius)
-    lowest = min(min(w0, w1), min(w2, w3))
-    highest = max(max(w0, w1), max(w2, w3))
-    return 0.5 * (w0 + w1 + w2 + w3 - lowest - highest)
+    """Vx estimate (m/s) of freely rolling wheels: each wheel turned into the Vx it implies (its position, the
+    steering angle, the measured yaw rate and the sideslip estimate), then the mean of the middle two. Where the
+    estimate starts; while the car brakes or drives hard, estimation.reference_speed carries it."""
+    return estimation.middle_speed(estimation.implied_speeds(omegas, delta, yaw_rate, beta_est, vehicle))
 
 
 def model_sideslip(yaw_rate: float, ay: float, vx_est: float, vehicle: VehicleParams) -> float:
@@ -134,18 +124,23 @@ def model_sideslip(yaw_rate: float, ay: float, vx_est: float, vehicle: VehiclePa
 
 
 def sideslip_rate(beta_est: float, ay: float, ax: float, yaw_rate: float, vx_est: float, vehicle: VehicleParams,
-                  esc: EscParams) -> float:
+                  esc: EscParams, mu: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> float:
     """d(beta_est)/dt (rad/s) of the blended observer: the kinematic integral, exact for a planar body,
     (ay cos beta - ax sin beta) / V - r with V = Vx / cos beta (the ax term matters while the car slows in a
     drift), pulled towards the
     single-track model's sideslip with the time constant sideslip_model_time, the pull weighted by how linear
-    the tyres are (1 up to |ay| = 0.5 mu g, falling to sideslip_model_weight_min at 0.8 mu g), so that steady
-    drift at the limit is integrated, not forgotten. Rests towards zero at low speed."""
+    the tyres are (1 up to a utilisation hypot(ax, ay) = 0.5 mu g, falling to sideslip_model_weight_min at
+    0.8 mu g, and at that minimum while a wheel slips past friction_slip_threshold: a spinning or locked wheel
+    has no lateral grip to spare), so that steady drift at the limit is integrated, not forgotten. Rests
+    towards zero at low speed."""
     if vx_est < _REFERENCE_MIN_SPEED:
         return -beta_est / esc.sideslip_model_time
     # Dugoff's tyre is linear up to half its friction; beyond 0.8 mu g the model is all but ignored.
-    usage = abs(ay) / (esc.mu_estimate * vehicle.body.gravity)
+    usage = math.hypot(ax, ay) / (_mu(mu, esc) * vehicle.body.gravity)
     ramp = max(0.0, min(1.0, (_MODEL_IGNORED_USAGE - usage) / (_MODEL_IGNORED_USAGE - _MODEL_TRUSTED_USAGE)))
+    for slip in slips:
+        if abs(slip) > esc.friction_slip_threshold:
+            ramp = 0.0
     weight = esc.sideslip_model_weight_min + (1.0 - esc.sideslip_model_weight_min) * ramp
     pull = weight * (model_sideslip(yaw_rate, ay, vx_est, vehicle) - beta_est) / esc.sideslip_model_time
     cos_b, sin_b = math.cos(beta_est), math.sin(beta_est)
@@ -160,15 +155,16 @@ def _dead_zone(value: float, band: float) -> float:
 
 
 def corrective_yaw_moment(yaw_rate: float, yaw_rate_ref: float, beta_est: float, vx_est: float,
-                          vehicle: VehicleParams, esc: EscParams) -> float:
+                          vehicle: VehicleParams, esc: EscParams, mu: float = -1.0) -> float:
     """Yaw moment (N m) from the sliding variable s = dz(r - r_ref) - xi (beta - bound(beta)), zero below
     min_speed. The yaw-rate error has its dead band (dead_band where the car yaws more than the reference,
     understeer_dead_band where it yaws less in the reference's direction); the sideslip term acts as soon as the
     estimate passes its bound. The understeer correction fades out as the sideslip nears its bound."""
     if vx_est < esc.min_speed:
         return 0.0
-    bound = sideslip_bound(vehicle, esc)
-    beta_excess = beta_est - max(-bound, min(bound, beta_est))
+    bound = sideslip_bound(vehicle, esc, mu)
+    acting = (1.0 - esc.sideslip_margin) * bound
+    beta_excess = beta_est - max(-acting, min(acting, beta_est))
     error = yaw_rate - yaw_rate_ref
     # Understeer: the car yaws the reference's way, but less.
     understeer = error * yaw_rate_ref < 0.0 and yaw_rate * yaw_rate_ref >= 0.0
@@ -196,13 +192,13 @@ def understeer_error(yaw_rate: float, yaw_rate_ref: float) -> float:
     return max(0.0, abs(yaw_rate_ref) - abs(yaw_rate))
 
 
-def _near_the_limit(ay: float, vehicle: VehicleParams, esc: EscParams) -> bool:
+def _near_the_limit(ay: float, vehicle: VehicleParams, esc: EscParams, mu: float) -> bool:
     """|ay| at least understeer_min_lateral_acceleration mu g: only there is yawing too little understeer."""
-    return abs(ay) >= esc.understeer_min_lateral_acceleration * esc.mu_estimate * vehicle.body.gravity
+    return abs(ay) >= esc.understeer_min_lateral_acceleration * _mu(mu, esc) * vehicle.body.gravity
 
 
 def drive_torque_factor(yaw_rate_wish: float, yaw_rate_ref: float, ay: float, vehicle: VehicleParams,
-                        esc: EscParams) -> float:
+                        esc: EscParams, mu: float = -1.0) -> float:
     """Share of the driver's drive torque the ECU lets through. Where the driver asks for more yaw than the road
     can give (the unbounded wish beyond the friction-bounded reference) and the tyres are near their limit
     (|ay| >= understeer_min_lateral_acceleration mu g), the car cannot follow: the ECU takes the drive torque
@@ -210,32 +206,56 @@ def drive_torque_factor(yaw_rate_wish: float, yaw_rate_ref: float, ay: float, ve
     car slows and can turn in. Steady signals: no on/off chatter, no burst of torque while the turn lasts."""
     if not esc.enabled or esc.understeer_torque_band <= 0.0:
         return 1.0
-    if not _near_the_limit(ay, vehicle, esc):
+    if not _near_the_limit(ay, vehicle, esc, mu):
         return 1.0
     excess = abs(yaw_rate_wish) - abs(yaw_rate_ref)
     return max(0.0, min(1.0, 1.0 - excess / esc.understeer_torque_band))
 
 
-def _braking_room(index: int, motors: list[float], brakes: list[float], fz, radius: float, esc: EscParams) -> float:
+def brake_front_share(ax: float, brake_demand: float, vehicle: VehicleParams, mu: float) -> float:
+    """Electronic brake-force distribution: the front axle's share of the driver's brake torque, its share of the
+    estimated axle loads at the deceleration the car makes or the pedal asks for, whichever is larger (at most
+    mu g). Each axle then uses the same share of its grip, and the rear wheels do not lock before the front ones
+    (Bosch Automotive Handbook, EBD). Static share l_r / L; at deceleration a, (l_r + h a / g) / L."""
+    b = vehicle.body
+    asked = brake_demand / (vehicle.wheel.wheel_radius * b.mass)
+    deceleration = min(max(-ax, asked), mu * b.gravity)
+    front, rear = axle_loads(b, -max(0.0, deceleration), 0.0, 0.0)
+    return front / (front + rear)
+
+
+def _past_peak(slip: float, vehicle: VehicleParams) -> bool:
+    """A braked wheel slipping beyond the friction peak of the ECU's tyre model: more braking locks it."""
+    return slip < -vehicle.tyre.friction_fall_slip
+
+
+def _braking_room(index: int, motors: list[float], brakes: list[float], fz, radius: float, mu: float,
+                  slips, vehicle: VehicleParams) -> float:
     """How much more braking torque (N m) the wheel can take before its total torque, motor less brake, asks
-    for more than its grip mu Fz r."""
-    return max(0.0, esc.mu_estimate * fz[index] * radius + motors[index] - brakes[index])
+    for more than its grip mu Fz r; none for a wheel already past its friction peak."""
+    if _past_peak(slips[index], vehicle):
+        return 0.0
+    return max(0.0, mu * fz[index] * radius + motors[index] - brakes[index])
 
 
 def allocate(moment: float, yaw_rate: float, ay: float, omegas, drive_demand: float, brake_demand: float,
-             vehicle: VehicleParams, esc: EscParams) -> tuple[list[float], list[float]]:
+             vehicle: VehicleParams, esc: EscParams, mu: float = -1.0, ax: float = 0.0,
+             slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> tuple[list[float], list[float]]:
     """Motor and brake torque commands (N m, order fl, fr, rl, rr) that add `moment` to the driver's demand.
 
-    The driver's drive demand is split front/rear by drive_front_share. Against oversteer: a left/right torque
-    difference of the motors on both axles (within motor and friction limits), the rest by the outer front
-    brake. Against understeer: the inner rear wheel is braked, by its motor (regenerating) and then by its
-    friction brake, so that the car slows as it turns in (the front tyres have no grip to spare).
+    The driver's drive demand is split front/rear by drive_front_share, the brake demand by the estimated axle
+    loads (brake_front_share). Against oversteer: a left/right torque difference of the motors on both axles
+    (within motor and friction limits), the rest by the outer front brake. Against understeer: the inner rear
+    wheel is braked, by its motor (regenerating) and then by its friction brake, so that the car slows as it
+    turns in (the front tyres have no grip to spare). No correction adds braking or regeneration to a wheel
+    already past its friction peak (slips: the ECU's estimate of each wheel's slip ratio).
     """
+    mu = _mu(mu, esc)
     b = vehicle.body
     radius = vehicle.wheel.wheel_radius
     front_drive = 0.5 * esc.drive_front_share * drive_demand
     rear_drive = 0.5 * (1.0 - esc.drive_front_share) * drive_demand
-    front_share = esc.brake_front_share
+    front_share = brake_front_share(ax, brake_demand, vehicle, mu) if brake_demand > 0.0 else 0.5
     brakes = [0.5 * front_share * brake_demand] * 2 + [0.5 * (1.0 - front_share) * brake_demand] * 2
     motors = [front_drive, front_drive, rear_drive, rear_drive]
     if moment == 0.0:
@@ -249,7 +269,7 @@ def allocate(moment: float, yaw_rate: float, ay: float, omegas, drive_demand: fl
     if is_understeer(moment, yaw_rate):
         index = 3 if right else 2
         wanted = abs(moment) / half * radius      # braking torque at the inner rear wheel
-        room = _braking_room(index, motors, brakes, fz, radius, esc)
+        room = _braking_room(index, motors, brakes, fz, radius, mu, slips, vehicle)
         regen = max(0.0, min(wanted, motor.torque_limit(omegas[index], vehicle.motor) + motors[index], room))
         motors[index] -= regen
         brakes[index] += max(0.0, min(vehicle.brake.brake_torque_max - brakes[index], room - regen, wanted - regen))
@@ -259,61 +279,131 @@ def allocate(moment: float, yaw_rate: float, ay: float, omegas, drive_demand: fl
     achieved = 0.0
     for i in range(4):
         base = motors[i]
-        limit = min(motor.torque_limit(omegas[i], vehicle.motor), esc.mu_estimate * fz[i] * radius)
+        limit = min(motor.torque_limit(omegas[i], vehicle.motor), mu * fz[i] * radius)
         command = max(-limit, min(limit, base - WHEEL_SIDE[i] * delta_torque))
+        if command < base and _past_peak(slips[i], vehicle):
+            command = base
         motors[i] = command
         achieved += -WHEEL_SIDE[i] * half * (command - base) / radius
     remaining = moment - achieved
     if abs(remaining) > _BRAKE_MIN_MOMENT:
         index = 1 if remaining < 0.0 else 0    # the outer front wheel
         wanted = abs(remaining) / half * radius
-        room = _braking_room(index, motors, brakes, fz, radius, esc)
+        room = _braking_room(index, motors, brakes, fz, radius, mu, slips, vehicle)
         brakes[index] += max(0.0, min(vehicle.brake.brake_torque_max - brakes[index], room, wanted))
     return motors, brakes
 
 
 def control_reference(yaw_rate_ref: float, yaw_rate: float, ay: float, vehicle: VehicleParams,
-                      esc: EscParams) -> float:
+                      esc: EscParams, mu: float = -1.0) -> float:
     """The yaw-rate reference the control law acts on: the desired one, except that below
     understeer_min_lateral_acceleration times mu g a car yawing less than it is not understeering (its tyres
     have grip to spare: it lags the steer, as in a step steer), so there the reference is the yaw rate itself."""
-    if not _near_the_limit(ay, vehicle, esc) and understeer_error(yaw_rate, yaw_rate_ref) > 0.0:
+    if not _near_the_limit(ay, vehicle, esc, mu) and understeer_error(yaw_rate, yaw_rate_ref) > 0.0:
         return yaw_rate
     return yaw_rate_ref
 
 
-def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams) -> tuple[tuple, float]:
-    """Controller outputs (OUTPUT_NAMES order) and d(beta_est)/dt for the current sensor readings."""
+def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams, vx_est: float = -1.0,
+             mu_est: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> tuple[tuple, float]:
+    """Controller outputs (OUTPUT_NAMES order) and d(beta_est)/dt for the current sensor readings and
+    estimates: the speed (by default that of freely rolling wheels, speed_estimate), the friction (by default
+    the initial estimate) and each wheel's slip ratio."""
     (delta, yaw_rate, ay, ax, w_fl, w_fr, w_rl, w_rr, drive_demand, brake_demand) = sensors
     omegas = (w_fl, w_fr, w_rl, w_rr)
-    vx_est = speed_estimate(omegas, delta, yaw_rate, beta_est, vehicle)
-    r_ref = desired_yaw_rate(delta, vx_est, vehicle, esc)
-    beta_ref = desired_sideslip(delta, vx_est, vehicle, esc)
-    beta_rate = sideslip_rate(beta_est, ay, ax, yaw_rate, vx_est, vehicle, esc)
-    r_control = control_reference(r_ref, yaw_rate, ay, vehicle, esc)
+    if vx_est < 0.0:
+        vx_est = speed_estimate(omegas, delta, yaw_rate, beta_est, vehicle)
+    mu = _mu(mu_est, esc)
+    r_ref = desired_yaw_rate(delta, vx_est, vehicle, esc, mu)
+    beta_ref = desired_sideslip(delta, vx_est, vehicle, esc, mu)
+    beta_rate = sideslip_rate(beta_est, ay, ax, yaw_rate, vx_est, vehicle, esc, mu, slips)
+    r_control = control_reference(r_ref, yaw_rate, ay, vehicle, esc, mu)
     # Phase-plane control of the sideslip: the estimate a preview time ahead, so a drift is met before the bound.
     beta_ahead = beta_est + esc.sideslip_preview_time * beta_rate
-    moment = corrective_yaw_moment(yaw_rate, r_control, beta_ahead, vx_est, vehicle, esc) if esc.enabled else 0.0
+    moment = (corrective_yaw_moment(yaw_rate, r_control, beta_ahead, vx_est, vehicle, esc, mu)
+              if esc.enabled else 0.0)
     if drive_demand > 0.0 and vx_est >= _REFERENCE_MIN_SPEED:
-        drive_demand *= drive_torque_factor(steady_yaw_rate(delta, vx_est, vehicle), r_ref, ay, vehicle, esc)
-    motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive_demand, brake_demand, vehicle, esc)
-    outputs = (*motors, *brakes, r_ref, beta_ref, moment, 1.0 if moment != 0.0 else 0.0, beta_est, vx_est)
+        drive_demand *= drive_torque_factor(steady_yaw_rate(delta, vx_est, vehicle), r_ref, ay, vehicle, esc, mu)
+    motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive_demand, brake_demand, vehicle, esc, mu, ax,
+                              slips)
+    outputs = (*motors, *brakes, r_ref, beta_ref, moment, 1.0 if moment != 0.0 else 0.0, beta_est, vx_est, mu)
     return outputs, beta_rate
 
 
 class EcuState(NamedTuple):
-    """What the ECU keeps between samples: the estimator, its last rate and the time of the last sample."""
+    """What the ECU keeps between samples: the estimates, the sideslip's last rate, the time and yaw rate of the
+    last sample, its model of the torques the motors and brakes deliver (N m), and the commands it holds."""
 
     beta_est: float = 0.0
     beta_rate: float = 0.0
     last_time: float = math.nan   # no sample yet
+    vx_est: float = math.nan      # m/s; none yet
+    mu_est: float = math.nan      # none yet: the initial estimate
+    yaw_rate: float = 0.0
+    motor_fl: float = 0.0
+    motor_fr: float = 0.0
+    motor_rl: float = 0.0
+    motor_rr: float = 0.0
+    brake_fl: float = 0.0
+    brake_fr: float = 0.0
+    brake_rl: float = 0.0
+    brake_rr: float = 0.0
+    motor_cmd_fl: float = 0.0
+    motor_cmd_fr: float = 0.0
+    motor_cmd_rl: float = 0.0
+    motor_cmd_rr: float = 0.0
+    brake_cmd_fl: float = 0.0
+    brake_cmd_fr: float = 0.0
+    brake_cmd_rl: float = 0.0
+    brake_cmd_rr: float = 0.0
 
 
 def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: EscParams) -> tuple[EcuState, tuple]:
-    """One ECU sample at `time`: advance the estimator by forward Euler over the time since the previous
-    sample, then evaluate. Returns the new state and the outputs to hold until the next sample."""
+    """One ECU sample at `time`: advance the estimators over the time since the previous sample (the sideslip
+    by forward Euler, the actuator model exactly, the speed and the friction by their own rules), then
+    evaluate. Returns the new state and the outputs to hold until the next sample."""
+    (delta, yaw_rate, ay, ax, w_fl, w_fr, w_rl, w_rr, _, _) = sensors
     beta = state.beta_est
-    if not math.isnan(state.last_time):
-        beta += (time - state.last_time) * state.beta_rate
-    outputs, rate = evaluate(beta, sensors, vehicle, esc)
-    return EcuState(beta, rate, time), outputs
+    first = math.isnan(state.last_time)
+    dt = 0.0 if first else time - state.last_time
+    if not first:
+        beta += dt * state.beta_rate
+    m_tc, b_tc = vehicle.motor.motor_time_constant, vehicle.brake.brake_time_constant
+    b_max = vehicle.brake.brake_torque_max
+    motors = (estimation.lag(state.motor_fl, state.motor_cmd_fl, dt, m_tc),
+              estimation.lag(state.motor_fr, state.motor_cmd_fr, dt, m_tc),
+              estimation.lag(state.motor_rl, state.motor_cmd_rl, dt, m_tc),
+              estimation.lag(state.motor_rr, state.motor_cmd_rr, dt, m_tc))
+    brakes = (estimation.lag(state.brake_fl, max(0.0, min(b_max, state.brake_cmd_fl)), dt, b_tc),
+              estimation.lag(state.brake_fr, max(0.0, min(b_max, state.brake_cmd_fr)), dt, b_tc),
+              estimation.lag(state.brake_rl, max(0.0, min(b_max, state.brake_cmd_rl)), dt, b_tc),
+              estimation.lag(state.brake_rr, max(0.0, min(b_max, state.brake_cmd_rr)), dt, b_tc))
+    speeds = estimation.implied_speeds((w_fl, w_fr, w_rl, w_rr), delta, yaw_rate, beta, vehicle)
+    if math.isnan(state.vx_est):
+        vx = estimation.middle_speed(speeds)
+    else:
+        net = (motors[0] - brakes[0], motors[1] - brakes[1], motors[2] - brakes[2], motors[3] - brakes[3])
+        vx = estimation.reference_speed(state.vx_est, dt, ax, yaw_rate, beta, speeds, net, esc)
+    slips = estimation.slip_ratios(speeds, vx)
+    if math.isnan(state.mu_est):
+        mu = esc.mu_estimate
+    else:
+        yaw_acceleration = (yaw_rate - state.yaw_rate) / dt if dt > 0.0 else 0.0
+        mu = estimation.friction_estimate(state.mu_est, dt, ax, ay, yaw_rate, yaw_acceleration, delta, vx, beta,
+                                          slips, vehicle, esc)
+    outputs, rate = evaluate(beta, sensors, vehicle, esc, vx, mu, slips)
+    new = EcuState(beta, rate, time, vx, mu, yaw_rate, motors[0], motors[1], motors[2], motors[3],
+                   brakes[0], brakes[1], brakes[2], brakes[3],
+                   outputs[0], outputs[1], outputs[2], outputs[3], outputs[4], outputs[5], outputs[6], outputs[7])
+    return new, outputs
+
+
+def evaluate_held(state: EcuState, beta_est: float, sensors, vehicle: VehicleParams,
+                  esc: EscParams) -> tuple[tuple, float]:
+    """evaluate with the speed and friction estimates of the last sample held: an ECU evaluated continuously
+    (sample_time = 0), its sideslip integrated with the plant, its estimators advanced at the communication
+    points (sample)."""
+    (delta, yaw_rate, _, _, w_fl, w_fr, w_rl, w_rr, _, _) = sensors
+    speeds = estimation.implied_speeds((w_fl, w_fr, w_rl, w_rr), delta, yaw_rate, beta_est, vehicle)
+    return evaluate(beta_est, sensors, vehicle, esc, state.vx_est, state.mu_est,
+                    estimation.slip_ratios(speeds, state.vx_est))

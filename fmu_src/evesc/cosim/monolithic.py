@@ -113,7 +113,7 @@ def simulate(scn: Scenario) -> Result:
     def ecu_now(y_list, drv_out):
         """The continuous ECU's outputs and sideslip-estimate rate."""
         sig = vehicle.signals(y_list[:_N_PLANT], _plant_inputs(drv_out, _NO_COMMANDS), p, road)  # ay ignores them
-        return esc_model.evaluate(y_list[i_beta], _ecu_sensors(sig, drv_out), p, esc_p)
+        return esc_model.evaluate_held(ecu_state, y_list[i_beta], _ecu_sensors(sig, drv_out), p, esc_p)
 
     def rhs(t, y):
         y_list = y.tolist()
@@ -149,6 +149,9 @@ def simulate(scn: Scenario) -> Result:
             driver_state, driver_out = driver_model.sample(
                 driver_state, t, tuple(plant_y[j] for j in _DRIVER_SENSORS), drv, table)
         if continuous_ecu:
+            # The estimators advance here; the sideslip is the integrated state.
+            ecu_state = esc_model.sample(ecu_state._replace(beta_est=state[i_beta], beta_rate=0.0), t,
+                                         _ecu_sensors(plant_y, driver_out), p, esc_p)[0]
             ecu_out = ecu_now(state, driver_out)[0]
         elif sample_due(t, ecu_state.last_time, esc_p.sample_time):
             ecu_state, ecu_out = esc_model.sample(ecu_state, t, _ecu_sensors(plant_y, driver_out), p, esc_p)

@@ -70,7 +70,7 @@ class Scenario:
     solver: SolverParams = field(default_factory=SolverParams)
     source: str = ""
     # The keys as the file and the overrides gave them; everything else is a default or derived from them
-    # (mu_sliding from mu, the ECU's mu_estimate from the road). Overrides apply here, so derived values follow.
+    # (mu_sliding from mu). Overrides apply here, so derived values follow.
     document: dict = field(default_factory=dict, compare=False, repr=False)
 
     def parameters(self) -> dict[str, Any]:
@@ -252,9 +252,6 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
                 clean["mu_sliding"] = clean["mu"] * DEFAULT_SLIDING_RATIO
         values[section] = clean
 
-    # The ECU's friction estimate defaults to the road's peak friction (a perfect estimator).
-    derived_estimate = "mu_estimate" not in values["esc"]
-    values["esc"].setdefault("mu_estimate", values["road"].get("mu", RoadParams().mu))
 
     records = {}
     for section, typ in SECTIONS.items():
@@ -266,10 +263,6 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
         except ParameterError as exc:
             key = exc.name
             detail = str(exc).split(": ", 1)[1]
-            if section == "esc" and key == "mu_estimate" and derived_estimate:
-                # Not a key the user wrote: the estimate follows road.mu, which is the value to change.
-                raise ScenarioError(f"{_where(source, text, 'road', 'mu')}: {detail} for the ECU's friction "
-                                    f"estimate, which follows road.mu unless esc.mu_estimate is given") from None
             raise ScenarioError(f"{_where(source, text, section, key)}: {detail}") from None
         except TypeError as exc:  # pragma: no cover - guarded by the field checks above
             raise ScenarioError(f"{source}: [{section}]: {exc}") from None

@@ -51,7 +51,8 @@ SIGNALS: dict[str, tuple[str, str]] = {
     "yaw_moment_cmd": ("N.m", "Corrective yaw moment the ESC commands"),
     "esc_active": ("1", "1 while the ESC intervenes, else 0"),
     "beta_est": ("rad", "Sideslip the ESC estimates from its sensors"),
-    "vx_est": ("m/s", "Speed the ESC estimates from the wheel speeds"),
+    "vx_est": ("m/s", "Speed the ESC estimates from the wheel speeds and the longitudinal accelerometer"),
+    "mu_est": ("1", "Road friction the ESC estimates from its sensors"),
 }
 
 # Columns of timeseries.csv: time, then the plant, the driver and the controller.

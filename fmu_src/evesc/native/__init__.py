@@ -30,7 +30,8 @@ PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # ev
 # records they read (native records make every parameter read a field access instead of a lookup), and an
 # FMU's doStep around them (its checks and the three models' step hooks).
 COMPILED_MODULES = ("physics.parameters", "physics.tyre", "physics.body", "physics.motor", "physics.brake",
-                    "physics.road", "physics.vehicle", "physics.integrator", "control.schedule", "control.esc",
+                    "physics.road", "physics.vehicle", "physics.integrator", "control.schedule",
+                    "control.estimation", "control.esc",
                     "control.driver", "fmi.stepping", "fmi.model_steps")
 COMPILED_PACKAGES = ("physics", "control", "fmi")
 

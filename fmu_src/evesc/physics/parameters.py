@@ -382,9 +382,10 @@ class EscParams(Record):
                           tunable=True)
     sample_time: float = param(0.01, "s", "ECU period; 0 = evaluated continuously (every communication point)",
                                lo=0.0, hi=0.1)
-    mu_estimate: float = param(0.8, "1", "Road friction the ECU assumes for its bounds (scenarios default it "
-                               "to the road's peak friction: a perfect friction estimator)", lo=0.05, hi=2.0,
-                               tunable=True)
+    mu_estimate: float = param(
+        0.8, "1", "Initial road friction estimate, and the most the ECU's friction estimator ever assumes (it is "
+        "not told the road's friction: control.estimation finds it from the sensors at the limit)", lo=0.05, hi=2.0,
+        gap="The paper's mu 0.8 (Table 3) as the prior: dry-road bounds until the car shows less.", tunable=True)
     yaw_rate_bound_factor: float = param(
         1.0, "1", "Desired yaw rate bounded by this times mu g / Vx (eq. 9), for understeer and oversteer alike",
         lo=0.0, lo_open=True, hi=2.0,
@@ -418,6 +419,11 @@ class EscParams(Record):
             "step steer (4 m/s^2 on dry asphalt, 0.51 mu g) and lets it act at the limit.", tunable=True)
     min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0, tunable=True)
     yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0, tunable=True)
+    sideslip_margin: float = param(
+        0.1, "1", "The sideslip term acts from this share below the eq. 10 bound on", lo=0.0, hi=0.5,
+        gap="Room for the sideslip estimate's error at the limit (about 8 % in the ramp into a turn on ice, where "
+            "the observer integrates the kinematics alone once the friction estimate has found the ice).",
+        tunable=True)
     sideslip_preview_time: float = param(
         0.3, "s", "The sideslip term acts on the estimate this far ahead, beta + T d(beta)/dt (phase-plane "
         "control: a growing drift is met before it passes the bound); 0 = on beta alone", lo=0.0, hi=2.0,
@@ -439,8 +445,29 @@ class EscParams(Record):
         gap="The static front load share (l_r / L = 0.54, rounded): each axle then uses the same share of its grip "
             "in traction, as the torque split of four-wheel-drive cars is set for traction (e.g. electric AWD "
             "with equal front and rear motors run near 50/50).", tunable=True)
-    brake_front_share: float = param(0.6, "1", "Share of the driver's brake demand on the front axle",
-                                     lo=0.0, hi=1.0, tunable=True)
+    speed_correction_time: float = param(
+        0.03, "s", "Speed estimate: time constant with which the accelerometer's prediction is pulled into the "
+        "interval the wheel speeds allow", lo=0.0, lo_open=True, hi=1.0,
+        gap="Three ECU periods: quick enough to follow free-rolling wheels, slow enough to ride over a sample's "
+            "wheel-speed jitter.", tunable=True)
+    speed_free_torque: float = param(
+        100.0, "N.m", "Speed estimate: a wheel whose delivered torque (the ECU's model of its motor less its brake) "
+        "is within +-this rolls freely and bounds the speed both ways; beyond it a braked wheel bounds it from "
+        "below only, a driven one from above only", lo=0.0, hi=2000.0,
+        gap="About four times the torque of cruising at 80 km/h (26 N m a wheel), a tenth of a locking torque.",
+        tunable=True)
+    speed_plausible_share: float = param(
+        0.03, "1", "Speed estimate: a wheel more than this share (plus speed_plausible_margin) below the prediction "
+        "is recovering from lock, or above it from spin, and bounds nothing", lo=0.0, hi=1.0, tunable=True)
+    speed_plausible_margin: float = param(0.2, "m/s", "Speed estimate: see speed_plausible_share", lo=0.0, hi=10.0,
+                                          tunable=True)
+    friction_time_constant: float = param(
+        0.05, "s", "Friction estimate: time constant with which it follows the friction observed at the limit",
+        lo=0.0, lo_open=True, hi=10.0, tunable=True)
+    friction_slip_threshold: float = param(
+        0.15, "1", "Friction estimate: two or more wheels slipping beyond this slip ratio are at the road's limit, "
+        "and the car's utilisation |a| / g is the friction", lo=0.0, lo_open=True, hi=1.0,
+        gap="The friction peak of the ECU's tyre model (tyre.friction_fall_slip).", tunable=True)
 
 
 checked(EscParams)
