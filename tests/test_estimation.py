@@ -223,3 +223,15 @@ def test_emergency_stop_with_a_slight_steer_keeps_its_heading(torque):
         return t[np.argmax(locked)] if locked.any() else math.inf
     assert min(first_lock("rl"), first_lock("rr")) >= min(first_lock("fl"), first_lock("fr"))
 
+
+
+@pytest.mark.parametrize("name, esc_on", [("sine_with_dwell", True), ("lane_change", True), ("lane_change", False),
+                                          ("lane_change_wet", True), ("lane_change_wet", False)])
+def test_friction_estimate_does_not_take_a_transient_for_ice(name, esc_on):
+    """The sine with dwell and the double lane changes swing the car from one limit to the other. The axles'
+    forces reverse and the sideslip estimate lags: no reason to think the road slicker than it is. The estimate
+    stays above three quarters of the road's friction throughout (without the ESC too: the ECU estimates all
+    the same; not the sine with dwell without it, where the car spins on sliding tyres)."""
+    scn = api.load_scenario(ROOT / "scenarios" / f"{name}.toml", [f"esc.enabled={str(esc_on).lower()}"])
+    result = api.run(scn, mode="cosim")
+    assert np.min(result["mu_est"]) >= 0.75 * scn.road.mu

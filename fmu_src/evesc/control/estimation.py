@@ -37,6 +37,8 @@ _OBSERVED_RATIO: Final = 0.7
 # ... provided the shortfall is larger than this share of the axle's load: smaller ones are within what errors
 # of the sideslip estimate and the tyre's lag make of the slip angle.
 _OBSERVED_SHORTFALL_LOAD: Final = 0.2
+# The slip-angle balance (rad) beyond the linear tyres' that tells which axle saturates.
+_BALANCE_MIN: Final = 0.003
 # Below this speed (m/s) neither the slip angles nor the slip ratios say anything.
 _MIN_SPEED: Final = 3.0
 # The friction estimate never falls below this.
@@ -174,6 +176,16 @@ def friction_estimate(mu_prev: float, dt: float, ax: float, ay: float, yaw_rate:
     tan_rear = (vy - b.lr * yaw_rate) / vx_est
     mu_f, seen_f = _axle_friction(fy_front, tan_front, c_front, fz[0] + fz[1])
     mu_r, seen_r = _axle_friction(fy_rear, tan_rear, c_rear, fz[2] + fz[3])
+    # Which axle is past its linear range the sideslip estimate cannot say for certain (its error is as large
+    # as a saturating slip angle on dry roads), but the difference of the slip angles, delta - L r / Vx, holds
+    # no sideslip: beyond what linear tyres would take for these forces, the front is saturating
+    # (understeer); short of it, the rear (oversteer). An axle counts as observed only on its side.
+    balance = tan_front + tan_rear - (fy_front / c_front - fy_rear / c_rear)
+    # A balance within what the tyres' lag and the sampled yaw acceleration make of it says nothing, and an
+    # axle near a reversal of its force (a transient) cannot be judged saturated at all.
+    telling = abs(balance) >= _BALANCE_MIN
+    seen_f = seen_f and telling and balance * fy_front > 0.0 and abs(fy_front) >= _MU_MIN * (fz[0] + fz[1])
+    seen_r = seen_r and telling and balance * fy_rear < 0.0 and abs(fy_rear) >= _MU_MIN * (fz[2] + fz[3])
     target = math.inf
     if seen_f:
         target = mu_f
