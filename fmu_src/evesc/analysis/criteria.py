@@ -159,7 +159,18 @@ def metrics(result: Result, scn: Scenario) -> dict[str, float]:
         # The ECU's sideslip observer against the plant's true sideslip (the ECU never sees the latter).
         "sideslip_estimate_error_max": float(np.max(np.abs(result["beta_est"] - result["beta"]))),
         "sideslip_estimate_error_final": float(abs(result["beta_est"][-1] - result["beta"][-1])),
+        # Its speed estimate while the car moves (above 2 m/s), and its friction estimate (the road's friction
+        # is never told it; road.mu is the truth the criteria use).
+        "speed_estimate_error_max": _moving_max(np.abs(result["vx_est"] - result["vx"]), result["vx"]),
+        "friction_estimate_min": float(np.min(result["mu_est"])),
+        "friction_estimate_final": float(result["mu_est"][-1]),
     }
+
+
+def _moving_max(values: np.ndarray, vx: np.ndarray) -> float:
+    """The largest of values while vx > 2 m/s (0 if never)."""
+    moving = vx > 2.0
+    return float(np.max(values[moving])) if moving.any() else 0.0
 
 
 BICYCLE_TOLERANCE = 0.02      # relative yaw-rate error against the linear bicycle model
