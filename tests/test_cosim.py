@@ -192,7 +192,8 @@ def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_d
             master.simulate(scn, fmu_dir=fmu_dir, c_loop=c_loop)
         messages.append(str(info.value))
     assert messages[0] == messages[1]
-    t = {"gauss-seidel": "1.71", "jacobi": "1.711"}[coupling]   # Jacobi: the command a step later
+    # Jacobi: the ECU sees the plant a step late, and its first brake command comes a sample (10 ms) later
+    t = {"gauss-seidel": "1.71", "jacobi": "1.721"}[coupling]
     assert messages[0].startswith(f"EvVehicle: fmi2DoStep at t = {t} s returned an error")
     assert f"step size underflow at t = {t} s" in messages[0] and "brake_torque_fr" in messages[0]
 

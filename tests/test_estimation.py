@@ -34,10 +34,14 @@ def _cases():
 CASES = _cases()
 
 
-def run_case(name: str, *extra: str):
-    path, overrides = CASES.CASES[name]
-    scn = api.load_scenario(ROOT / "scenarios" / path, [*overrides, *extra])
-    return scn, api.run(scn, mode="cosim")
+@pytest.fixture(scope="module")
+def run_case(built_fmus):
+    """Runs one of the cases in co-simulation on the session's FMUs: (scenario, result)."""
+    def run(name: str, *extra: str):
+        path, overrides = CASES.CASES[name]
+        scn = api.load_scenario(ROOT / "scenarios" / path, [*overrides, *extra])
+        return scn, api.run(scn, mode="cosim", fmu_dir=built_fmus)
+    return run
 
 
 # --------------------------------------------------------------------------- the speed estimate, open loop
@@ -180,14 +184,14 @@ def speed_error_share(result) -> float:
 
 @pytest.mark.parametrize("name", [*CASES.LIBRARY, "wet_braking_turn_2000", "wet_braking_turn_4000",
                                   "snow_throttle_turn"])
-def test_speed_estimate_within_5_percent_with_the_esc(name):
+def test_speed_estimate_within_5_percent_with_the_esc(run_case, name):
     """Within 5 % of the true speed, or 0.3 m/s where that is larger, while the car is above 2 m/s: the scenario
     library, a wet turn braked to lock (2000 and 4000 N m) and a snow turn at full throttle."""
     _, result = run_case(name)
     assert speed_error_share(result) <= 1.0
 
 
-def test_friction_jump_from_dry_to_ice_in_a_turn():
+def test_friction_jump_from_dry_to_ice_in_a_turn(run_case):
     """Dry to ice in a turn at 80 km/h: from 1 s after the front wheels reach the ice the estimate is within 0.05
     of the ice's 0.1 and the sideslip within atan(0.02 mu g) at the ice's friction."""
     scn, result = run_case("friction_jump_dry_ice")
@@ -200,7 +204,7 @@ def test_friction_jump_from_dry_to_ice_in_a_turn():
 
 
 @pytest.mark.parametrize("name", ["steady_turn_ice", "steady_turn_snow", "ice_mu_0.08"])
-def test_low_friction_turns_hold_the_sideslip_bound_without_being_told_the_friction(name):
+def test_low_friction_turns_hold_the_sideslip_bound_without_being_told_the_friction(run_case, name):
     scn, result = run_case(name)
     m = CASES.measure(result, scn)
     assert scn.esc.mu_estimate == EscParams().mu_estimate      # told nothing of the road
@@ -209,7 +213,7 @@ def test_low_friction_turns_hold_the_sideslip_bound_without_being_told_the_frict
 
 
 @pytest.mark.parametrize("torque", [3450, 3800])
-def test_emergency_stop_with_a_slight_steer_keeps_its_heading(torque):
+def test_emergency_stop_with_a_slight_steer_keeps_its_heading(run_case, torque):
     """From 80 km/h on dry with the steering wheel at 2.75 deg and about 1.0 and 1.1 times the torque the road can
     take: less than 10 deg of heading change to standstill; no rear wheel locks before a front one."""
     scn, result = run_case(f"stop_dry_{torque}")
@@ -227,11 +231,11 @@ def test_emergency_stop_with_a_slight_steer_keeps_its_heading(torque):
 
 @pytest.mark.parametrize("name, esc_on", [("sine_with_dwell", True), ("lane_change", True), ("lane_change", False),
                                           ("lane_change_wet", True), ("lane_change_wet", False)])
-def test_friction_estimate_does_not_take_a_transient_for_ice(name, esc_on):
+def test_friction_estimate_does_not_take_a_transient_for_ice(built_fmus, name, esc_on):
     """The sine with dwell and the double lane changes swing the car from one limit to the other. The axles'
     forces reverse and the sideslip estimate lags: no reason to think the road slicker than it is. The estimate
     stays above three quarters of the road's friction throughout (without the ESC too: the ECU estimates all
     the same; not the sine with dwell without it, where the car spins on sliding tyres)."""
     scn = api.load_scenario(ROOT / "scenarios" / f"{name}.toml", [f"esc.enabled={str(esc_on).lower()}"])
-    result = api.run(scn, mode="cosim")
+    result = api.run(scn, mode="cosim", fmu_dir=built_fmus)
     assert np.min(result["mu_est"]) >= 0.75 * scn.road.mu

@@ -301,7 +301,7 @@ def test_lateral_displacement_of_a_run_shorter_than_bos_plus_1_07_s_is_not_a_val
     assert found["yaw_ratio_1s"]["value"] is None   # as the yaw ratios already said
 
 
-def test_limit_turn_oscillation_is_a_damped_mode():
+def test_limit_turn_oscillation_is_a_damped_mode(built_fmus):
     """paper_understeer without the ESC at constant steer, both axles near their friction: the yaw/sideslip
     mode's damping collapses with the tyres' effective stiffness, C lambda^2 in Dugoff's law, and the yaw rate
     rings at about 0.3 Hz (docs/limit_turn_oscillation.md; CommonRoad's single-track drift model shows the same
@@ -309,11 +309,11 @@ def test_limit_turn_oscillation_is_a_damped_mode():
     than half the one from 6 to 12 s."""
     scn = api.load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_understeer.toml",
                             ["esc.enabled=false", "duration=20"])
-    result = api.run(scn, mode="cosim")
+    result = api.run(scn, mode="cosim", fmu_dir=built_fmus)
     t, r = result.time, result["yaw_rate"]
     early, late = (t >= 6.0) & (t < 12.0), t >= 14.0
     assert np.ptp(r[late]) < 0.5 * np.ptp(r[early])
     # Below the limit the same car settles at once: a quarter of the steer, no ringing from 6 s on.
-    gentle = api.run(scn.with_overrides(["driver.amplitude=0.375"]), mode="cosim")
+    gentle = api.run(scn.with_overrides(["driver.amplitude=0.375"]), mode="cosim", fmu_dir=built_fmus)
     r_g = gentle["yaw_rate"][t >= 6.0]
     assert np.ptp(r_g) < 0.01 * np.mean(r_g)
