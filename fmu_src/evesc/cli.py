@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import gc
 import sys
 
@@ -251,9 +252,12 @@ def cmd_sweep(args) -> int:
     if args.metric:
         columns = sorted({c for r in rows if not r.get("error") for c in r} - set(grid) - {"error", "passed"})
         if args.metric not in columns:
+            # The likeliest meant first: a typo's near matches, then the rest in order.
+            near = difflib.get_close_matches(args.metric, columns, n=3)
+            shown = [*near, *(c for c in columns if c not in near)]
             raise UsageError(f"--metric {args.metric!r}: not a column of {out / 'runs.csv'} (the runs are kept; "
-                             f"draw the map with one of: {', '.join(columns[:12])}"
-                             f"{', ...' if len(columns) > 12 else ''})")
+                             f"draw the map with one of: {', '.join(shown[:12])}"
+                             f"{', ...' if len(shown) > 12 else ''})")
     figure = robustness_map(rows, grid, out, metric=args.metric)
     print(f"sweep: {len(rows)} rows in {out / 'runs.csv'}: {passed} passed, {failed} failed to run"
           + (f"; map {figure}" if figure else ""))
