@@ -217,9 +217,24 @@ def test_a_ctrl_c_ends_the_sweep_cleanly_with_the_rows_done(tmp_path):
     """`evesc sweep --workers 2` as a program, a terminal's Ctrl-C (SIGINT to the whole process group) while
     its workers run: exit 130, the rows done in runs.csv, no process of the group left and no temp folder."""
     script = textwrap.dedent("""
-        import os, signal, sys, threading
+        import os, signal, sys, threading, time
         from evesc import cli
-        threading.Timer(2.0, os.killpg, (0, signal.SIGINT)).start()   # a terminal's Ctrl-C: the whole group
+
+        def ctrl_c_after_the_first_row(rows):
+            # A terminal's Ctrl-C (the whole group) once a row is done, however fast this machine is.
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                try:
+                    with open(rows) as handle:
+                        if len(handle.read().splitlines()) >= 2:
+                            break
+                except OSError:
+                    pass
+                time.sleep(0.05)
+            os.killpg(0, signal.SIGINT)
+
+        threading.Thread(target=ctrl_c_after_the_first_row, args=(os.path.join(sys.argv[1], "runs.csv"),),
+                         daemon=True).start()
         sys.argv = ["evesc", "sweep", "scenarios/sine_with_dwell.toml", "--mode", "mono",
                     "--grid", "road.mu=" + ",".join(str(0.3 + 0.02 * k) for k in range(40)), "--workers", "2",
                     "--no-progress", "--out", sys.argv[1]]
