@@ -7,7 +7,6 @@ use the plant's true speed, sideslip and road friction, never the estimates'.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
@@ -20,18 +19,13 @@ from evesc.physics.body import axle_loads
 from evesc.physics.parameters import EscParams, ParameterError, VehicleParams
 from evesc.physics.tyre import dugoff_forces
 
+import scenario_scripts
+
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.8
 
 
-def _cases():
-    spec = importlib.util.spec_from_file_location("ecu_at_the_limit", ROOT / "scenarios" / "ecu_at_the_limit.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-CASES = _cases()
+CASES = scenario_scripts.load("ecu_at_the_limit")
 
 
 @pytest.fixture(scope="module")
