@@ -244,14 +244,21 @@ def test_driver_brakes_and_gives_full_throttle_when_told():
 def test_split_mu_braking_esc_keeps_the_car_straight():
     runs = esc_pair("split_mu_braking")
     found = {esc: criteria.criteria(res, scn) for esc, (scn, res) in runs.items()}
-    on, off = found[True], found[False]
+    on, abs_alone = found[True], found[False]
     assert all(c["pass"] for c in on.values()), on
-    assert off["heading_change"]["value"] > math.radians(90.0)   # without the ESC the car spins
-    assert on["steering_correction"]["value"] < 0.5 * off["steering_correction"]["value"]
+    # The ESC-off button leaves ABS on: its select-low rear axle keeps the car straight too.
+    assert all(c["pass"] for c in abs_alone.values()), abs_alone
+    # With everything off the car spins, and the yaw control needs far less steering than the driver then.
+    scn_bare = api.load_scenario(SCENARIOS / "split_mu_braking.toml", {"esc.enabled": False,
+                                                                       "esc.abs_enabled": False})
+    bare = criteria.criteria(api.run(scn_bare, mode="mono"), scn_bare)
+    assert bare["heading_change"]["value"] > math.radians(90.0)
+    assert on["steering_correction"]["value"] < 0.5 * bare["steering_correction"]["value"]
     scn, res = runs[True]
-    # It did brake, nearly to a stop (2.4 of 22.2 m/s after 6.5 s: the yaw control's corrections on a friction
-    # estimate of the road's mean cost 2 % of the deceleration against an ECU told the high side's friction).
-    assert res["speed"][-1] < 0.15 * scn.driver.speed
+    # It did brake, to a fifth of its speed in 6 s (3.1 m/s^2 where the road's mean friction gives 4.9: ABS
+    # holds the rear axle select-low, giving up the high side's rear braking for stability, as production ABS
+    # does on split mu).
+    assert res["speed"][-1] < 0.2 * scn.driver.speed
 
 
 # --------------------------------------------------------------------------- coast-down

@@ -49,6 +49,9 @@ def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
         "coupling": scn.cosim.coupling if result.mode == "cosim" else None,
         "extrapolation": scn.cosim.extrapolation if result.mode == "cosim" else None,
         "esc": scn.esc.enabled,
+        # The slip layer is switched apart from the yaw control, as a car's ESC-off button leaves ABS on.
+        "abs": scn.esc.abs_enabled,
+        "tcs": scn.esc.tcs_enabled,
         "duration": scn.duration,
         "wall_time_s": result.wall_time_s,
         # The FMUs run inside this process and so import its evesc: one answer for both modes.

@@ -434,6 +434,98 @@ def straight_line(result: Result, scn: Scenario) -> dict[str, dict]:
         out["steering_correction"] = {"value": total, "limit": STEERING_CORRECTION_LIMIT,
                                       "pass": bool(total <= STEERING_CORRECTION_LIMIT),
                                       "note": "rad steering-wheel angle in total (ECE R13-H Annex 6)"}
+    out.update(braking_and_traction(result, scn))
+    return out
+
+
+# --------------------------------------------------------------------------- braking and traction (the slip layer)
+
+LOCK_SPEED = 5.0             # m/s: a wheel locked above this car speed is a lock that counts
+LOCK_LIMIT = 0.2             # s a wheel may stay locked (below 5 % of its road speed) above LOCK_SPEED
+STOP_LIMIT = 1.10            # stopping distance over d_lim with a full pedal
+FULL_PEDAL = 1.5             # a pedal at least this many times the torque the road can take is a full one
+TRACTION_LIMIT = 0.76        # mean acceleration over the first 3 s of full throttle, as a share of mu g
+TRACTION_WINDOW = 3.0        # s
+SLIP_LIMIT = 0.3             # drive slip after the first 0.5 s of full throttle
+
+
+def longest_lock(result: Result, scn: Scenario, min_speed: float = LOCK_SPEED) -> float:
+    """The longest time (s) any wheel stayed below 5 % of the car's speed while the car was above min_speed."""
+    t, vx = result.time, result["vx"]
+    radius = scn.vehicle.wheel.wheel_radius
+    longest = 0.0
+    for wheel in ("fl", "fr", "rl", "rr"):
+        locked = (result[f"omega_{wheel}"] * radius < 0.05 * vx) & (vx > min_speed)
+        start = None
+        for k in range(len(t)):
+            if locked[k] and start is None:
+                start = t[k]
+            elif not locked[k] and start is not None:
+                longest, start = max(longest, t[k] - start), None
+        if start is not None:
+            longest = max(longest, t[-1] - start)
+    return float(longest)
+
+
+def limit_stopping_distance(scn: Scenario, speed: float) -> float:
+    """d_lim (m): the stop from `speed` of a car whose tyres give mu_peak m g through the brake's first-order
+    lag, with the plant's drag (no wind) and rolling resistance (forward Euler at 1 ms)."""
+    b, brake = scn.vehicle.body, scn.vehicle.brake
+    mu, g, dt = scn.road.mu, b.gravity, 1e-3
+    v, x, t = speed, 0.0, 0.0
+    while v > 0.0:
+        drag = aero_drag(v, 0.0, b.drag_coefficient, b.frontal_area, b.air_density)
+        v -= (mu * g * (1.0 - math.exp(-t / brake.brake_time_constant)) + drag / b.mass
+              + b.rolling_resistance * g) * dt
+        x += max(v, 0.0) * dt
+        t += dt
+    return x
+
+
+def braking_and_traction(result: Result, scn: Scenario) -> dict[str, dict]:
+    """What the slip layer answers for on a straight road: no wheel locked for longer than LOCK_LIMIT above
+    LOCK_SPEED while the driver brakes; with a full pedal on a uniform road, the stopping distance from the
+    pedal within STOP_LIMIT d_lim; at full throttle on a uniform road, the mean acceleration over the first 3 s
+    at least TRACTION_LIMIT mu g and no drive slip above SLIP_LIMIT after the first 0.5 s."""
+    drv, b = scn.driver, scn.vehicle.body
+    t = result.time
+    out: dict[str, dict] = {}
+    uniform = scn.road.split_mu == 0.0 and scn.road.patch_mu == 0.0
+    if drv.brake_torque > 0.0:
+        lock = longest_lock(result, scn)
+        out["wheel_lock"] = {"value": lock, "limit": LOCK_LIMIT, "pass": bool(lock <= LOCK_LIMIT),
+                             "note": f"s the longest a wheel stayed locked above {LOCK_SPEED:g} m/s"}
+        road_torque = scn.road.mu * b.mass * b.gravity * scn.vehicle.wheel.wheel_radius
+        stopped = np.nonzero((result["speed"] < 0.05) & (t > drv.brake_start_time))[0]
+        if uniform and drv.brake_torque >= FULL_PEDAL * road_torque and stopped.size:
+            i0, i1 = int(np.searchsorted(t, drv.brake_start_time)), int(stopped[0])
+            distance = float(math.hypot(result["x"][i1] - result["x"][i0], result["y"][i1] - result["y"][i0]))
+            d_lim = limit_stopping_distance(scn, float(result["speed"][i0]))
+            out["stopping_distance"] = {"value": distance / d_lim, "limit": STOP_LIMIT,
+                                        "pass": bool(distance / d_lim <= STOP_LIMIT), "distance": distance,
+                                        "d_lim": d_lim, "note": "stopping distance from the pedal over d_lim"}
+    if drv.speed_control == "throttle" and drv.brake_torque == 0.0 and uniform:
+        t0 = drv.start_time
+        if t[-1] >= t0 + TRACTION_WINDOW - 1e-9:
+            v0, v1 = _at(result, "vx", t0), _at(result, "vx", t0 + TRACTION_WINDOW)
+            share = (v1 - v0) / TRACTION_WINDOW / (scn.road.mu * b.gravity)
+            out["traction"] = {"value": share, "limit": TRACTION_LIMIT, "pass": bool(share >= TRACTION_LIMIT),
+                               "note": "mean acceleration over the first 3 s of full throttle, share of mu g"}
+        later = t >= t0 + 0.5
+        slip = max(float(np.max(result[f"slip_ratio_{w}"][later])) for w in ("fl", "fr", "rl", "rr"))
+        out["drive_slip"] = {"value": slip, "limit": SLIP_LIMIT, "pass": bool(slip <= SLIP_LIMIT),
+                             "note": "largest drive slip after the first 0.5 s of full throttle"}
+    return out
+
+
+def braking_in_turn(result: Result, scn: Scenario) -> dict[str, dict]:
+    """Braking with the steering held in a turn (after ISO 7975, which sets no limits): the sideslip stays
+    within the eq. 10 bound at the road's friction, and no wheel locks for longer than LOCK_LIMIT above
+    LOCK_SPEED. The yaw rate is not held to its reference: the braking car tightens its line as it slows."""
+    out = {"max_sideslip": steady_turn(result, scn)["max_sideslip"]}
+    lock = longest_lock(result, scn)
+    out["wheel_lock"] = {"value": lock, "limit": LOCK_LIMIT, "pass": bool(lock <= LOCK_LIMIT),
+                         "note": f"s the longest a wheel stayed locked above {LOCK_SPEED:g} m/s"}
     return out
 
 
@@ -448,6 +540,7 @@ PROCEDURES = {
     "straight_line": straight_line,
     "steady_state_bicycle": steady_state_bicycle,
     "coast_down": coast_down,
+    "braking_in_turn": braking_in_turn,
 }
 
 # The procedure each manoeuvre is judged by; "constant" depends on what the car does (procedure_of).
@@ -459,6 +552,8 @@ MANEUVER_PROCEDURES = {"sine_with_dwell": "fmvss126", "double_lane_change": "iso
 def procedure_of(scn: Scenario) -> str | None:
     """The name (PROCEDURES) of the criteria that apply to the scenario, or None."""
     drv = scn.driver
+    if drv.maneuver == "ramp_steer" and drv.brake_torque > 0.0:
+        return "braking_in_turn"
     if drv.maneuver in MANEUVER_PROCEDURES:
         return MANEUVER_PROCEDURES[drv.maneuver]
     if drv.maneuver != "constant":

@@ -74,7 +74,9 @@ def plots_section(plots: Iterable[tuple[str, str]], folder: Path) -> list[str]:
 def run_report(summary: dict[str, Any], scn: Scenario, folder: Path) -> str:
     """report.md of one `evesc run`."""
     esc = "on" if summary["esc"] else "off"
-    lines = [f"# {summary['scenario']}: {summary['mode']}, ESC {esc}", ""]
+    lines = [f"# {summary['scenario']}: {summary['mode']}, ESC {esc}", "",
+             f"Yaw control {esc}; ABS {'on' if summary.get('abs', True) else 'off'}; traction control "
+             f"{'on' if summary.get('tcs', True) else 'off'}.", ""]
     if summary.get("description"):
         lines += [summary["description"], ""]
     verdict = "passed" if summary["passed"] else "**failed**"

@@ -28,7 +28,7 @@ import math
 from typing import Final, NamedTuple
 
 from ..physics import motor
-from . import estimation
+from . import estimation, slip_control
 from ..physics.body import WHEEL_SIDE, axle_loads, wheel_loads
 from ..physics.parameters import EscParams, VehicleParams
 from ..physics.tyre import cornering_stiffness
@@ -43,6 +43,7 @@ OUTPUT_NAMES = (
     "motor_torque_cmd_fl", "motor_torque_cmd_fr", "motor_torque_cmd_rl", "motor_torque_cmd_rr",
     "brake_torque_cmd_fl", "brake_torque_cmd_fr", "brake_torque_cmd_rl", "brake_torque_cmd_rr",
     "yaw_rate_ref", "beta_ref", "yaw_moment_cmd", "esc_active", "beta_est", "vx_est", "mu_est",
+    "abs_active", "tcs_active",
 )
 
 # Below this estimated speed the sideslip integrator and the references rest.
@@ -124,15 +125,17 @@ def model_sideslip(yaw_rate: float, ay: float, vx_est: float, vehicle: VehiclePa
 
 
 def sideslip_rate(beta_est: float, ay: float, ax: float, yaw_rate: float, vx_est: float, vehicle: VehicleParams,
-                  esc: EscParams, mu: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> float:
+                  esc: EscParams, mu: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+                  held: bool = False) -> float:
     """d(beta_est)/dt (rad/s) of the blended observer: the kinematic integral, exact for a planar body,
     (ay cos beta - ax sin beta) / V - r with V = Vx / cos beta (the ax term matters while the car slows in a
     drift), pulled towards the
     single-track model's sideslip with the time constant sideslip_model_time, the pull weighted by how linear
     the tyres are (1 up to a utilisation hypot(ax, ay) = 0.5 mu g, falling to sideslip_model_weight_min at
     0.8 mu g, and at that minimum while a wheel slips past friction_slip_threshold: a spinning or locked wheel
-    has no lateral grip to spare), so that steady drift at the limit is integrated, not forgotten. Rests
-    towards zero at low speed."""
+    has no lateral grip to spare, or while the slip layer holds wheels at their slip target, `held`: they are at
+    the road's limit), so that steady drift at the limit is integrated, not forgotten. Rests towards zero at low
+    speed."""
     if vx_est < _REFERENCE_MIN_SPEED:
         return -beta_est / esc.sideslip_model_time
     # Dugoff's tyre is linear up to half its friction; beyond 0.8 mu g the model is all but ignored.
@@ -141,6 +144,8 @@ def sideslip_rate(beta_est: float, ay: float, ax: float, yaw_rate: float, vx_est
     for slip in slips:
         if abs(slip) > esc.friction_slip_threshold:
             ramp = 0.0
+    if held:
+        ramp = 0.0
     weight = esc.sideslip_model_weight_min + (1.0 - esc.sideslip_model_weight_min) * ramp
     pull = weight * (model_sideslip(yaw_rate, ay, vx_est, vehicle) - beta_est) / esc.sideslip_model_time
     cos_b, sin_b = math.cos(beta_est), math.sin(beta_est)
@@ -229,6 +234,18 @@ def _past_peak(slip: float, vehicle: VehicleParams) -> bool:
     return slip < -vehicle.tyre.friction_fall_slip
 
 
+def sideslip_drive_share(beta_ahead: float, vehicle: VehicleParams, esc: EscParams, mu: float) -> float:
+    """How much of their drive slip target the driven wheels keep as the sideslip nears its bound: all of it up
+    to where the sideslip term acts (sideslip_margin below the bound), none at the bound, linear between (the
+    slip layer keeps at least slip_target_min_share). Drive slip costs the rear tyres lateral grip, and
+    production ESCs cut the engine's torque on oversteer (van Zanten 2000). Off with the yaw control."""
+    if not esc.enabled or esc.sideslip_margin <= 0.0:
+        return 1.0
+    bound = sideslip_bound(vehicle, esc, mu)
+    acting = (1.0 - esc.sideslip_margin) * bound
+    return max(0.0, min(1.0, (bound - abs(beta_ahead)) / (bound - acting)))
+
+
 def _braking_room(index: int, motors: list[float], brakes: list[float], fz, radius: float, mu: float,
                   slips, vehicle: VehicleParams) -> float:
     """How much more braking torque (N m) the wheel can take before its total torque, motor less brake, asks
@@ -305,10 +322,12 @@ def control_reference(yaw_rate_ref: float, yaw_rate: float, ay: float, vehicle: 
 
 
 def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams, vx_est: float = -1.0,
-             mu_est: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> tuple[tuple, float]:
+             mu_est: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+             held: bool = False) -> tuple[tuple, float]:
     """Controller outputs (OUTPUT_NAMES order) and d(beta_est)/dt for the current sensor readings and
     estimates: the speed (by default that of freely rolling wheels, speed_estimate), the friction (by default
-    the initial estimate) and each wheel's slip ratio."""
+    the initial estimate), each wheel's slip ratio and whether the slip layer holds wheels (held). The slip
+    layer itself is applied by sample."""
     (delta, yaw_rate, ay, ax, w_fl, w_fr, w_rl, w_rr, drive_demand, brake_demand) = sensors
     omegas = (w_fl, w_fr, w_rl, w_rr)
     if vx_est < 0.0:
@@ -316,7 +335,7 @@ def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams, v
     mu = _mu(mu_est, esc)
     r_ref = desired_yaw_rate(delta, vx_est, vehicle, esc, mu)
     beta_ref = desired_sideslip(delta, vx_est, vehicle, esc, mu)
-    beta_rate = sideslip_rate(beta_est, ay, ax, yaw_rate, vx_est, vehicle, esc, mu, slips)
+    beta_rate = sideslip_rate(beta_est, ay, ax, yaw_rate, vx_est, vehicle, esc, mu, slips, held)
     r_control = control_reference(r_ref, yaw_rate, ay, vehicle, esc, mu)
     # Phase-plane control of the sideslip: the estimate a preview time ahead, so a drift is met before the bound.
     beta_ahead = beta_est + esc.sideslip_preview_time * beta_rate
@@ -326,7 +345,8 @@ def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams, v
         drive_demand *= drive_torque_factor(steady_yaw_rate(delta, vx_est, vehicle), r_ref, ay, vehicle, esc, mu)
     motors, brakes = allocate(moment, yaw_rate, ay, omegas, drive_demand, brake_demand, vehicle, esc, mu, ax,
                               slips)
-    outputs = (*motors, *brakes, r_ref, beta_ref, moment, 1.0 if moment != 0.0 else 0.0, beta_est, vx_est, mu)
+    outputs = (*motors, *brakes, r_ref, beta_ref, moment, 1.0 if moment != 0.0 else 0.0, beta_est, vx_est, mu,
+               0.0, 0.0)
     return outputs, beta_rate
 
 
@@ -356,6 +376,41 @@ class EcuState(NamedTuple):
     brake_cmd_fr: float = 0.0
     brake_cmd_rl: float = 0.0
     brake_cmd_rr: float = 0.0
+    # The slip layer's integrals (N m): positive where ABS holds a wheel's braking back, negative where
+    # traction control holds its drive back.
+    relief_fl: float = 0.0
+    relief_fr: float = 0.0
+    relief_rl: float = 0.0
+    relief_rr: float = 0.0
+
+
+def _reliefs(state: EcuState) -> tuple[float, float, float, float]:
+    return (state.relief_fl, state.relief_fr, state.relief_rl, state.relief_rr)
+
+
+def _under_slip_control(net: float, relief: float, free: float) -> float:
+    """A wheel the slip layer holds is known to slip: braked (ABS) or driven (traction control), whatever its
+    torque at the moment, and bounds the speed from its side only."""
+    if relief > 0.0:
+        return min(net, -2.0 * free - 1.0)
+    if relief < 0.0:
+        return max(net, 2.0 * free + 1.0)
+    return net
+
+
+def _slip_layer(outputs: tuple, reliefs: tuple[float, float, float, float], slips, brakes_model, omegas,
+                ax: float, ay: float, vx: float, mu: float, beta_ahead: float, dt: float, vehicle: VehicleParams,
+                esc: EscParams) -> tuple[tuple, tuple[float, float, float, float]]:
+    """The outputs with ABS and traction control applied (slip_control), and the new reliefs."""
+    b = vehicle.body
+    front, rear = axle_loads(b, ax, 0.0, 0.0)
+    fz = wheel_loads(b, front, rear, ay)
+    drive_share = sideslip_drive_share(beta_ahead, vehicle, esc, mu)
+    motors, brakes, new = slip_control.control(list(outputs[0:4]), list(outputs[4:8]), reliefs, slips,
+                                               brakes_model, fz, omegas, vx, mu, outputs[10], drive_share, dt,
+                                               vehicle, esc)
+    n_abs, n_tcs = slip_control.count(new, 1.0), slip_control.count(new, -1.0)
+    return (*motors, *brakes, *outputs[8:-2], float(n_abs), float(n_tcs)), new
 
 
 def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: EscParams) -> tuple[EcuState, tuple]:
@@ -382,19 +437,30 @@ def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: E
     if math.isnan(state.vx_est):
         vx = estimation.middle_speed(speeds)
     else:
-        net = (motors[0] - brakes[0], motors[1] - brakes[1], motors[2] - brakes[2], motors[3] - brakes[3])
+        free = esc.speed_free_torque
+        net = (_under_slip_control(motors[0] - brakes[0], state.relief_fl, free),
+               _under_slip_control(motors[1] - brakes[1], state.relief_fr, free),
+               _under_slip_control(motors[2] - brakes[2], state.relief_rl, free),
+               _under_slip_control(motors[3] - brakes[3], state.relief_rr, free))
         vx = estimation.reference_speed(state.vx_est, dt, ax, yaw_rate, beta, speeds, net, esc)
     slips = estimation.slip_ratios(speeds, vx)
     if math.isnan(state.mu_est):
         mu = esc.mu_estimate
     else:
         yaw_acceleration = (yaw_rate - state.yaw_rate) / dt if dt > 0.0 else 0.0
+        held = slip_control.count(_reliefs(state), 1.0) + slip_control.count(_reliefs(state), -1.0)
         mu = estimation.friction_estimate(state.mu_est, dt, ax, ay, yaw_rate, yaw_acceleration, delta, vx, beta,
-                                          slips, vehicle, esc)
-    outputs, rate = evaluate(beta, sensors, vehicle, esc, vx, mu, slips)
+                                          slips, vehicle, esc, held)
+    reliefs = _reliefs(state)
+    held_wheels = reliefs[0] != 0.0 or reliefs[1] != 0.0 or reliefs[2] != 0.0 or reliefs[3] != 0.0
+    outputs, rate = evaluate(beta, sensors, vehicle, esc, vx, mu, slips, held_wheels)
+    beta_ahead = beta + esc.sideslip_preview_time * rate
+    outputs, r = _slip_layer(outputs, _reliefs(state), slips, brakes, (w_fl, w_fr, w_rl, w_rr), ax, ay, vx, mu,
+                             beta_ahead, dt, vehicle, esc)
     new = EcuState(beta, rate, time, vx, mu, yaw_rate, motors[0], motors[1], motors[2], motors[3],
                    brakes[0], brakes[1], brakes[2], brakes[3],
-                   outputs[0], outputs[1], outputs[2], outputs[3], outputs[4], outputs[5], outputs[6], outputs[7])
+                   outputs[0], outputs[1], outputs[2], outputs[3], outputs[4], outputs[5], outputs[6], outputs[7],
+                   r[0], r[1], r[2], r[3])
     return new, outputs
 
 
@@ -403,7 +469,14 @@ def evaluate_held(state: EcuState, beta_est: float, sensors, vehicle: VehiclePar
     """evaluate with the speed and friction estimates of the last sample held: an ECU evaluated continuously
     (sample_time = 0), its sideslip integrated with the plant, its estimators advanced at the communication
     points (sample)."""
-    (delta, yaw_rate, _, _, w_fl, w_fr, w_rl, w_rr, _, _) = sensors
+    (delta, yaw_rate, ay, ax, w_fl, w_fr, w_rl, w_rr, _, _) = sensors
     speeds = estimation.implied_speeds((w_fl, w_fr, w_rl, w_rr), delta, yaw_rate, beta_est, vehicle)
-    return evaluate(beta_est, sensors, vehicle, esc, state.vx_est, state.mu_est,
-                    estimation.slip_ratios(speeds, state.vx_est))
+    slips = estimation.slip_ratios(speeds, state.vx_est)
+    reliefs = _reliefs(state)
+    held = reliefs[0] != 0.0 or reliefs[1] != 0.0 or reliefs[2] != 0.0 or reliefs[3] != 0.0
+    outputs, rate = evaluate(beta_est, sensors, vehicle, esc, state.vx_est, state.mu_est, slips, held)
+    brakes = (state.brake_fl, state.brake_fr, state.brake_rl, state.brake_rr)
+    beta_ahead = beta_est + esc.sideslip_preview_time * rate
+    outputs = _slip_layer(outputs, _reliefs(state), slips, brakes, (w_fl, w_fr, w_rl, w_rr), ax, ay, state.vx_est,
+                          state.mu_est, beta_ahead, 0.0, vehicle, esc)[0]
+    return outputs, rate

@@ -149,8 +149,9 @@ def _axle_friction(force: float, tan_alpha: float, c_axle: float, fz_axle: float
 
 def friction_estimate(mu_prev: float, dt: float, ax: float, ay: float, yaw_rate: float, yaw_acceleration: float,
                       delta: float, vx_est: float, beta_est: float, slips: tuple[float, float, float, float],
-                      vehicle: VehicleParams, esc: EscParams) -> float:
-    """The next friction estimate from the previous one over dt (s): see the module's docstring."""
+                      vehicle: VehicleParams, esc: EscParams, held: int = 0) -> float:
+    """The next friction estimate from the previous one over dt (s): see the module's docstring. held: how many
+    wheels the slip layer (ABS, traction control) holds at their slip target, at the road's limit."""
     b = vehicle.body
     g = b.gravity
     mu_max = esc.mu_estimate
@@ -191,12 +192,12 @@ def friction_estimate(mu_prev: float, dt: float, ax: float, ay: float, yaw_rate:
         target = mu_f
     if seen_r:
         target = min(target, mu_r)
-    # Two or more wheels past the peak of their slip: the car uses what the road gives.
+    # Two or more wheels past the peak of their slip, or held at it: the car uses what the road gives.
     past_peak = 0
     for s in slips:
         if abs(s) > esc.friction_slip_threshold:
             past_peak += 1
-    if past_peak >= 2:
+    if max(past_peak, held) >= 2:
         target = min(target, max(used, _MU_MIN))
     if target < math.inf:
         target = max(target, used)

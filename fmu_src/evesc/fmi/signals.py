@@ -53,6 +53,8 @@ SIGNALS: dict[str, tuple[str, str]] = {
     "beta_est": ("rad", "Sideslip the ESC estimates from its sensors"),
     "vx_est": ("m/s", "Speed the ESC estimates from the wheel speeds and the longitudinal accelerometer"),
     "mu_est": ("1", "Road friction the ESC estimates from its sensors"),
+    "abs_active": ("1", "Number of wheels ABS holds at their braking slip target"),
+    "tcs_active": ("1", "Number of wheels traction control holds at their drive slip target"),
 }
 
 # Columns of timeseries.csv: time, then the plant, the driver and the controller.

@@ -31,7 +31,7 @@ PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # ev
 # FMU's doStep around them (its checks and the three models' step hooks).
 COMPILED_MODULES = ("physics.parameters", "physics.tyre", "physics.body", "physics.motor", "physics.brake",
                     "physics.road", "physics.vehicle", "physics.integrator", "control.schedule",
-                    "control.estimation", "control.esc",
+                    "control.estimation", "control.slip_control", "control.esc",
                     "control.driver", "fmi.stepping", "fmi.model_steps")
 COMPILED_PACKAGES = ("physics", "control", "fmi")
 

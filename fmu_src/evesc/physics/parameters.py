@@ -445,6 +445,40 @@ class EscParams(Record):
         gap="The static front load share (l_r / L = 0.54, rounded): each axle then uses the same share of its grip "
             "in traction, as the torque split of four-wheel-drive cars is set for traction (e.g. electric AWD "
             "with equal front and rear motors run near 50/50).", tunable=True)
+    abs_enabled: bool = param(True, "", "ABS: hold each braked wheel at abs_slip_target (on with the yaw control "
+                              "off, as the ESC-off button of a car leaves ABS on)", tunable=True)
+    tcs_enabled: bool = param(True, "", "Traction control: hold each driven wheel at tcs_slip_target",
+                              tunable=True)
+    abs_slip_target: float = param(
+        0.14, "1", "ABS: the braking slip ratio each braked wheel is held at", lo=0.0, lo_open=True, hi=0.5,
+        gap="Just on the stable side of the friction peak of the ECU's tyre model (combined slip 0.15, "
+            "tyre.friction_fall_slip), where Dugoff's force is within 1 % of its peak on every surface; the yaw "
+            "control lowers it on the wheels that work against its moment.", tunable=True)
+    tcs_slip_target: float = param(
+        0.12, "1", "Traction control: the drive slip ratio each driven wheel is held at", lo=0.0, lo_open=True,
+        hi=0.5, gap="A little further from the peak than ABS's: drive slip at the rear costs the car its lateral "
+                    "grip at full throttle in a turn, and 0.12 still gives 98 % of the peak force.", tunable=True)
+    slip_control_bandwidth: float = param(
+        15.0, "1/s", "ABS and traction control: proportional gain, as the bandwidth of the loop on the wheel's "
+        "spin (K_p = bandwidth J v / r per unit slip)", lo=0.0, lo_open=True, hi=100.0,
+        gap="A third of the ECU's 100 Hz sampling in rad/s, below the 10 ms motor lag and the sample's delay.",
+        tunable=True)
+    slip_integral_time: float = param(0.05, "s", "ABS and traction control: integral time of the PI controller",
+                                      lo=0.0, lo_open=True, hi=10.0, tunable=True)
+    slip_control_min_speed: float = param(
+        2.0, "m/s", "ABS and traction control rest below this estimated speed (the wheels may lock to stop)",
+        lo=0.0, hi=20.0, tunable=True)
+    abs_brake_base_share: float = param(
+        0.8, "1", "ABS: while it acts, the friction brake carries at most this share of the wheel's estimated grip "
+        "torque mu Fz r; the motor modulates the rest", lo=0.0, hi=1.0,
+        gap="Room for the motor to modulate both ways around the friction brake's base.", tunable=True)
+    slip_target_moment: float = param(
+        3000.0, "N.m", "ABS and traction control: a corrective yaw moment this large holds the wheels that work "
+        "against it at slip_target_min_share of their slip target (linearly from 0); 0 = never", lo=0.0,
+        gap="About 40 % of the largest corrective moment (yaw_moment_max): at the slip limit a wheel gives no "
+            "more force, so the yaw control acts by taking force away.", tunable=True)
+    slip_target_min_share: float = param(0.25, "1", "ABS and traction control: see slip_target_moment", lo=0.0,
+                                         hi=1.0, tunable=True)
     speed_correction_time: float = param(
         0.03, "s", "Speed estimate: time constant with which the accelerometer's prediction is pulled into the "
         "interval the wheel speeds allow", lo=0.0, lo_open=True, hi=1.0,
