@@ -219,3 +219,11 @@ def test_no_harm_on_the_ci_subset(built_fmus, tmp_path):
     assert len(results) <= 40 and len(results) == 2 * len(no_harm.LIBRARY)
     failing = [r for r in results if not r["pass"]]
     assert not failing, failing
+
+
+def test_a_car_at_rest_has_no_sideslip_to_count(run):
+    """A stop ends with the car rocking on its tyres at millimetres per second, whose direction, atan2(vy, vx),
+    is anything: the sideslip criteria count only while the car moves (over 1 m/s)."""
+    scn, res = run("straight_stop_abs.toml")
+    assert float(np.max(np.abs(res["beta"]))) > 1.0            # at rest atan2 points anywhere
+    assert api.summarize(res, scn)["metrics"]["max_sideslip"] < 0.01

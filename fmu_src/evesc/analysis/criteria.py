@@ -141,13 +141,22 @@ def fmvss126(result: Result, scn: Scenario) -> dict[str, dict]:
     return out
 
 
+SIDESLIP_MIN_SPEED = 1.0   # m/s: below it the sideslip of a car coming to rest is the direction of its last creep
+
+
+def moving_sideslip(result: Result) -> float:
+    """The largest |sideslip| (rad) while the car moves faster than SIDESLIP_MIN_SPEED."""
+    moving = result["speed"] > SIDESLIP_MIN_SPEED
+    return float(np.max(np.abs(result["beta"][moving]))) if moving.any() else 0.0
+
+
 def metrics(result: Result, scn: Scenario) -> dict[str, float]:
     """Headline figures of any run."""
     r, r_ref = result["yaw_rate"], result["yaw_rate_ref"]
     speed = result["speed"]
     return {
         "peak_yaw_rate": float(np.max(np.abs(r))),
-        "max_sideslip": float(np.max(np.abs(result["beta"]))),
+        "max_sideslip": moving_sideslip(result),
         "max_lateral_acceleration": float(np.max(np.abs(result["ay"]))),
         "yaw_rate_tracking_rms": float(np.sqrt(np.mean((r - r_ref) ** 2))),
         "final_speed": float(speed[-1]),
@@ -382,7 +391,7 @@ def steady_turn(result: Result, scn: Scenario) -> dict[str, dict]:
     scale = float(np.max(np.abs(r_ref))) or 1.0
     rms = float(np.sqrt(np.mean((r - r_ref) ** 2)))
     bound = sideslip_bound(scn.vehicle, dataclasses.replace(scn.esc, mu_estimate=scn.road.mu))
-    beta = float(np.max(np.abs(result["beta"])))
+    beta = moving_sideslip(result)
     return {"yaw_rate_tracking_error": {"value": rms / scale, "limit": TRACKING_ERROR_LIMIT,
                                         "pass": bool(rms / scale <= TRACKING_ERROR_LIMIT),
                                         "rms": rms, "max_reference": scale,
