@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
+from evesc.analysis.criteria import moving_sideslip
 from evesc.control.esc import sideslip_bound
 from evesc.physics.parameters import SURFACES, EscParams
 
@@ -133,7 +134,7 @@ def turns(mode: str) -> None:
             res = api.run(scn, mode=mode)
             bound = sideslip_bound(scn.vehicle, EscParams(mu_estimate=scn.road.mu))
             print(f"{name:20s} {'all on ' if setting == 'true' else 'all off'}: sideslip "
-                  f"{np.max(np.abs(res['beta'])):.4f} (bound {bound:.4f}), longest lock above 5 m/s "
+                  f"{moving_sideslip(res):.4f} (bound {bound:.4f}), longest lock above 5 m/s "
                   f"{locked_time(res):.2f} s", flush=True)
 
 

@@ -106,9 +106,10 @@ def draw(results: list[dict], path: Path) -> None:
     for i, name in enumerate(names):
         mine = [r for r in results if r["scenario"] == name]
         xs = [i + (k - (len(mine) - 1) / 2) * 0.8 / max(1, len(mine)) for k in range(len(mine))]
-        ax.scatter(xs, [r["off"] / r["bound"] for r in mine], marker="x", color="tab:red", s=18,
+        # (No sideslip at all, a straight run, shows at the bottom of the scale.)
+        ax.scatter(xs, [max(1e-3, r["off"] / r["bound"]) for r in mine], marker="x", color="tab:red", s=18,
                    label="everything off" if i == 0 else None)
-        ax.scatter(xs, [r["on"] / r["bound"] for r in mine], marker="o", color="tab:blue", s=14,
+        ax.scatter(xs, [max(1e-3, r["on"] / r["bound"]) for r in mine], marker="o", color="tab:blue", s=14,
                    label="everything on" if i == 0 else None)
     ax.axhline(1.02, color="k", lw=0.8, ls="--", label="bound + 2 %")
     ax.set_yscale("log")
