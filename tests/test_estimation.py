@@ -176,12 +176,14 @@ def speed_error_share(result) -> float:
     return float(np.max(np.abs(result["vx_est"] - vx)[moving] / np.maximum(0.05 * vx, 0.3)[moving]))
 
 
+@pytest.mark.parametrize("esc_on", [True, False])
 @pytest.mark.parametrize("name", [*CASES.LIBRARY, "wet_braking_turn_2000", "wet_braking_turn_4000",
                                   "snow_throttle_turn"])
-def test_speed_estimate_within_5_percent_with_the_esc(run_case, name):
+def test_speed_estimate_within_5_percent(run_case, name, esc_on):
     """Within 5 % of the true speed, or 0.3 m/s where that is larger, while the car is above 2 m/s: the scenario
-    library, a wet turn braked to lock (2000 and 4000 N m) and a snow turn at full throttle."""
-    _, result = run_case(name)
+    library, a wet turn braked hard (2000 and 4000 N m) and a snow turn at full throttle, with the ESC and
+    without it (the ECU estimates all the same, the car then sliding and spinning)."""
+    _, result = run_case(name, f"esc.enabled={str(esc_on).lower()}")
     assert speed_error_share(result) <= 1.0
 
 

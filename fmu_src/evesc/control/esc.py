@@ -437,12 +437,12 @@ def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: E
     if math.isnan(state.vx_est):
         vx = estimation.middle_speed(speeds)
     else:
-        free = esc.speed_free_torque
+        free = estimation.free_torque(esc.mu_estimate if math.isnan(state.mu_est) else state.mu_est, vehicle, esc)
         net = (_under_slip_control(motors[0] - brakes[0], state.relief_fl, free),
                _under_slip_control(motors[1] - brakes[1], state.relief_fr, free),
                _under_slip_control(motors[2] - brakes[2], state.relief_rl, free),
                _under_slip_control(motors[3] - brakes[3], state.relief_rr, free))
-        vx = estimation.reference_speed(state.vx_est, dt, ax, yaw_rate, beta, speeds, net, esc)
+        vx = estimation.reference_speed(state.vx_est, dt, ax, yaw_rate, beta, speeds, net, esc, free)
     slips = estimation.slip_ratios(speeds, vx)
     if math.isnan(state.mu_est):
         mu = esc.mu_estimate

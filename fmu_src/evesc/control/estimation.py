@@ -86,18 +86,27 @@ def slip_ratios(speeds: tuple[float, float, float, float],
     return (slip(speeds[0]), slip(speeds[1]), slip(speeds[2]), slip(speeds[3]))
 
 
+def free_torque(mu: float, vehicle: VehicleParams, esc: EscParams) -> float:
+    """Within +- this torque (N m) a wheel rolls freely: speed_free_torque, or speed_free_grip_share of a static
+    corner's grip torque mu m g r / 4 where that is less (on ice a cruising wheel's 40 N m already slips it 6 %)."""
+    b = vehicle.body
+    grip = mu * 0.25 * b.mass * b.gravity * vehicle.wheel.wheel_radius
+    return min(esc.speed_free_torque, esc.speed_free_grip_share * grip)
+
+
 def reference_speed(vx_prev: float, dt: float, ax: float, yaw_rate: float, beta_est: float,
                     speeds: tuple[float, float, float, float], net_torques: tuple[float, float, float, float],
-                    esc: EscParams) -> float:
+                    esc: EscParams, free: float = -1.0) -> float:
     """The next speed estimate (m/s) from the previous one, dt (s) of accelerometer, and the wheels' bounds.
 
     net_torques: the ECU's model of each wheel's delivered motor torque less its brake torque (N m). Within
-    +-speed_free_torque a wheel rolls freely and bounds the speed both ways.
+    +-free (free_torque; by default speed_free_torque) a wheel rolls freely and bounds the speed both ways.
     """
     predicted = vx_prev + dt * (ax + vx_prev * math.tan(beta_est) * yaw_rate)
     lower, upper = -math.inf, math.inf
     tolerance = esc.speed_plausible_share * abs(predicted) + esc.speed_plausible_margin
-    free = esc.speed_free_torque
+    if free < 0.0:
+        free = esc.speed_free_torque
     for w, torque in zip(speeds, net_torques):
         # Not braked: it turns at least as fast as the ground, unless it is still far below (recovering).
         if torque >= -free and w >= predicted - tolerance:

@@ -490,6 +490,12 @@ class EscParams(Record):
         "below only, a driven one from above only", lo=0.0, hi=2000.0,
         gap="About four times the torque of cruising at 80 km/h (26 N m a wheel), a tenth of a locking torque.",
         tunable=True)
+    speed_free_grip_share: float = param(
+        0.2, "1", "Speed estimate: on a slippery road a wheel rolls freely only within this share of a static "
+        "corner's grip torque mu m g r / 4 (the friction estimate's), where that is less than speed_free_torque",
+        lo=0.0, lo_open=True, hi=1.0,
+        gap="A fifth of the grip keeps a wheel's slip below about 1 % on every surface (Dugoff's linear range "
+            "ends at half the grip); on ice it is 20 N m.", tunable=True)
     speed_plausible_share: float = param(
         0.03, "1", "Speed estimate: a wheel more than this share (plus speed_plausible_margin) below the prediction "
         "is recovering from lock, or above it from spin, and bounds nothing", lo=0.0, hi=1.0, tunable=True)
