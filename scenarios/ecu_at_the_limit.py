@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
+from evesc.analysis.criteria import moving_sideslip
 from evesc.control.esc import sideslip_bound
 
 HERE = Path(__file__).resolve().parent
@@ -58,7 +59,7 @@ def measure(result, scn) -> dict:
     speed_error = float(np.max(np.abs(result["vx_est"] - vx)[moving] / allowed[moving])) if moving.any() else 0.0
     bound = sideslip_bound(scn.vehicle, scn.esc.__class__(mu_estimate=scn.road.mu))
     psi = result["psi"]
-    out = {"speed_error_share": speed_error, "max_sideslip": float(np.max(np.abs(result["beta"]))),
+    out = {"speed_error_share": speed_error, "max_sideslip": moving_sideslip(result),
            "bound": bound, "mu_est_end": float(result["mu_est"][-1]),
            "heading_change_deg": math.degrees(float(np.max(np.abs(psi - psi[0])))), "vx_end": float(vx[-1])}
     if scn.road.patch_mu > 0.0:
