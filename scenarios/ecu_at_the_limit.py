@@ -24,14 +24,14 @@ HERE = Path(__file__).resolve().parent
 G = 9.8
 
 WET_TURN = ["driver.amplitude=0.6", "driver.brake_start_time=4.0", 'driver.speed_control="coast"']
-SNOW_TURN = ['road.surface="snow"', "driver.speed=11.11", "driver.amplitude=0.344",
+SNOW_TURN = ['road.surface="snow"', "driver.speed_kmh=40", "driver.amplitude=0.344",
              'driver.speed_control="throttle"']
 # Dry to ice in a turn at 80 km/h: the steering wheel held at 0.346 rad, cruise, ice from x = 45 m.
 FRICTION_JUMP = ['road.surface="asphalt_dry"', "road.patch_mu=0.1", "road.patch_mu_sliding=0.07",
                  "road.patch_x_start=45.0", "road.patch_x_end=10000.0", 'driver.maneuver="ramp_steer"',
                  "driver.amplitude=0.346", "driver.start_time=0.0", "driver.ramp_rate=10.0", "duration=10.0"]
 # A straight emergency stop from 80 km/h on dry, the steering wheel at 2.75 deg.
-STOP = ['road.surface="asphalt_dry"', 'driver.maneuver="ramp_steer"', "driver.amplitude=0.04800",
+STOP = ['road.surface="asphalt_dry"', 'driver.maneuver="ramp_steer"', "driver.amplitude_deg=2.75",
         "driver.start_time=0.0", "driver.ramp_rate=10.0", 'driver.speed_control="coast"',
         "driver.brake_start_time=1.0", "duration=8.0"]
 

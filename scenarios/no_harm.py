@@ -34,26 +34,13 @@ OFF = {"esc.enabled": False, "esc.abs_enabled": False, "esc.tcs_enabled": False}
 KMH10 = 10.0 / 3.6
 
 
-def _key(scn, section: str, name: str) -> tuple[str, float]:
-    """The key the scenario file gives a value by (its unit-suffixed form if it uses one), and the factor from
-    SI to that key's unit: an override must name the key the file does."""
-    given = scn.document.get(section, {})
-    for suffix, factor in (("_kmh", 3.6), ("_deg", 180.0 / math.pi)):
-        if name + suffix in given:
-            return f"{section}.{name}{suffix}", factor
-    return f"{section}.{name}", 1.0
-
-
 def perturbations(scn) -> dict[str, list[float]]:
     """Each perturbed key with its three values (the scenario's own in the middle)."""
     drv, road = scn.driver, scn.road
-    speeds = ([drv.speed - KMH10, drv.speed, drv.speed + KMH10] if drv.speed > KMH10 + 1.0
-              else [drv.speed, drv.speed + KMH10])
-    key, factor = _key(scn, "driver", "speed")
-    out = {key: [v * factor for v in speeds]}
+    out = {"driver.speed": [drv.speed - KMH10, drv.speed, drv.speed + KMH10] if drv.speed > KMH10 + 1.0
+           else [drv.speed, drv.speed + KMH10]}
     if drv.maneuver in ("sine_with_dwell", "ramp_steer", "step_steer"):
-        key, factor = _key(scn, "driver", "amplitude")
-        out[key] = [factor * k * drv.amplitude for k in (0.9, 1.0, 1.1)]
+        out["driver.amplitude"] = [k * drv.amplitude for k in (0.9, 1.0, 1.1)]
     out["road.mu"] = [max(0.06, road.mu - 0.05), road.mu, road.mu + 0.05]
     if drv.brake_torque > 0.0:
         out["driver.brake_torque"] = [0.8 * drv.brake_torque, drv.brake_torque, 1.2 * drv.brake_torque]

@@ -143,3 +143,14 @@ def test_overrides_apply_to_the_given_keys_and_derived_values_follow(tmp_path):
     # overrides stack: the second keeps the first
     both = lower.with_overrides(["esc.enabled=false"])
     assert both.road.mu == 0.3 and not both.esc.enabled and both.name == scn.name
+
+
+def test_an_override_replaces_the_files_value_in_either_unit_form(tmp_path):
+    """`--set driver.speed=12` over a file's speed_kmh (and the other way round) replaces it; both forms in the
+    overrides are still one value given twice."""
+    path = write(tmp_path, '[driver]\nspeed_kmh = 40.0\namplitude = 0.5\n')
+    assert load(path, ["driver.speed=12"]).driver.speed == 12.0
+    assert load(path, ["driver.amplitude_deg=90"]).driver.amplitude == pytest.approx(math.pi / 2)
+    assert load(path).with_overrides(["driver.speed=15"]).driver.speed == 15.0
+    with pytest.raises(ScenarioError, match="given twice"):
+        load(path, ["driver.speed=12", "driver.speed_kmh=50"])

@@ -194,6 +194,12 @@ def _apply_overrides(doc: dict, overrides, source: str) -> None:
             for name in replaced:
                 if f"road.{name}" not in explicit:
                     doc["road"].pop(name, None)
+            # An override replaces the file's value whatever unit form either gives it in (--set driver.speed
+            # over a file's speed_kmh), unless both forms are overridden, which is still an error below.
+            base = next((key[:-len(s)] for s in UNIT_SUFFIXES if key.endswith(s)), key)
+            for form in (base, *(base + s for s in UNIT_SUFFIXES)):
+                if form != key and f"{section}.{form}" not in explicit:
+                    doc[section].pop(form, None)
         else:
             doc[dotted] = value
 
