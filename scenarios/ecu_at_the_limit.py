@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
-from evesc.analysis.criteria import moving_sideslip
-from evesc.control.esc import sideslip_bound
+from evesc.analysis.criteria import moving_sideslip, road_sideslip_bound
 
 HERE = Path(__file__).resolve().parent
 G = 9.8
@@ -57,7 +56,7 @@ def measure(result, scn) -> dict:
     moving = vx > 2.0
     allowed = np.maximum(0.05 * vx, 0.3)
     speed_error = float(np.max(np.abs(result["vx_est"] - vx)[moving] / allowed[moving])) if moving.any() else 0.0
-    bound = sideslip_bound(scn.vehicle, scn.esc.__class__(mu_estimate=scn.road.mu))
+    bound = road_sideslip_bound(scn)
     psi = result["psi"]
     out = {"speed_error_share": speed_error, "max_sideslip": moving_sideslip(result),
            "bound": bound, "mu_est_end": float(result["mu_est"][-1]),
@@ -67,7 +66,7 @@ def measure(result, scn) -> dict:
         on_ice = np.nonzero(result["x"] + scn.vehicle.body.lf >= scn.road.patch_x_start)[0]
         if on_ice.size:
             later = t >= t[on_ice[0]] + 1.0
-            patch_bound = sideslip_bound(scn.vehicle, scn.esc.__class__(mu_estimate=scn.road.patch_mu))
+            patch_bound = road_sideslip_bound(scn, scn.road.patch_mu)
             out["mu_est_error_after"] = float(np.max(np.abs(result["mu_est"][later] - scn.road.patch_mu)))
             out["sideslip_after"] = float(np.max(np.abs(result["beta"][later])))
             out["patch_bound"] = patch_bound

@@ -22,8 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
-from evesc.control.esc import sideslip_bound
-from evesc.physics.parameters import EscParams
+from evesc.analysis import criteria
 
 HERE = Path(__file__).resolve().parent
 RADIUS = 100.0          # m
@@ -48,7 +47,7 @@ def steady_radius(result) -> float:
 
 def find_steer(surface: str, speed: float, mode: str, fmu_dir=None, extra=()) -> float:
     """The road-wheel angle (rad) whose steady circle at `speed` has a radius of RADIUS (secant iteration)."""
-    wheelbase = 2.66
+    wheelbase = circle(surface, speed, 0.0, extra=extra).vehicle.body.wheelbase
     steers = [wheelbase / RADIUS, 1.3 * wheelbase / RADIUS]
     radii = [steady_radius(api.run(circle(surface, speed, s, extra=extra), mode=mode, fmu_dir=fmu_dir))
              for s in steers]
@@ -70,13 +69,14 @@ def levels(surface: str, lateral: float, mode: str = "cosim", fmu_dir=None, extr
     reference = api.run(circle(surface, speed, steer, extra=extra), mode=mode, fmu_dir=fmu_dir)
     t = reference.time
     i0, i1 = int(np.searchsorted(t, T0)), int(np.searchsorted(t, T0 + 1.0))
-    mass, radius = 1480.0, 0.28
+    car = circle(surface, speed, steer, extra=extra).vehicle
     rows = []
     for decel in [0.0, *range(2, 9), None]:
-        brake = FULL_PEDAL if decel is None else decel * mass * radius
+        # The torque that decelerates the car's mass by `decel` (drag and rolling resistance add a little).
+        brake = FULL_PEDAL if decel is None else decel * car.body.mass * car.wheel.wheel_radius
         scn = circle(surface, speed, steer, brake, extra)
         res = reference if decel == 0.0 else api.run(scn, mode=mode, fmu_dir=fmu_dir)
-        bound = sideslip_bound(scn.vehicle, EscParams(mu_estimate=scn.road.mu))
+        bound = criteria.road_sideslip_bound(scn)
         dx, dy = res["x"][i1] - reference["x"][i1], res["y"][i1] - reference["y"][i1]
         heading = reference["psi"][i1]
         rows.append({
@@ -90,15 +90,10 @@ def levels(surface: str, lateral: float, mode: str = "cosim", fmu_dir=None, extr
             "path_deviation": float(-dx * math.sin(heading) + dy * math.cos(heading)),
             "max_sideslip": float(np.max(np.abs(res["beta"][i0:]))),
             "bound": bound,
-            "longest_lock": criteria_lock(res, scn),
+            "longest_lock": criteria.longest_lock(res, scn),
             "steer": steer, "speed": speed,
         })
     return rows
-
-
-def criteria_lock(result, scn) -> float:
-    from evesc.analysis.criteria import longest_lock
-    return longest_lock(result, scn)
 
 
 def main() -> None:

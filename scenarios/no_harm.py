@@ -23,6 +23,7 @@ import math
 from pathlib import Path
 
 from evesc import api
+from evesc.analysis import criteria
 from evesc.procedures import sweep as sweeping
 
 HERE = Path(__file__).resolve().parent
@@ -45,10 +46,6 @@ def perturbations(scn) -> dict[str, list[float]]:
     if drv.brake_torque > 0.0:
         out["driver.brake_torque"] = [0.8 * drv.brake_torque, drv.brake_torque, 1.2 * drv.brake_torque]
     return out
-
-
-def bound_at(mu: float) -> float:
-    return math.atan(0.02 * mu * 9.8)
 
 
 def subset_points(name: str, scn) -> list[tuple[str, list[float]]]:
@@ -77,8 +74,9 @@ def run_map(names=LIBRARY, out: Path = Path("out/no_harm"), workers: int | None 
                         entry["mu"] = value
     results = []
     for (name, key, value), entry in points.items():
-        mu = entry.get("mu") or api.load_scenario(HERE / f"{name}.toml").road.mu
-        bound = bound_at(mu)
+        scn = api.load_scenario(HERE / f"{name}.toml")
+        mu = entry.get("mu") or scn.road.mu
+        bound = criteria.road_sideslip_bound(scn, mu)
         allowed = max(bound, entry["off"]) + 0.02 * bound
         results.append({**entry, "mu": mu, "bound": bound, "allowed": allowed, "pass": entry["on"] <= allowed})
     return results

@@ -125,8 +125,7 @@ def test_abs_stops_within_10_percent_of_the_limit_and_beats_locked_wheels(run, s
     base = [*BT.STRAIGHT, f'road.surface="{surface}"', f"duration={BT.stop_duration(mu)}"]
     scn, on = run("coast_down.toml", base)
     _, off = run("coast_down.toml", [*base, "esc.abs_enabled=false"])
-    distance_on, distance_off = BT.stopping_distance(on), BT.stopping_distance(off)
-    v0 = float(on["speed"][np.searchsorted(on.time, BT.BRAKE_START)])
+    (distance_on, v0), (distance_off, _) = (criteria.stopping_distance(r, BT.BRAKE_START) for r in (on, off))
     assert distance_on <= 1.10 * d_lim(mu, v0)
     assert distance_on < distance_off
     assert criteria.longest_lock(on, scn) == 0.0

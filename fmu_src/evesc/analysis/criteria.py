@@ -383,6 +383,12 @@ def circular_driving(result: Result, scn: Scenario) -> dict[str, dict]:
 TRACKING_ERROR_LIMIT = 0.20          # rms yaw-rate error over the largest reference yaw rate
 
 
+def road_sideslip_bound(scn: Scenario, mu: float | None = None) -> float:
+    """Paper eq. 10's bound atan(0.02 mu g) at the road's true friction (or `mu`): what criteria judge by; the
+    ECU's own bound uses its estimate."""
+    return sideslip_bound(scn.vehicle, dataclasses.replace(scn.esc, mu_estimate=scn.road.mu if mu is None else mu))
+
+
 def steady_turn(result: Result, scn: Scenario) -> dict[str, dict]:
     """A ramp into a steady turn (the paper's Figs. 11-12): the yaw rate follows its friction-bounded
     reference and the sideslip stays inside the bound of paper eq. 10 for the road's friction."""
@@ -390,7 +396,7 @@ def steady_turn(result: Result, scn: Scenario) -> dict[str, dict]:
     r, r_ref = result["yaw_rate"][steering], result["yaw_rate_ref"][steering]
     scale = float(np.max(np.abs(r_ref))) or 1.0
     rms = float(np.sqrt(np.mean((r - r_ref) ** 2)))
-    bound = sideslip_bound(scn.vehicle, dataclasses.replace(scn.esc, mu_estimate=scn.road.mu))
+    bound = road_sideslip_bound(scn)
     beta = moving_sideslip(result)
     return {"yaw_rate_tracking_error": {"value": rms / scale, "limit": TRACKING_ERROR_LIMIT,
                                         "pass": bool(rms / scale <= TRACKING_ERROR_LIMIT),
@@ -491,6 +497,19 @@ def limit_stopping_distance(scn: Scenario, speed: float) -> float:
     return x
 
 
+def stopping_distance(result: Result, brake_start: float) -> tuple[float, float]:
+    """(distance (m) from the pedal at `brake_start` to the first instant below 0.05 m/s, speed (m/s) at the
+    pedal); the distance is nan if the car did not stop."""
+    t = result.time
+    i0 = int(np.searchsorted(t, brake_start))
+    stopped = np.nonzero((result["speed"] < 0.05) & (t > brake_start))[0]
+    if not stopped.size:
+        return math.nan, float(result["speed"][i0])
+    i1 = int(stopped[0])
+    return float(math.hypot(result["x"][i1] - result["x"][i0], result["y"][i1] - result["y"][i0])), \
+        float(result["speed"][i0])
+
+
 def braking_and_traction(result: Result, scn: Scenario) -> dict[str, dict]:
     """What the slip layer answers for on a straight road: no wheel locked for longer than LOCK_LIMIT above
     LOCK_SPEED while the driver brakes; with a full pedal on a uniform road, the stopping distance from the
@@ -505,11 +524,9 @@ def braking_and_traction(result: Result, scn: Scenario) -> dict[str, dict]:
         out["wheel_lock"] = {"value": lock, "limit": LOCK_LIMIT, "pass": bool(lock <= LOCK_LIMIT),
                              "note": f"s the longest a wheel stayed locked above {LOCK_SPEED:g} m/s"}
         road_torque = scn.road.mu * b.mass * b.gravity * scn.vehicle.wheel.wheel_radius
-        stopped = np.nonzero((result["speed"] < 0.05) & (t > drv.brake_start_time))[0]
-        if uniform and drv.brake_torque >= FULL_PEDAL * road_torque and stopped.size:
-            i0, i1 = int(np.searchsorted(t, drv.brake_start_time)), int(stopped[0])
-            distance = float(math.hypot(result["x"][i1] - result["x"][i0], result["y"][i1] - result["y"][i0]))
-            d_lim = limit_stopping_distance(scn, float(result["speed"][i0]))
+        distance, speed = stopping_distance(result, drv.brake_start_time)
+        if uniform and drv.brake_torque >= FULL_PEDAL * road_torque and not math.isnan(distance):
+            d_lim = limit_stopping_distance(scn, speed)
             out["stopping_distance"] = {"value": distance / d_lim, "limit": STOP_LIMIT,
                                         "pass": bool(distance / d_lim <= STOP_LIMIT), "distance": distance,
                                         "d_lim": d_lim, "note": "stopping distance from the pedal over d_lim"}
