@@ -29,7 +29,9 @@ from typing import Final
 
 from ..physics.body import axle_loads, wheel_loads
 from ..physics.parameters import EscParams, VehicleParams
+from ..physics.road import aero_drag, rolling_resistance
 from ..physics.tyre import cornering_stiffness
+from ..physics.vehicle import ROLLING_FADE_SPEED
 
 # An axle whose force is below this share of the linear one is well past its linear range (utilising at least
 # 77 % of its friction, by Dugoff's law): there the friction is observed ...
@@ -164,9 +166,10 @@ def friction_estimate(mu_prev: float, dt: float, ax: float, ay: float, yaw_rate:
     b = vehicle.body
     g = b.gravity
     mu_max = esc.mu_estimate
-    # What the tyres give: the accelerometer's specific force plus what drag and rolling take (the ECU's model).
-    resistance = (0.5 * b.air_density * b.drag_coefficient * b.frontal_area * vx_est * vx_est
-                  + b.rolling_resistance * b.mass * g)
+    # What the tyres give: the accelerometer's specific force plus what drag (still air: the ECU knows no wind)
+    # and rolling take, by the plant's own functions over the ECU's model of the car.
+    resistance = (aero_drag(vx_est, 0.0, b.drag_coefficient, b.frontal_area, b.air_density)
+                  + rolling_resistance(vx_est, b.mass * g, b.rolling_resistance, ROLLING_FADE_SPEED))
     ax_tyres = ax + resistance / b.mass
     used = math.hypot(ax_tyres, ay) / g
     if vx_est < _MIN_SPEED:
