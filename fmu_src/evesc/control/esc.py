@@ -388,13 +388,13 @@ def _reliefs(state: EcuState) -> tuple[float, float, float, float]:
     return (state.relief_fl, state.relief_fr, state.relief_rl, state.relief_rr)
 
 
-def _under_slip_control(net: float, relief: float, free: float) -> float:
+def _under_slip_control(net: float, relief: float) -> float:
     """A wheel the slip layer holds is known to slip: braked (ABS) or driven (traction control), whatever its
     torque at the moment, and bounds the speed from its side only."""
     if relief > 0.0:
-        return min(net, -2.0 * free - 1.0)
+        return -math.inf
     if relief < 0.0:
-        return max(net, 2.0 * free + 1.0)
+        return math.inf
     return net
 
 
@@ -438,22 +438,19 @@ def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: E
         vx = estimation.middle_speed(speeds)
     else:
         free = estimation.free_torque(esc.mu_estimate if math.isnan(state.mu_est) else state.mu_est, vehicle, esc)
-        net = (_under_slip_control(motors[0] - brakes[0], state.relief_fl, free),
-               _under_slip_control(motors[1] - brakes[1], state.relief_fr, free),
-               _under_slip_control(motors[2] - brakes[2], state.relief_rl, free),
-               _under_slip_control(motors[3] - brakes[3], state.relief_rr, free))
+        net = (_under_slip_control(motors[0] - brakes[0], state.relief_fl),
+               _under_slip_control(motors[1] - brakes[1], state.relief_fr),
+               _under_slip_control(motors[2] - brakes[2], state.relief_rl),
+               _under_slip_control(motors[3] - brakes[3], state.relief_rr))
         vx = estimation.reference_speed(state.vx_est, dt, ax, yaw_rate, beta, speeds, net, esc, free)
     slips = estimation.slip_ratios(speeds, vx)
     if math.isnan(state.mu_est):
         mu = esc.mu_estimate
     else:
         yaw_acceleration = (yaw_rate - state.yaw_rate) / dt if dt > 0.0 else 0.0
-        held = slip_control.count(_reliefs(state), 1.0) + slip_control.count(_reliefs(state), -1.0)
         mu = estimation.friction_estimate(state.mu_est, dt, ax, ay, yaw_rate, yaw_acceleration, delta, vx, beta,
-                                          slips, vehicle, esc, held)
-    reliefs = _reliefs(state)
-    held_wheels = reliefs[0] != 0.0 or reliefs[1] != 0.0 or reliefs[2] != 0.0 or reliefs[3] != 0.0
-    outputs, rate = evaluate(beta, sensors, vehicle, esc, vx, mu, slips, held_wheels)
+                                          slips, vehicle, esc, slip_control.held(_reliefs(state)))
+    outputs, rate = evaluate(beta, sensors, vehicle, esc, vx, mu, slips, slip_control.held(_reliefs(state)) > 0)
     beta_ahead = beta + esc.sideslip_preview_time * rate
     outputs, r = _slip_layer(outputs, _reliefs(state), slips, brakes, (w_fl, w_fr, w_rl, w_rr), ax, ay, vx, mu,
                              beta_ahead, dt, vehicle, esc)
@@ -472,9 +469,8 @@ def evaluate_held(state: EcuState, beta_est: float, sensors, vehicle: VehiclePar
     (delta, yaw_rate, ay, ax, w_fl, w_fr, w_rl, w_rr, _, _) = sensors
     speeds = estimation.implied_speeds((w_fl, w_fr, w_rl, w_rr), delta, yaw_rate, beta_est, vehicle)
     slips = estimation.slip_ratios(speeds, state.vx_est)
-    reliefs = _reliefs(state)
-    held = reliefs[0] != 0.0 or reliefs[1] != 0.0 or reliefs[2] != 0.0 or reliefs[3] != 0.0
-    outputs, rate = evaluate(beta_est, sensors, vehicle, esc, state.vx_est, state.mu_est, slips, held)
+    outputs, rate = evaluate(beta_est, sensors, vehicle, esc, state.vx_est, state.mu_est, slips,
+                             slip_control.held(_reliefs(state)) > 0)
     brakes = (state.brake_fl, state.brake_fr, state.brake_rl, state.brake_rr)
     beta_ahead = beta_est + esc.sideslip_preview_time * rate
     outputs = _slip_layer(outputs, _reliefs(state), slips, brakes, (w_fl, w_fr, w_rl, w_rr), ax, ay, state.vx_est,

@@ -67,11 +67,12 @@ def control(motors: list[float], brakes: list[float], reliefs: tuple[float, floa
     gain = esc.slip_control_bandwidth * vehicle.wheel.wheel_inertia * vx_est / radius
     # The braking torque each braked wheel may have (its demand where ABS does not act), first per wheel.
     wanted = [-1.0, -1.0, -1.0, -1.0]
-    held = [False, False, False, False]
+    holding = [False, False, False, False]
+    limits = [motor.torque_limit(omegas[i], vehicle.motor) for i in range(4)]
     for i in range(4):
         net = motors[i] - brakes[i]
         slip = slips[i]
-        limit = motor.torque_limit(omegas[i], vehicle.motor)
+        limit = limits[i]
         if net < 0.0 and esc.abs_enabled:
             target = esc.abs_slip_target * target_share(WHEEL_SIDE[i], moment, True, esc)
             grip = mu * fz[i] * radius
@@ -79,7 +80,7 @@ def control(motors: list[float], brakes: list[float], reliefs: tuple[float, floa
                                      dt, gain, esc)
             new_reliefs[i] = integral
             wanted[i] = -net - relief
-            held[i] = relief > 0.0
+            holding[i] = relief > 0.0
         elif net >= 0.0 and esc.tcs_enabled:
             # (At zero demand too: a wheel the driver or the yaw control has just stopped driving may still spin.)
             share = min(target_share(WHEEL_SIDE[i], moment, False, esc),
@@ -93,18 +94,23 @@ def control(motors: list[float], brakes: list[float], reliefs: tuple[float, floa
                 motors[i] = brakes[i] + net - relief
     # Select-low on the rear axle (Bosch): while ABS holds either rear wheel, both brake as the weaker one may,
     # so that a split-mu stop gives no rear yaw moment and the rear keeps its lateral grip.
-    if (held[2] or held[3]) and wanted[2] >= 0.0 and wanted[3] >= 0.0:
+    if (holding[2] or holding[3]) and wanted[2] >= 0.0 and wanted[3] >= 0.0:
         low = min(wanted[2], wanted[3])
         wanted[2] = wanted[3] = low
-        held[2] = held[3] = True
+        holding[2] = holding[3] = True
     for i in range(4):
-        if held[i]:
-            limit = motor.torque_limit(omegas[i], vehicle.motor)
+        if holding[i]:
+            limit = limits[i]
             base = max(0.0, min(brakes[i], esc.abs_brake_base_share * mu * fz[i] * radius, wanted[i]))
             # The motor makes up what the lagging friction brake gives too much or too little.
             motors[i] = max(-limit, min(limit, brake_model[i] - wanted[i]))
             brakes[i] = base
     return motors, brakes, (new_reliefs[0], new_reliefs[1], new_reliefs[2], new_reliefs[3])
+
+
+def held(reliefs: tuple[float, float, float, float]) -> int:
+    """How many wheels the slip layer holds back, ABS or traction control."""
+    return count(reliefs, 1.0) + count(reliefs, -1.0)
 
 
 def count(reliefs: tuple[float, float, float, float], sign: float) -> int:

@@ -461,7 +461,8 @@ class EscParams(Record):
     slip_control_bandwidth: float = param(
         15.0, "1/s", "ABS and traction control: proportional gain, as the bandwidth of the loop on the wheel's "
         "spin (K_p = bandwidth J v / r per unit slip)", lo=0.0, lo_open=True, hi=100.0,
-        gap="A third of the ECU's 100 Hz sampling in rad/s, below the 10 ms motor lag and the sample's delay.",
+        gap="Well below what the loop's delays allow: the 10 ms motor lag (100 rad/s) and the ECU's 10 ms "
+            "sample; on dry and on ice alike it holds the slip without cycling (scenarios/braking_and_traction.py).",
         tunable=True)
     slip_integral_time: float = param(0.05, "s", "ABS and traction control: integral time of the PI controller",
                                       lo=0.0, lo_open=True, hi=10.0, tunable=True)
