@@ -115,23 +115,25 @@ def test_linear_tyres_prove_only_a_lower_bound():
     assert found == pytest.approx(2.0 * c * tan_alpha / fz)
 
 
+def steady_friction_estimate(params, prior: float, start: float, seconds: float, ax: float, ay: float,
+                             yaw_rate: float, delta: float) -> float:
+    """The friction estimate after `seconds` of 10 ms samples of steady sensors at 20 m/s, no slip."""
+    p_esc = EscParams(mu_estimate=prior)
+    mu = start
+    for _ in range(round(seconds / 0.01)):
+        mu = estimation.friction_estimate(mu, 0.01, ax, ay, yaw_rate, 0.0, delta, 20.0, 0.0, (0.0,) * 4, params,
+                                          p_esc)
+    return mu
+
+
 def test_friction_estimate_keeps_its_prior_far_from_the_limit(params):
     """Straight cruising and a gentle turn show nothing of the road: the estimate stays where it started."""
-    p_esc = EscParams(mu_estimate=0.9)
-    mu = 0.9
-    for _ in range(200):
-        mu = estimation.friction_estimate(mu, 0.01, -0.2, 1.0, 0.05, 0.0, 0.003, 20.0, 0.0, (0.0,) * 4, params,
-                                          p_esc)
-    assert mu == 0.9
+    assert steady_friction_estimate(params, 0.9, 0.9, 2.0, -0.2, 1.0, 0.05, 0.003) == 0.9
 
 
 def test_friction_estimate_never_rises_above_its_prior(params):
     """A car using 0.9 g on a road the ECU began by thinking 0.6: the estimate rises to its prior, no further."""
-    p_esc = EscParams(mu_estimate=0.6)
-    mu = 0.3
-    for _ in range(300):
-        mu = estimation.friction_estimate(mu, 0.01, -3.0, 8.3, 0.4, 0.0, 0.05, 20.0, 0.0, (0.0,) * 4, params,
-                                          p_esc)
+    mu = steady_friction_estimate(params, 0.6, 0.3, 3.0, -3.0, 8.3, 0.4, 0.05)
     assert mu == pytest.approx(0.6, rel=1e-6)
     assert mu <= 0.6
 
