@@ -8,6 +8,7 @@ damping ratio), the slip angles, and the eigenvalues of the closed loop linearis
 
     pip install commonroad-vehicle-models scipy     # not one of evesc's dependencies
     python docs/limit_turn_commonroad.py pi,zero 0.02,0.025,0.035,0.05,0.06,0.08,0.1
+    python docs/limit_turn_commonroad.py pi 0.04,0.05,0.06,0.094,0.13 --evesc-car   # evesc's car data
 
 docs/limit_turn_oscillation.md has the results.
 """
@@ -125,8 +126,34 @@ def linearise(sol, p, d, mode):
             out.append(('real', e.real))
     return f0[[3, 5, 6]], out
 
+def use_evesc_car(p):
+    """evesc's car in CommonRoad's model, keeping its tyre shape: m 1480 kg, I_z 1808 kg m^2, l_f 1.22 m,
+    l_r 1.44 m, h 0.49 m, and 160 kN/rad of linear cornering stiffness per axle (2 x 80000, the front axle told
+    by its larger static load)."""
+    global vehicle_dynamics_std
+    import types
+    import vehiclemodels.utils.tire_model as tm
+    import vehiclemodels.vehicle_dynamics_std as vds
+    p.m, p.I_z, p.a, p.b, p.h_s = 1480.0, 1808.0, 1.22, 1.44, 0.49
+    g, length = 9.81, p.a + p.b
+    fz_front, fz_rear = p.m * g * p.b / length, p.m * g * p.a / length
+    threshold = 0.5 * (fz_front + fz_rear)
+
+    def lateral(alpha, gamma, fz, tire):
+        tire.p_ky1 = -160000.0 / (fz_front if fz > threshold else fz_rear)
+        return tm.formula_lateral(alpha, gamma, fz, tire)
+    shim = types.SimpleNamespace(**{k: getattr(tm, k) for k in dir(tm) if not k.startswith('_')})
+    shim.formula_lateral = lateral
+    vds.tire_model = shim
+    vehicle_dynamics_std = vds.vehicle_dynamics_std
+    return p
+
+
 if __name__ == '__main__':
     p = make_params()
+    if '--evesc-car' in sys.argv:
+        sys.argv.remove('--evesc-car')
+        p = use_evesc_car(p)
     deltas = [float(s) for s in sys.argv[2].split(',')]
     modes = sys.argv[1].split(',')
     res = []

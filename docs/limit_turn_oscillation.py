@@ -62,16 +62,27 @@ def main() -> None:
     # The two-state single-track model (Vy, r) at the operating point: front saturated (no stiffness left),
     # rear at utilisation u_r, whose Dugoff effective stiffness is C lambda^2 with u = 1 - lambda / 2.
     p = scn.vehicle
-    b = p.body
-    v = 22.2
     lam = 2.0 * (1.0 - use_r)
     c_rear = 2.0 * p.tyre.c_alpha * lam * lam
-    a11, a12 = -c_rear / (b.mass * v), c_rear * b.lr / (b.mass * v) - v
-    a21, a22 = b.lr * c_rear / (b.yaw_inertia * v), -b.lr ** 2 * c_rear / (b.yaw_inertia * v)
+    hz, zeta = single_track_mode(0.0, c_rear, 22.2, p)
+    print(f"linearised (front saturated, rear at {use_r:.2f} of its friction: C_eff = {c_rear:.0f} N/rad): "
+          f"{hz:.2f} Hz, zeta {zeta:.3f}")
+    c_linear = 2.0 * p.tyre.c_alpha
+    hz, zeta = single_track_mode(c_linear, c_linear, 22.2, p)
+    print(f"linearised with both axles linear ({c_linear:.0f} N/rad each): {hz:.2f} Hz, zeta {zeta:.3f}")
+
+
+def single_track_mode(c_front: float, c_rear: float, v: float, p) -> tuple[float, float]:
+    """(natural frequency Hz, damping ratio) of the two-state single-track model (Vy, r) with axle cornering
+    stiffnesses c_front, c_rear (N/rad) at speed v (m/s)."""
+    b = p.body
+    a11 = -(c_front + c_rear) / (b.mass * v)
+    a12 = (c_rear * b.lr - c_front * b.lf) / (b.mass * v) - v
+    a21 = (c_rear * b.lr - c_front * b.lf) / (b.yaw_inertia * v)
+    a22 = -(c_front * b.lf ** 2 + c_rear * b.lr ** 2) / (b.yaw_inertia * v)
     trace, det = a11 + a22, a11 * a22 - a12 * a21
     omega = math.sqrt(det)
-    print(f"linearised (front saturated, rear at {use_r:.2f} of its friction: C_eff = {c_rear:.0f} N/rad): "
-          f"{omega / (2 * math.pi):.2f} Hz, zeta {-trace / (2 * omega):.3f}")
+    return omega / (2 * math.pi), -trace / (2 * omega)
 
 
 if __name__ == "__main__":
