@@ -160,3 +160,72 @@ def test_a_failing_compiler_is_named_and_the_fmus_fall_back_to_python(tmp_path, 
         names = fmu.namelist()
     assert "resources/evesc/physics/vehicle.py" in names
     assert not [n for n in names if native.BUNDLE_FOLDER in n]
+
+
+def _damaged_cache(build: Path, tmp_path: Path, damage) -> Path:
+    """A copy of the build in a cache of its own, damaged by `damage(folder)`."""
+    cache = tmp_path / "cache"
+    folder = cache / "native" / build.name
+    shutil.copytree(build, folder)
+    damage(folder)
+    return cache
+
+
+def _runtime_library(folder: Path) -> Path:
+    return next(folder.glob(f"*__mypyc{native.abi_tag()}"))
+
+
+def _cut_short(path: Path) -> None:
+    with open(path, "r+b") as handle:
+        handle.truncate(path.stat().st_size // 3)
+
+
+@pytest.mark.parametrize("damage", ["runtime cut short", "module cut short", "module removed", "bytes flipped",
+                                    "manifest garbled"])
+def test_a_damaged_build_is_never_loaded_and_every_command_still_answers(build, tmp_path, damage):
+    """A shared library cut short kills the process that maps it by SIGBUS, before any Python can answer;
+    the build is checked against its manifest first, and the Python physics run with a one-line note."""
+    def spoil(folder: Path) -> None:
+        module = folder / "evesc" / native.module_file("physics.tyre", native.abi_tag())
+        if damage == "runtime cut short":
+            _cut_short(_runtime_library(folder))
+        elif damage == "module cut short":
+            _cut_short(module)
+        elif damage == "module removed":
+            module.unlink()
+        elif damage == "bytes flipped":   # same size: only the checksum tells
+            data = bytearray(module.read_bytes())
+            data[len(data) // 2] ^= 0xFF
+            module.write_bytes(bytes(data))
+        else:
+            (folder / native.MANIFEST).write_text("{not json")
+    cache = _damaged_cache(build, tmp_path, spoil)
+    env = {**os.environ, native.CACHE_VARIABLE: str(cache), native.DISABLE_VARIABLE: "1"}
+    evesc = [sys.executable, "-m", "evesc.cli"]
+    for command in (["--help"], ["native", "status"]):
+        proc = subprocess.run([*evesc, *command], env=env, capture_output=True, text=True, cwd=tmp_path)
+        assert proc.returncode == 0, (command, proc.returncode, proc.stderr)
+        notes = [line for line in proc.stderr.splitlines() if "damaged" in line]
+        assert len(notes) == 1 and "evesc native build" in notes[0], proc.stderr
+    assert "python: no build" in proc.stdout
+    assert native.damaged(cache / "native" / build.name) is not None
+    assert native.damaged(build) is None
+
+
+def test_native_build_replaces_a_damaged_build(build, tmp_path, monkeypatch):
+    """The repair command itself: it sees the damage, compiles anew and leaves a sound build in its place.
+    mypyc's compile is stood in for by a copy of the sound build's libraries (the compile itself is
+    tested above), so that the test checks the decision and the replacement."""
+    cache = _damaged_cache(build, tmp_path, lambda folder: _cut_short(_runtime_library(folder)))
+    monkeypatch.setenv(native.CACHE_VARIABLE, str(cache))
+
+    def compile_by_copy(command, cwd, **_):
+        for library in build.rglob(f"*{native.abi_tag()}"):
+            shutil.copy2(library, Path(cwd) / library.relative_to(build))
+        return subprocess.CompletedProcess(command, 0, "", "")
+    monkeypatch.setattr(native_build.subprocess, "run", compile_by_copy)
+    said: list[str] = []
+    rebuilt = native_build.build(log=said.append)
+    assert rebuilt == cache / "native" / build.name and native.damaged(rebuilt) is None
+    assert _runtime_library(rebuilt).read_bytes() == _runtime_library(build).read_bytes()
+    assert any("damaged" in line and "compiling it anew" in line for line in said), said

@@ -13,14 +13,21 @@ else ``$XDG_CACHE_HOME/evesc`` or ``~/.cache/evesc``). Its folder name is a hash
 interpreter's ABI, so an edited module can never run stale compiled code: the edit changes the hash and
 the Python module runs until the next build.
 
+A build is trusted by its content, not its name: its manifest lists every file with its size and CRC-32, and
+a build whose files differ (a copy cut short, a disk error, a tmp cleaner) is never loaded, since a shared
+library cut short kills the process by SIGBUS when it is mapped. The Python modules run instead, with a
+one-line note, and ``evesc native build`` compiles the build anew.
+
 Standard library only: the FMUs import this module.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import sys
+import zlib
 from importlib.machinery import EXTENSION_SUFFIXES
 
 # os.path rather than pathlib, sysconfig: this runs at every `import evesc`, FMU hosts included.
@@ -79,19 +86,71 @@ def cache_folder(key: str) -> str:
 
 
 def find_build(key: str, package_dir: str = PACKAGE_DIR) -> str | None:
-    """The first complete build named `key`: the package's own bundle (inside an FMU), else the cache."""
+    """The first sound build named `key`: the package's own bundle (inside an FMU), else the cache. A damaged
+    one is passed over, with a note on stderr (once per folder)."""
     for folder in (os.path.join(package_dir, BUNDLE_FOLDER, key), cache_folder(key)):
-        if is_complete(folder):
+        if not os.path.isdir(folder):
+            continue
+        damage = damaged(folder)
+        if damage is None:
             return folder
+        if folder not in _noted:
+            _noted.add(folder)
+            print(f"evesc: the compiled physics in {folder} is damaged ({damage}); running the Python physics "
+                  "(`evesc native build` compiles it anew)", file=sys.stderr)
+    return None
+
+
+_noted: set[str] = set()
+
+
+def file_list(folder: str | os.PathLike) -> dict[str, list[int]]:
+    """Every file of a build folder but its manifest: {path relative to it: [size, CRC-32]}, as the manifest
+    records them."""
+    files = {}
+    for parent, _, names in os.walk(folder):
+        for name in names:
+            path = os.path.join(parent, name)
+            relative = os.path.relpath(path, folder).replace(os.sep, "/")
+            if relative != MANIFEST:
+                with open(path, "rb") as handle:
+                    files[relative] = [os.fstat(handle.fileno()).st_size, zlib.crc32(handle.read())]
+    return files
+
+
+def damaged(folder: str | os.PathLike) -> str | None:
+    """Why a build folder cannot be loaded, or None when it is sound: its manifest, one extension per compiled
+    module, and every file the manifest lists with its size and CRC-32 (the sizes first: a file cut short is
+    told without reading it)."""
+    try:
+        with open(os.path.join(folder, MANIFEST), encoding="utf-8") as handle:
+            manifest = json.load(handle)
+        if "files" not in manifest:
+            return "made by an older evesc, without the files' checksums"
+        listed = manifest["files"]
+        suffix = abi_tag()
+        for name in COMPILED_MODULES:
+            module = "evesc/" + module_file(name, suffix).replace(os.sep, "/")
+            if module not in listed:
+                return f"{module} is not in its manifest"
+        for relative, (size, _) in listed.items():
+            actual = os.stat(os.path.join(folder, relative)).st_size
+            if actual != size:
+                return f"{relative} has {actual} bytes, not {size}"
+        for relative, (_, crc) in listed.items():
+            with open(os.path.join(folder, relative), "rb") as handle:
+                if zlib.crc32(handle.read()) != crc:
+                    return f"{relative} differs from its checksum"
+    except FileNotFoundError as exc:
+        return f"{os.path.relpath(exc.filename, folder) if exc.filename else 'a file'} is missing"
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return f"its manifest cannot be read ({type(exc).__name__}: {exc})"
     return None
 
 
 def is_complete(folder: str | os.PathLike) -> bool:
-    """A build folder with its manifest and one extension per compiled module."""
-    suffix = abi_tag()
-    return (os.path.isfile(os.path.join(folder, MANIFEST))
-            and all(os.path.isfile(os.path.join(folder, "evesc", module_file(name, suffix)))
-                    for name in COMPILED_MODULES))
+    """A sound build folder (see damaged)."""
+    return damaged(folder) is None
 
 
 _found: list[str | None] = []   # the build activate() chose, once per process

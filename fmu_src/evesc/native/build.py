@@ -46,8 +46,11 @@ def build(log=None, force: bool = False) -> Path:
     """The cached build for the current sources, compiled first if there is none; raises NativeBuildError."""
     key = native.build_key()
     target = Path(native.cache_folder(key))
-    if native.is_complete(target) and not force:
+    damage = native.damaged(target) if target.exists() else None
+    if target.exists() and damage is None and not force:
         return target
+    if damage is not None and log:
+        log(f"the build in {target} is damaged ({damage}); compiling it anew")
     reason = missing_tools()
     if reason:
         raise NativeBuildError(f"cannot compile the physics: {reason}")
@@ -90,12 +93,14 @@ def build(log=None, force: bool = False) -> Path:
             raise NativeBuildError(f"mypyc left {len(runtime)} shared runtime libraries, expected one")
         shutil.copy2(runtime[0], out / runtime[0].name)
         (out / native.MANIFEST).write_text(json.dumps({
-            "key": key, "modules": list(native.COMPILED_MODULES), "abi": suffix,
+            "files": native.file_list(out), "key": key, "modules": list(native.COMPILED_MODULES), "abi": suffix,
             "python": sys.version.split()[0], "mypy": _mypy_version(),
             "built": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "seconds": round(time.perf_counter() - started, 1),
         }, indent=2) + "\n")
-        if force and target.exists():
-            shutil.rmtree(target)
+        if (force or damage is not None) and target.exists():
+            # Moved aside first, then removed: a process that has it mapped keeps its (unlinked) files.
+            aside = tmp / "replaced"
+            target.rename(aside)
         try:
             out.rename(target)   # atomic: a concurrent build of the same key may have won, which is as good
         except OSError:
