@@ -1,5 +1,6 @@
 """The co-simulation master against the monolithic reference: coupling semantics that must hold."""
 
+import json
 import dataclasses
 import shutil
 import zipfile
@@ -13,6 +14,8 @@ from evesc.cosim import fixed_loop, master, system
 from evesc.fmi import provenance
 from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -225,7 +228,8 @@ def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, mon
     changed = component.unzipped(other)[0]
     assert changed != folder and (Path(changed) / "modelDescription.xml").read_bytes().endswith(b"\n")
     assert not (Path(changed) / "marker").exists()
-    assert not [p for p in (tmp_path / "cache" / "fmus").iterdir() if p.name.startswith(".")]   # no staging left
+    staging = [p for p in (tmp_path / "cache" / "fmus").iterdir() if p.name.startswith(".")]
+    assert not staging
 
 
 def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, monkeypatch):
@@ -242,7 +246,7 @@ def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, m
     for i in range(5):
         (root / f"recent-{i}").mkdir()
     folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
-    left = sorted(p.name for p in root.iterdir())
+    left = sorted(p.name for p in root.iterdir() )
     # The new one, the five used within the hour, and the newest old ones up to 16 in all.
     assert folder.name in left and all(f"recent-{i}" in left for i in range(5))
     assert len(left) == component.EXTRACTED_KEPT and "old-29" in left and "old-00" not in left
@@ -253,8 +257,45 @@ def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, m
     component._UNZIPPED.clear()
     shutil.rmtree(folder)
     folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
-    left = sorted(p.name for p in root.iterdir())
+    left = sorted(p.name for p in root.iterdir() )
     assert len(left) == component.EXTRACTED_MAX and folder.name in left and "built-000" in left
+
+
+@pytest.mark.parametrize("damage", ["wrapper cut short", "slave script removed", "model description flipped"])
+def test_a_damaged_extracted_fmu_is_extracted_anew_and_the_run_goes_on(fmu_dir, tmp_path, damage):
+    """The cache is trusted by content, not by name: pythonfmu's wrapper cut short killed `evesc run` by
+    SIGBUS, a slave script removed by SIGSEGV. Each file is checked against the zip's size and CRC-32."""
+    import os
+    import subprocess
+    import sys
+    from evesc.cosim import component
+    env = {**os.environ, component.EXTRACTED_VARIABLE: str(tmp_path / "fmus")}
+    command = [sys.executable, "-m", "evesc.cli", "run", str(ROOT / "scenarios" / "sine_with_dwell.toml"),
+               "--no-plots", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "out")]
+    first = subprocess.run(command, env=env, capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr
+    vehicle = next((tmp_path / "fmus").glob("EvVehicle-*"))
+    if damage == "wrapper cut short":
+        wrapper = next((vehicle / "binaries").rglob("*.so*"))
+        with open(wrapper, "r+b") as handle:
+            handle.truncate(wrapper.stat().st_size // 4)
+    elif damage == "slave script removed":
+        next((vehicle / "resources").glob("*slave*.py")).unlink()
+    else:
+        data = bytearray((vehicle / "modelDescription.xml").read_bytes())
+        data[100] ^= 0x01
+        (vehicle / "modelDescription.xml").write_bytes(bytes(data))
+    again = subprocess.run(command, env=env, capture_output=True, text=True)
+    assert again.returncode == 0, (again.returncode, again.stderr)
+    notes = [line for line in again.stderr.splitlines() if "damaged" in line]
+    assert len(notes) == 1 and "extracting it anew" in notes[0] and "EvVehicle" in notes[0], again.stderr
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["passed"]
+    assert component._damage(vehicle, _members(fmu_dir / "EvVehicle.fmu")) is None
+
+
+def _members(fmu: Path):
+    with zipfile.ZipFile(fmu) as archive:
+        return [(i.filename, i.file_size, i.CRC) for i in archive.infolist() if not i.is_dir()]
 
 
 def test_an_fmu_runs_from_a_temporary_folder_where_the_cache_cannot_be_written(fmu_dir, tmp_path, monkeypatch):

@@ -13,6 +13,7 @@ import atexit
 import ctypes
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -75,33 +76,66 @@ def unzipped(path: Path) -> tuple[str, object]:
 
 def extracted(path: Path) -> str:
     """The folder in the user cache (evesc.native.cache_root()/fmus, or $EVESC_FMU_CACHE_DIR) that holds this
-    FMU's files, extracted
-    there first if no earlier command did. Named by the FMU's content (every member's name, size and CRC-32,
-    from the zip's directory: no need to read the data), so an FMU built anew from other sources gets its own;
-    made whole or not at all (extracted beside it, then renamed), so commands starting at once agree on it."""
+    FMU's files, extracted there first if no earlier command did.
+
+    Named by the FMU's content (every member's name, size and CRC-32, from the zip's directory), so an FMU
+    built anew from other sources gets its own. Made whole or not at all (extracted beside it, then renamed),
+    so commands starting at once agree on it. Trusted by its content, not its name: every file is checked
+    against the zip's size and CRC-32 before use, since a library cut short kills the process that maps it
+    (SIGBUS) and a slave script missing crashes pythonfmu; a damaged folder is extracted anew, with a note.
+    """
     import hashlib
     import zipfile
 
     from .. import native
     with zipfile.ZipFile(path) as archive:
-        members = sorted(f"{i.filename}\0{i.file_size}\0{i.CRC}" for i in archive.infolist())
-    identity = hashlib.sha256("\n".join(members).encode()).hexdigest()[:24]
+        infos = archive.infolist()
+    identity = hashlib.sha256("\n".join(sorted(f"{i.filename}\0{i.file_size}\0{i.CRC}" for i in infos)).encode())
+    members = [(i.filename, i.file_size, i.CRC) for i in infos if not i.is_dir()]
     root = Path(os.environ.get(EXTRACTED_VARIABLE) or Path(native.cache_root()) / "fmus")
-    folder = root / f"{path.stem}-{identity}"
-    if not (folder / "modelDescription.xml").is_file():
-        root.mkdir(parents=True, exist_ok=True)
+    folder = root / f"{path.stem}-{identity.hexdigest()[:24]}"
+    root.mkdir(parents=True, exist_ok=True)
+    damage = _damage(folder, members) if folder.is_dir() else "not extracted"
+    if damage is not None:
+        if folder.exists():
+            print(f"evesc: the extracted {path.stem} in {folder} is damaged ({damage}); extracting it anew",
+                  file=sys.stderr)
         staging = tempfile.mkdtemp(prefix=f".{folder.name}.", dir=root)
+        aside = staging + ".damaged"
         try:
             extract(str(path), unzipdir=staging)
+            if folder.exists():
+                os.rename(folder, aside)   # a process that maps its files keeps them
             os.rename(staging, folder)
         except OSError:
-            if not (folder / "modelDescription.xml").is_file():
+            if _damage(folder, members) is not None:
                 raise
         finally:
             shutil.rmtree(staging, ignore_errors=True)   # still there if another command renamed its copy first
+            shutil.rmtree(aside, ignore_errors=True)
         _prune(root, keep=folder)
-    os.utime(folder)   # recently used: pruning leaves it
+    os.utime(folder)   # recently used: pruning by age leaves it
     return str(folder)
+
+
+def _damage(folder: Path, members) -> str | None:
+    """What differs between an extracted folder and the zip's members (name, size, CRC-32), or None. The sizes
+    first: a file cut short is told without reading anything."""
+    import zlib
+    try:
+        for name, size, _ in members:
+            actual = os.stat(folder / name).st_size
+            if actual != size:
+                return f"{name} has {actual} bytes, not {size}"
+        for name, _, crc in members:
+            with open(folder / name, "rb") as handle:
+                if zlib.crc32(handle.read()) != crc:
+                    return f"{name} differs from the FMU's"
+    except FileNotFoundError:
+        return f"{name} is missing"
+    except OSError as exc:
+        return f"{name} cannot be read ({exc.strerror or exc})"
+    return None
 
 
 def _prune(root: Path, keep: Path) -> None:
