@@ -228,7 +228,7 @@ def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, mon
     changed = component.unzipped(other)[0]
     assert changed != folder and (Path(changed) / "modelDescription.xml").read_bytes().endswith(b"\n")
     assert not (Path(changed) / "marker").exists()
-    staging = [p for p in (tmp_path / "cache" / "fmus").iterdir() if p.name.startswith(".")]
+    staging = [p for p in (tmp_path / "cache" / "fmus").iterdir() if p.name.startswith(".") and p.name != ".locks"]
     assert not staging
 
 
@@ -246,7 +246,7 @@ def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, m
     for i in range(5):
         (root / f"recent-{i}").mkdir()
     folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
-    left = sorted(p.name for p in root.iterdir() )
+    left = sorted(p.name for p in root.iterdir() if p.name != component._LOCKS)
     # The new one, the five used within the hour, and the newest old ones up to 16 in all.
     assert folder.name in left and all(f"recent-{i}" in left for i in range(5))
     assert len(left) == component.EXTRACTED_KEPT and "old-29" in left and "old-00" not in left
@@ -257,7 +257,7 @@ def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, m
     component._UNZIPPED.clear()
     shutil.rmtree(folder)
     folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
-    left = sorted(p.name for p in root.iterdir() )
+    left = sorted(p.name for p in root.iterdir() if p.name != component._LOCKS)
     assert len(left) == component.EXTRACTED_MAX and folder.name in left and "built-000" in left
 
 
@@ -296,6 +296,37 @@ def test_a_damaged_extracted_fmu_is_extracted_anew_and_the_run_goes_on(fmu_dir, 
 def _members(fmu: Path):
     with zipfile.ZipFile(fmu) as archive:
         return [(i.filename, i.file_size, i.CRC) for i in archive.infolist() if not i.is_dir()]
+
+
+def test_an_extracted_fmu_in_use_by_a_running_command_is_never_pruned(fmu_dir, tmp_path):
+    """A sweep that started over an hour ago, once newer builds exist: another command's pruning removed
+    its FMUs under it (\"Cannot find shared library\"). The running process holds them by a shared lock."""
+    import os
+    import subprocess
+    import sys
+    import time
+    from evesc.cosim import component
+    root = tmp_path / "fmus"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from pathlib import Path; from evesc.cosim import component; "
+         f"print(component.extracted(Path({str(fmu_dir / 'Driver.fmu')!r})), flush=True); sys.stdin.read()"],
+        env={**os.environ, component.EXTRACTED_VARIABLE: str(root)}, stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, text=True)
+    try:
+        used = Path(holder.stdout.readline().strip())
+        assert used.is_dir()
+        hours_ago = time.time() - 2 * 3600
+        os.utime(used, (hours_ago, hours_ago))
+        for i in range(component.EXTRACTED_MAX + 4):   # newer builds, enough to prune by rank
+            (root / f"newer-{i:02d}").mkdir()
+        component._prune(root, keep=root / "newer-00")
+        assert used.is_dir() and (used / "modelDescription.xml").is_file()
+        assert len([p for p in root.iterdir() if not p.name.startswith(".")]) == component.EXTRACTED_MAX + 1
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    component._prune(root, keep=root / "newer-00")   # once the command has ended, it may go
+    assert not used.exists()
 
 
 def test_an_fmu_runs_from_a_temporary_folder_where_the_cache_cannot_be_written(fmu_dir, tmp_path, monkeypatch):

@@ -17,6 +17,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:   # Windows: extracted FMUs are pruned by age alone
+    fcntl = None  # type: ignore[assignment]
+
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
@@ -83,6 +88,7 @@ def extracted(path: Path) -> str:
     so commands starting at once agree on it. Trusted by its content, not its name: every file is checked
     against the zip's size and CRC-32 before use, since a library cut short kills the process that maps it
     (SIGBUS) and a slave script missing crashes pythonfmu; a damaged folder is extracted anew, with a note.
+    Held (a shared lock) for as long as this process lives, so that no other command prunes it meanwhile.
     """
     import hashlib
     import zipfile
@@ -95,6 +101,7 @@ def extracted(path: Path) -> str:
     root = Path(os.environ.get(EXTRACTED_VARIABLE) or Path(native.cache_root()) / "fmus")
     folder = root / f"{path.stem}-{identity.hexdigest()[:24]}"
     root.mkdir(parents=True, exist_ok=True)
+    _hold(root, folder.name)
     damage = _damage(folder, members) if folder.is_dir() else "not extracted"
     if damage is not None:
         if folder.exists():
@@ -138,16 +145,59 @@ def _damage(folder: Path, members) -> str | None:
     return None
 
 
+# Which extracted FMUs this process uses: one open lock file each, locked shared until the process ends
+# (the OS lets go of it even after a SIGKILL). _prune takes the lock exclusively, without waiting, before
+# it removes a folder, so what a running command uses is never pruned.
+_HELD: dict[str, object] = {}
+_LOCKS = ".locks"
+
+
+def _hold(root: Path, name: str) -> None:
+    lock = root / _LOCKS / f"{name}.lock"
+    if str(lock) in _HELD or fcntl is None:
+        return
+    lock.parent.mkdir(exist_ok=True)
+    while True:
+        handle = open(lock, "a+b")
+        fcntl.flock(handle, fcntl.LOCK_SH)
+        try:
+            same = os.fstat(handle.fileno()).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:   # not a lock file that a pruning command removed while this one waited for it
+            _HELD[str(lock)] = handle
+            return
+        handle.close()
+
+
 def _prune(root: Path, keep: Path) -> None:
     """Remove extracted FMUs beyond the EXTRACTED_KEPT most recently used, unless used within the hour and
-    among the EXTRACTED_MAX most recent."""
+    among the EXTRACTED_MAX most recent; never one that a running process holds (_hold)."""
     import time
     folders = sorted((f for f in root.iterdir() if f.is_dir() and not f.name.startswith(".") and f != keep),
                      key=lambda f: f.stat().st_mtime, reverse=True)
     for rank, folder in enumerate(folders, start=2):   # `keep` is the first
         recent = time.time() - folder.stat().st_mtime <= EXTRACTED_MIN_AGE_S
         if rank > EXTRACTED_MAX or (rank > EXTRACTED_KEPT and not recent):
-            shutil.rmtree(folder, ignore_errors=True)
+            _remove_unless_held(root, folder)
+
+
+def _remove_unless_held(root: Path, folder: Path) -> None:
+    if fcntl is None:
+        shutil.rmtree(folder, ignore_errors=True)
+        return
+    lock = root / _LOCKS / f"{folder.name}.lock"
+    try:
+        handle = open(lock, "a+b")
+    except OSError:
+        return
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return   # in use by a running command
+        shutil.rmtree(folder, ignore_errors=True)
+        lock.unlink(missing_ok=True)
 
 
 class Component:
