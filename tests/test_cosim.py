@@ -201,6 +201,63 @@ def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_d
     assert f"step size underflow at t = {t} s" in messages[0] and "brake_torque_fr" in messages[0]
 
 
+_LOOP_PROBE = ("import sys\nfrom evesc.cosim import fixed_loop\n"
+               "print('c' if fixed_loop.available() else 'python')\n")
+
+
+def _loop_in_a_new_process(cache: Path, **env) -> tuple[str, str]:
+    """Which loop a newly started process runs with the user cache `cache`: ("c" or "python", its stderr);
+    a process that does not end normally fails the test."""
+    import os
+    import subprocess
+    import sys
+    environment = {k: v for k, v in os.environ.items() if k != "CC"}
+    proc = subprocess.run([sys.executable, "-c", _LOOP_PROBE], capture_output=True, text=True,
+                          env={**environment, "EVESC_CACHE_DIR": str(cache), **env})
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    return proc.stdout.strip(), proc.stderr
+
+
+def _address_sanitizer_builds() -> bool:
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "a.c").write_text("int f(void) { return 0; }\n")
+        return subprocess.run(["cc", "-fsanitize=address", "-shared", "-fPIC", "-o", f"{tmp}/a.so", f"{tmp}/a.c"],
+                              capture_output=True).returncode == 0
+
+
+@c_loop_only
+def test_a_compiler_flag_cannot_poison_the_c_loop_of_later_runs(tmp_path):
+    """One run with CC="cc -fsanitize=address" cached a library that no plain Python can load, and every
+    later run, without CC, then exited 1: the cache key ignored the compiler. Now the compiler is in the key
+    and a library is loaded in a fresh interpreter before it is cached."""
+    if not _address_sanitizer_builds():
+        pytest.skip("cc cannot build with -fsanitize=address here")
+    loop, said = _loop_in_a_new_process(tmp_path, CC="cc -fsanitize=address")
+    assert loop == "python" and "does not load in a Python process" in said, said
+    assert _loop_in_a_new_process(tmp_path)[0] == "c"
+    assert _loop_in_a_new_process(tmp_path, CC="cc -fsanitize=address")[0] == "python"   # never cached
+
+
+@c_loop_only
+@pytest.mark.parametrize("damage", ["cut short", "another library"])
+def test_a_damaged_c_loop_in_the_cache_is_compiled_anew(tmp_path, damage):
+    """A library cut short was never rebuilt (every run then took the slower loop), and one without the entry
+    points ended the run by AttributeError. Each is told by its recorded SHA-256 and compiled anew."""
+    import _ctypes
+    assert _loop_in_a_new_process(tmp_path)[0] == "c"
+    (library,) = (tmp_path / "master").glob("*/fixed_loop.so")
+    if damage == "cut short":
+        with open(library, "r+b") as handle:
+            handle.truncate(library.stat().st_size // 2)
+    else:
+        shutil.copy(_ctypes.__file__, library)   # a sound shared library, without the loop's entry points
+    loop, said = _loop_in_a_new_process(tmp_path)
+    assert loop == "c" and "damaged; compiling it anew" in said, said
+    assert _loop_in_a_new_process(tmp_path) == ("c", "")
+
+
 # --------------------------------------------------------------------------- extracted FMUs (component.unzipped)
 
 def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, monkeypatch):

@@ -63,26 +63,53 @@ def _load():
         return None
     try:
         library = ctypes.PyDLL(str(_compiled()))   # PyDLL: called with the GIL held, as the FMUs' slaves want it
-    except (OSError, CosimError) as exc:
+        entries = {coupling: getattr(library, name) for coupling, name in _ENTRY_POINTS.items()}
+    except (OSError, AttributeError, CosimError) as exc:
         print(f"note: the master runs its Python loop ({exc})", file=sys.stderr)
         return None
-    loops = {}
-    for coupling, name in _ENTRY_POINTS.items():
-        steps = loops[coupling] = getattr(library, name)
+    for steps in entries.values():
         steps.restype = ctypes.c_int
         steps.argtypes = (ctypes.POINTER(Block), ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
                           ctypes.c_size_t, ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.c_double,
                           ctypes.c_void_p, ctypes.POINTER(Failure))
-    return loops
+    return entries
+
+
+# Run in a fresh interpreter before a compiled library enters the cache: one that cannot be loaded into a
+# plain Python process (a sanitizer's runtime that must come first, another architecture, missing entry
+# points) would otherwise end every later run that finds it.
+_LOAD_CHECK = ("import ctypes, sys\n"
+               "library = ctypes.PyDLL(sys.argv[1])\n"
+               "for name in sys.argv[2:]: getattr(library, name)\n")
+
+
+def _compiler_identity() -> str:
+    """What the cache key must hold of the compiler: its command as given (with any flags in $CC) and the
+    binary it resolves to, with that file's size and time (an upgraded compiler builds anew)."""
+    import shutil as _shutil
+    from ..fmi.build import c_compiler
+    command = c_compiler() or []
+    found = _shutil.which(command[0]) if command else None
+    stat = os.stat(os.path.realpath(found)) if found else None
+    return repr((command, os.path.realpath(found) if found else None,
+                 (stat.st_size, stat.st_mtime_ns) if stat else None))
 
 
 def _compiled() -> Path:
-    """The shared library of this source, in the user cache; compiled there first if it is not yet."""
+    """The shared library of this source and compiler, in the user cache; compiled there first if it is not
+    yet, or if the cached one is not the one recorded (cut short, replaced). Its SHA-256 is kept beside it."""
     from ..fmi.build import compile_shared_library
-    key = hashlib.sha256(SOURCE.read_bytes() + f"{sys.platform} {platform.machine()}".encode()).hexdigest()[:24]
+    key = hashlib.sha256(SOURCE.read_bytes() + f"{sys.platform} {platform.machine()}".encode()
+                         + _compiler_identity().encode()).hexdigest()[:24]
     target = Path(native.cache_root()) / "master" / key / "fixed_loop.so"
+    recorded = target.with_name(target.name + ".sha256")
     if target.is_file():
-        return target
+        try:
+            if recorded.read_text().strip() == hashlib.sha256(target.read_bytes()).hexdigest():
+                return target
+        except OSError:
+            pass
+        print(f"note: the master's compiled loop {target} is damaged; compiling it anew", file=sys.stderr)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".fixed_loop.", suffix=".so", dir=target.parent)
     os.close(fd)
@@ -90,7 +117,19 @@ def _compiled() -> Path:
         why = compile_shared_library(SOURCE, Path(tmp), libraries=("-lm",))
         if why is not None:
             raise CosimError(why)
+        import subprocess
+        check = subprocess.run([sys.executable, "-c", _LOAD_CHECK, tmp, *_ENTRY_POINTS.values()],
+                               capture_output=True, text=True, env={**os.environ, native.DISABLE_VARIABLE: "0"})
+        if check.returncode != 0:
+            said = (check.stderr.strip().splitlines() or [f"exit status {check.returncode}"])[-1]
+            raise CosimError(f"the compiled loop does not load in a Python process ({said[:200]}); "
+                             f"compiler {_compiler_identity()}")
+        digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
         os.replace(tmp, target)   # whole or not at all: processes compiling at once each rename their own
+        fd, sums = tempfile.mkstemp(prefix=".fixed_loop.", suffix=".sha256", dir=target.parent)
+        with os.fdopen(fd, "w") as handle:
+            handle.write(digest + "\n")
+        os.replace(sums, recorded)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
