@@ -133,3 +133,40 @@ def test_compare_where_every_run_fails_is_not_a_success(capsys, tmp_path):
     assert code == 1
     assert err.startswith("evesc: error: compare: all 16 co-simulation runs failed; the first: ")
     assert "FMU not found" in err
+
+
+DEEP = ".".join(["a"] * 1200)
+
+
+@pytest.mark.parametrize("key", ["name", "duration", "road.surface", "vehicle.mass"])
+def test_a_dotted_key_of_a_thousand_parts_is_named_not_a_recursion_error(capsys, tmp_path, key):
+    """A dotted key nests a table as deep as it has parts; formatting that value for the message raised
+    RecursionError (exit 1). The table is refused where a value belongs, before anything formats it."""
+    err = run_refused(capsys, tmp_path, scenario(tmp_path, f"{key}.{DEEP} = 1\n"))
+    assert err.endswith(f"{key}: expected a value, got a table (a dotted key such as {key.split('.')[-1]}.x = 1 "
+                        "makes one)"), err
+
+
+@pytest.mark.parametrize("where", ["file", "--set"])
+@pytest.mark.parametrize("key, digits, message", [
+    ("vehicle.mass", 400, "vehicle.mass: an integer of about 401 digits is beyond the range of a double"),
+    ("driver.amplitude_deg", 400, "driver.amplitude_deg: an integer of about 401 digits is beyond the range of "
+                                  "a double"),
+    ("vehicle.mass", 5000, None),
+])
+def test_an_integer_beyond_a_double_is_named_not_an_overflow_error(capsys, tmp_path, where, key, digits, message):
+    """A 400-digit integer raised OverflowError on its way to float (exit 1); one of 5000 digits, ValueError
+    from int() itself."""
+    section, name = key.split(".")
+    number = "9" * digits
+    if where == "file":
+        err = run_refused(capsys, tmp_path, scenario(tmp_path, f"[{section}]\n{name} = {number}\n"))
+    else:
+        err = run_refused(capsys, tmp_path, SCENARIO, "--set", f"{key}={number}")
+    assert len(err) < 200, err
+    if message is not None:
+        assert err.endswith(f"{message} (about 1.8e308)"), err
+    elif where == "file":
+        assert err.endswith("s.toml: an integer of more than 4300 digits"), err
+    else:
+        assert err.endswith("vehicle.mass: expected a number, got str '" + "9" * 59 + "... (5002 characters)"), err

@@ -16,14 +16,16 @@ import difflib
 import math
 import os
 import re
+import reprlib
 import stat
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..physics.parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
-                                  SolverParams, VehicleParams)
+                                  SolverParams, VehicleParams, short_repr)
 
 TOP_LEVEL_KEYS = ("name", "description", "duration")
 # Section -> record type; "vehicle" is the flat union of the plant's part records.
@@ -146,12 +148,22 @@ def _unknown(source: str, text: str, section: str | None, key: str, valid) -> Sc
     return ScenarioError(f"{_where(source, text, section, key)}: unknown key{hint}")
 
 
+def _table_for_value(source: str, text: str, section: str | None, key: str) -> ScenarioError:
+    # Caught before anything formats the value: a dotted key of 1000 parts nests as deep, beyond repr's reach.
+    return ScenarioError(f"{_where(source, text, section, key)}: expected a value, got a table (a dotted key "
+                         f"such as {key}.x = 1 makes one)")
+
+
 def _convert_suffix(section: str, key: str, value: Any, fields: dict, source: str, text: str):
     for suffix, (unit, factor) in UNIT_SUFFIXES.items():
         base = key[: -len(suffix)]
         if key.endswith(suffix) and base in fields and fields[base].metadata["unit"] == unit:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ScenarioError(f"{_where(source, text, section, key)}: expected a number, got {value!r}")
+                raise ScenarioError(f"{_where(source, text, section, key)}: expected a number, got "
+                                    f"{_short(value)}")
+            if isinstance(value, int) and abs(value) > sys.float_info.max:
+                raise ScenarioError(f"{_where(source, text, section, key)}: {short_repr(value)} is beyond the "
+                                    f"range of a double (about 1.8e308)")
             return base, value * factor
     return key, value
 
@@ -164,7 +176,7 @@ def parse_value(text: str) -> Any:
     """A command-line value as TOML (numbers, booleans, quoted strings), else the bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except ValueError:   # TOMLDecodeError, or an integer of more digits than Python converts
         return text
 
 
@@ -211,9 +223,14 @@ def from_document(doc: dict, source: str = "<scenario>", text: str = "") -> Scen
         if key in SECTIONS:
             if not isinstance(value, dict):
                 raise ScenarioError(f"{_where(source, text, None, key)}: expected a [{key}] table")
+            for name, inner in value.items():
+                if isinstance(inner, dict):
+                    raise _table_for_value(source, text, key, name)
             continue
         if key not in TOP_LEVEL_KEYS:
             raise _unknown(source, text, None, key, [*TOP_LEVEL_KEYS, *SECTIONS])
+        if isinstance(value, dict):
+            raise _table_for_value(source, text, None, key)
         top[key] = value
     for key in ("name", "description"):
         if key in top and not isinstance(top[key], str):
@@ -326,7 +343,7 @@ def _resolve_table_file(drv: DriverParams, source: str, text: str) -> DriverPara
 
 
 def _short(value: Any, limit: int = 80) -> str:
-    return _printable(repr(value), limit)
+    return _printable(reprlib.repr(value), limit)   # reprlib: bounded in depth and length, never recursing out
 
 
 def _printable(text: str, limit: int) -> str:
@@ -348,6 +365,8 @@ def load(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenar
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: malformed TOML: {exc}") from None
+    except ValueError:   # int() refuses the digits before tomllib can say where
+        raise ScenarioError(f"{source}: an integer of more than {sys.get_int_max_str_digits()} digits") from None
     except RecursionError:
         raise ScenarioError(f"{source}: malformed TOML: arrays or tables nested too deeply") from None
     _apply_overrides(doc, overrides, source)

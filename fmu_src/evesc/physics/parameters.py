@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 from dataclasses import dataclass, field
 from collections.abc import Mapping
 from typing import Any
@@ -47,27 +48,36 @@ def describe_range(meta: Mapping[str, Any]) -> str:
     return f"{left}value{right}"
 
 
+def short_repr(value: Any) -> str:
+    """A value for a one-line message: a huge integer by its size (its repr would be thousands of digits, or
+    refused), anything else by its repr, cut short."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10 ** 18:
+        return f"an integer of about {int(abs(value).bit_length() * 0.30103) + 1} digits"
+    text = repr(value)
+    return text if len(text) <= 80 else f"{text[:60]}... ({len(text)} characters)"
+
+
 def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
     """The value's kind must be the default's (bool is not a number here, a number not a flag), then its
     choices or range hold."""
     meta, default = f.metadata, f.default
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ParameterError(record, f.name, f"expected a string, got {type(value).__name__} {value!r}")
+            raise ParameterError(record, f.name, f"expected a string, got {type(value).__name__} {short_repr(value)}")
     elif isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ParameterError(record, f.name, f"expected true or false, got {value!r}")
+            raise ParameterError(record, f.name, f"expected true or false, got {short_repr(value)}")
     elif isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(record, f.name, f"expected an integer, got {type(value).__name__} {value!r}")
+            raise ParameterError(record, f.name, f"expected an integer, got {type(value).__name__} {short_repr(value)}")
     else:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(record, f.name, f"expected a number, got {type(value).__name__} {value!r}")
+            raise ParameterError(record, f.name, f"expected a number, got {type(value).__name__} {short_repr(value)}")
         if not math.isfinite(value):
             raise ParameterError(record, f.name, f"expected a finite number, got {value!r}")
     if meta["choices"] is not None:
         if value not in meta["choices"]:
-            raise ParameterError(record, f.name, f"{value!r} is not allowed; expected {describe_range(meta)}")
+            raise ParameterError(record, f.name, f"{short_repr(value)} is not allowed; expected {describe_range(meta)}")
         return
     if isinstance(default, (str, bool)):
         return
@@ -76,7 +86,8 @@ def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
            or (hi is not None and (value > hi or (meta["hi_open"] and value == hi))))
     if bad:
         unit = f" {meta['unit']}" if meta["unit"] not in ("", "1") else ""
-        raise ParameterError(record, f.name, f"{value!r}{unit} is out of range; allowed: {describe_range(meta)}")
+        raise ParameterError(record, f.name, f"{short_repr(value)}{unit} is out of range; allowed: "
+                             f"{describe_range(meta)}")
 
 
 class Record:
@@ -117,6 +128,9 @@ def checked(cls: Any) -> Any:
             if f.name in given:
                 value = given[f.name]
                 if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                    if abs(value) > sys.float_info.max:   # float() would raise OverflowError, naming nothing
+                        raise ParameterError(cls.__name__, f.name, f"{short_repr(value)} is beyond the range of a "
+                                             "double (about 1.8e308)")
                     value = given[f.name] = float(value)
                 _check_field(cls.__name__, f, value)
         generated(self, **given)
