@@ -170,3 +170,23 @@ def test_an_integer_beyond_a_double_is_named_not_an_overflow_error(capsys, tmp_p
         assert err.endswith("s.toml: an integer of more than 4300 digits"), err
     else:
         assert err.endswith("vehicle.mass: expected a number, got str '" + "9" * 59 + "... (5002 characters)"), err
+
+
+def test_every_numeric_parameter_has_a_plausible_range():
+    """Without an upper bound, gravity or wheel_radius = 1e300 ran on for minutes in --mode mono, printing
+    numpy warnings; c_alpha = 5e-324 divided by zero. Each number a user can set is bounded on both sides."""
+    from evesc.cosim.scenario import SECTIONS, section_fields
+    unbounded = [f"{section}.{name}" for section in SECTIONS for name, f in section_fields(section).items()
+                 if isinstance(f.default, (int, float)) and not isinstance(f.default, bool)
+                 and f.metadata["choices"] is None and (f.metadata["lo"] is None or f.metadata["hi"] is None)]
+    assert not unbounded, unbounded
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("vehicle.gravity=1e300", "vehicle.gravity: 1e+300 m/s2 is out of range; allowed: 1.0 <= value <= 30.0"),
+    ("vehicle.wheel_radius=1e300", "vehicle.wheel_radius: 1e+300 m is out of range; allowed: 0.1 <= value <= 2.0"),
+    ("vehicle.c_alpha=5e-324", "vehicle.c_alpha: 5e-324 N/rad is out of range; allowed: 1000.0 <= value <= "
+                               "10000000.0"),
+])
+def test_an_implausible_parameter_is_refused_before_the_run(capsys, tmp_path, setting, message):
+    assert run_refused(capsys, tmp_path, SCENARIO, "--set", setting).endswith(message)

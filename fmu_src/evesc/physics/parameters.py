@@ -147,24 +147,24 @@ class BodyParams(Record):
     """The rigid body, its geometry and the aerodynamic and rolling resistance (paper Table 2)."""
 
     mass: float = param(1480.0, "kg", "Vehicle mass", lo=100.0, hi=100000.0)   # 100 kg to 100 t
-    yaw_inertia: float = param(1808.0, "kg.m2", "Yaw moment of inertia about the CG", lo=0.0, lo_open=True)
-    lf: float = param(1.22, "m", "Distance from the CG to the front axle", lo=0.0, lo_open=True)
-    lr: float = param(1.44, "m", "Distance from the CG to the rear axle", lo=0.0, lo_open=True,
+    yaw_inertia: float = param(1808.0, "kg.m2", "Yaw moment of inertia about the CG", lo=0.0, lo_open=True, hi=1e6)
+    lf: float = param(1.22, "m", "Distance from the CG to the front axle", lo=0.0, lo_open=True, hi=10.0)
+    lr: float = param(1.44, "m", "Distance from the CG to the rear axle", lo=0.0, lo_open=True, hi=10.0,
                       gap="Not in the paper; 1.44 m gives a 2.66 m wheelbase and 54 % front static load, "
                           "typical of a compact car of 1480 kg.")
     track_width: float = param(
-        1.55, "m", "Track width (both axles)", lo=0.0, lo_open=True,
+        1.55, "m", "Track width (both axles)", lo=0.0, lo_open=True, hi=5.0,
         gap="Not usable from the paper: its 'wheel base Lw 0.90' read as the half track gives 1.80 m, wider than "
             "a 1.9 m wide car with 195 mm tyres allows. 1.55 m is the track of compact cars of about 1.5 t "
             "(1.8 m wide: VW Golf VII 1.55/1.52 m, Toyota Corolla 1.53 m).")
-    cg_height: float = param(0.49, "m", "Height of the CG above the road", lo=0.0)
-    aero_height: float = param(0.5, "m", "Height at which the aerodynamic drag acts", lo=0.0)
-    drag_coefficient: float = param(0.32, "1", "Aerodynamic drag coefficient C_d", lo=0.0)
-    frontal_area: float = param(2.0, "m2", "Frontal area A_f", lo=0.0)
-    air_density: float = param(1.22, "kg/m3", "Air density rho", lo=0.0)
+    cg_height: float = param(0.49, "m", "Height of the CG above the road", lo=0.0, hi=5.0)
+    aero_height: float = param(0.5, "m", "Height at which the aerodynamic drag acts", lo=0.0, hi=10.0)
+    drag_coefficient: float = param(0.32, "1", "Aerodynamic drag coefficient C_d", lo=0.0, hi=3.0)
+    frontal_area: float = param(2.0, "m2", "Frontal area A_f", lo=0.0, hi=30.0)
+    air_density: float = param(1.22, "kg/m3", "Air density rho", lo=0.0, hi=5.0)
     rolling_resistance: float = param(0.013, "1", "Rolling resistance coefficient f (on the body, counted once)",
                                       lo=0.0, hi=0.5)
-    gravity: float = param(9.8, "m/s2", "Gravitational acceleration (the paper uses 9.8)", lo=0.0, lo_open=True)
+    gravity: float = param(9.8, "m/s2", "Gravitational acceleration (the paper uses 9.8)", lo=1.0, hi=30.0)
     roll_stiffness_front_share: float = param(
         0.6, "1", "Share of the lateral load transfer carried by the front axle", lo=0.0, hi=1.0,
         gap="The paper splits loads per axle only. Passenger cars carry 55-70 % of the roll stiffness at the front "
@@ -172,7 +172,7 @@ class BodyParams(Record):
             "plus about 5 % (Milliken & Milliken, Race Car Vehicle Dynamics, ch. 18): 0.54 + 0.05, rounded.")
     load_transfer_time_constant: float = param(
         0.05, "s", "Lag of the load transfer behind the accelerations (pitch and roll of the sprung mass)",
-        lo=0.0, lo_open=True,
+        lo=0.0, lo_open=True, hi=2.0,
         gap="Breaks the algebraic loop between axle loads and dVx/dt (paper eqs 4-5) with a physical lag.")
 
     @property
@@ -189,13 +189,13 @@ class TyreParams(Record):
     load Fz0 = m g / 4; they and the friction follow the wheel load (tyre.py, after Pacejka's Magic Formula)."""
 
     c_sigma: float = param(
-        100000.0, "N", "Longitudinal slip stiffness C_sigma per tyre at the nominal load", lo=0.0, lo_open=True,
+        100000.0, "N", "Longitudinal slip stiffness C_sigma per tyre at the nominal load", lo=1000.0, hi=1e7,
         gap="Departs from the paper's 20000 N (about 5.5 Fz0), with which Dugoff's tyre cannot deliver the "
             "paper's own Table 1 peak at any plausible slip (0.77 mu Fz at 20 % slip). 100 kN = 27.6 Fz0 lies in "
             "the 15-30 Fz of passenger-car tyres of this size (Pacejka 2012, ch. 1 and 4; Wong, Theory of Ground "
             "Vehicles, ch. 1); --set vehicle.c_sigma=20000 restores the paper's value.")
     c_alpha: float = param(80000.0, "N/rad", "Cornering stiffness C_alpha per tyre at the nominal load",
-                           lo=0.0, lo_open=True)
+                           lo=1000.0, hi=1e7)
     cornering_stiffness_peak_load: float = param(
         2.0, "1", "Load, in units of the nominal load, at which the cornering stiffness peaks (MF p_Ky2)",
         lo=0.5, hi=10.0,
@@ -217,20 +217,20 @@ class TyreParams(Record):
             "slip on dry roads and 0.15-0.2 on snow and ice (Dugoff's saturation is slower than a real tyre's).")
     relaxation_length: float = param(
         0.2, "m", "Longitudinal relaxation length: the tyre's deflection carries the slip, C_sigma / L is its "
-        "stiffness at rest", lo=0.0, lo_open=True,
+        "stiffness at rest", lo=0.0, lo_open=True, hi=5.0,
         gap="Pacejka 2012 ch. 7: L = C_sigma / c_x with the longitudinal carcass stiffness c_x of car tyres of "
             "about 400-700 kN/m; 100 kN / 500 kN/m = 0.2 m.")
     low_speed_damping: float = param(
         8000.0, "N.s/m", "Damping of the tyre's longitudinal deflection at rest (faded out by "
-        "low_speed_damping_speed)", lo=0.0,
+        "low_speed_damping_speed)", lo=0.0, hi=1e6,
         gap="The relaxation model is undamped at rest (Pacejka 2012 ch. 7 adds low-speed damping); 8000 N s/m "
             "damps the car's 6 Hz fore-aft mode on its tyres to about 0.3 of critical.")
     low_speed_damping_speed: float = param(
         1.0, "m/s", "Speed (of the wheel centre or its contact) below which the low-speed damping fades in",
-        lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
+        lo=0.0, lo_open=True, hi=20.0, gap="Low-speed regularisation; not in the paper.")
     slip_min_speed: float = param(
         0.5, "m/s", "Smallest speed used in the slip denominators (keeps slip finite at standstill)",
-        lo=0.0, lo_open=True, gap="Low-speed regularisation; not in the paper.")
+        lo=0.0, lo_open=True, hi=20.0, gap="Low-speed regularisation; not in the paper.")
 
 
 checked(TyreParams)
@@ -240,9 +240,9 @@ checked(TyreParams)
 class WheelParams(Record):
     """Wheel spin dynamics (paper Table 3)."""
 
-    wheel_radius: float = param(0.28, "m", "Effective rolling radius r_eff", lo=0.0, lo_open=True)
+    wheel_radius: float = param(0.28, "m", "Effective rolling radius r_eff", lo=0.1, hi=2.0)
     wheel_inertia: float = param(1.85, "kg.m2", "Spin inertia of one wheel with its motor rotor J_w",
-                                 lo=0.0, lo_open=True)
+                                 lo=0.0, lo_open=True, hi=100.0)
 
 
 checked(WheelParams)
@@ -253,11 +253,11 @@ class MotorParams(Record):
     """Four identical in-wheel motors. The paper gives no motor data."""
 
     motor_torque_max: float = param(900.0, "N.m", "Peak torque of one in-wheel motor (below base speed)",
-                                    lo=0.0, lo_open=True, gap="In-wheel motors of this class: 700-1250 N m.")
+                                    lo=0.0, lo_open=True, hi=1e5, gap="In-wheel motors of this class: 700-1250 N m.")
     motor_power_max: float = param(60000.0, "W", "Peak mechanical power of one motor (above base speed)",
-                                   lo=0.0, lo_open=True, gap="In-wheel motors of this class: 50-80 kW.")
+                                   lo=0.0, lo_open=True, hi=1e7, gap="In-wheel motors of this class: 50-80 kW.")
     motor_time_constant: float = param(0.01, "s", "First-order lag of the torque response",
-                                       lo=0.0, lo_open=True, gap="Torque response of a few ms to 20 ms.")
+                                       lo=0.0, lo_open=True, hi=2.0, gap="Torque response of a few ms to 20 ms.")
     motor_efficiency: float = param(0.9, "1", "Motor and inverter efficiency, motoring and regenerating",
                                     lo=0.0, hi=1.0, lo_open=True, gap="Typical permanent-magnet motor.")
 
@@ -270,12 +270,12 @@ class BrakeParams(Record):
     """Friction brakes at each wheel. The paper gives no brake data."""
 
     brake_torque_max: float = param(2500.0, "N.m", "Largest friction brake torque at one wheel",
-                                    lo=0.0, gap="2000-3000 N m per wheel for a car of this mass.")
+                                    lo=0.0, hi=1e5, gap="2000-3000 N m per wheel for a car of this mass.")
     brake_time_constant: float = param(0.07, "s", "First-order lag of the brake pressure build-up",
-                                       lo=0.0, lo_open=True, gap="Hydraulic brakes: 50-100 ms.")
+                                       lo=0.0, lo_open=True, hi=2.0, gap="Hydraulic brakes: 50-100 ms.")
     brake_hold_speed: float = param(
         0.1, "m/s", "Contact speed below which a brake sticks: it holds the wheel with whatever torque that takes, "
-        "up to its own (Karnopp's static friction)", lo=0.0, lo_open=True,
+        "up to its own (Karnopp's static friction)", lo=0.0, lo_open=True, hi=10.0,
         gap="The stick band of Karnopp's friction model (Karnopp 1985, J. Dyn. Sys. Meas. Control 107).")
 
 
@@ -370,12 +370,12 @@ class RoadParams(Record):
                             lo=0.0, hi=2.0)
     split_mu_sliding: float = param(0.0, "1", "Sliding friction on the split side; 0 = keep the peak/sliding ratio",
                                     lo=0.0, hi=2.0)
-    split_y: float = param(0.0, "m", "Road y coordinate of the split-mu boundary")
+    split_y: float = param(0.0, "m", "Road y coordinate of the split-mu boundary", lo=-1e4, hi=1e4)
     patch_mu: float = param(0.0, "1", "Peak friction of a patch x_start <= x < x_end; 0 = no patch", lo=0.0, hi=2.0)
     patch_mu_sliding: float = param(0.0, "1", "Sliding friction of the patch; 0 = keep the peak/sliding ratio",
                                     lo=0.0, hi=2.0)
-    patch_x_start: float = param(0.0, "m", "Road x coordinate where the friction patch begins")
-    patch_x_end: float = param(0.0, "m", "Road x coordinate where the friction patch ends")
+    patch_x_start: float = param(0.0, "m", "Road x coordinate where the friction patch begins", lo=-1e7, hi=1e7)
+    patch_x_end: float = param(0.0, "m", "Road x coordinate where the friction patch ends", lo=-1e7, hi=1e7)
 
     def _check_relations(self) -> None:
         if self.mu_sliding > self.mu:
@@ -410,29 +410,31 @@ class EscParams(Record):
     sideslip_bound_factor: float = param(0.02, "s2/m", "Sideslip bound atan(factor mu g) (eq. 10)",
                                          lo=0.0, lo_open=True, hi=1.0, tunable=True)
     yaw_moment_gain: float = param(20000.0, "N.m.s/rad", "Corrective yaw moment per rad/s of sliding variable",
-                                   lo=0.0, gap="Tuned on the sine with dwell.", tunable=True)
+                                   lo=0.0, hi=1e7, gap="Tuned on the sine with dwell.", tunable=True)
     sideslip_weight: float = param(3.0, "1/s", "Weight xi of the sideslip excess in s = e_r + xi e_beta",
-                                   lo=0.0, tunable=True)
+                                   lo=0.0, hi=100.0, tunable=True)
     dead_band: float = param(0.03, "rad/s", "No intervention while the car yaws less than this more than the "
-                             "reference (oversteer side; silent in normal driving)", lo=0.0, tunable=True)
+                             "reference (oversteer side; silent in normal driving)", lo=0.0, hi=1.0, tunable=True)
     understeer_dead_band: float = param(
         0.02, "rad/s", "No intervention while the car yaws less than this less than the reference (understeer "
-        "side)", lo=0.0,
+        "side)", lo=0.0, hi=1.0,
         gap="At the limit the car yaws (0.9-0.97) mu g / Vx against the bound of mu g / Vx: 0.02 rad/s lets the "
             "ECU see limit understeer at 80 km/h from mu 0.5 up, and keeps it silent below about 0.8 mu g.",
         tunable=True)
     understeer_torque_band: float = param(
         0.02, "rad/s", "How far the driver's yaw-rate wish (eq. 9 unbounded) may exceed the road's bound, near the "
         "limit, before the ECU has taken all the drive torque away (linearly from zero excess); 0 = never",
-        lo=0.0, gap="Production ESCs cut engine torque on understeer (van Zanten 2000); 0.02 rad/s is a tenth of "
-                    "the bound at 80 km/h on a wet road.", tunable=True)
+        lo=0.0, hi=1.0,
+        gap="Production ESCs cut engine torque on understeer (van Zanten 2000); 0.02 rad/s is a tenth of "
+            "the bound at 80 km/h on a wet road.", tunable=True)
     understeer_min_lateral_acceleration: float = param(
         0.6, "1", "Understeer is acted on only from this lateral acceleration on, as a share of mu g (below it the "
         "car lags the steer with grip to spare)", lo=0.0, hi=1.0,
         gap="Dugoff's tyre leaves its linear range at half its friction; 0.6 keeps the ECU silent in the ISO 7401 "
             "step steer (4 m/s^2 on dry asphalt, 0.51 mu g) and lets it act at the limit.", tunable=True)
-    min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0, tunable=True)
-    yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0, tunable=True)
+    min_speed: float = param(5.0, "m/s", "No intervention below this estimated speed", lo=0.0, hi=70.0, tunable=True)
+    yaw_moment_max: float = param(8000.0, "N.m", "Largest corrective yaw moment commanded", lo=0.0, hi=1e5,
+                                  tunable=True)
     sideslip_margin: float = param(
         0.1, "1", "The sideslip term acts from this share below the eq. 10 bound on", lo=0.0, hi=0.5,
         gap="Room for the sideslip estimate's error at the limit (about 8 % in the ramp into a turn on ice, where "
@@ -445,7 +447,7 @@ class EscParams(Record):
             "sideslip of the ramp into a turn on snow and ice within the eq. 10 bound.", tunable=True)
     sideslip_model_time: float = param(
         0.5, "s", "Sideslip observer: time constant with which the kinematic integral is pulled towards the "
-        "single-track model's sideslip where the tyres are linear", lo=0.0, lo_open=True,
+        "single-track model's sideslip where the tyres are linear", lo=0.0, lo_open=True, hi=10.0,
         gap="Blended kinematic/model-based observer (Piyabongkarn et al. 2009); replaces a leak to zero that "
             "forgot steady drift.", tunable=True)
     sideslip_model_weight_min: float = param(
@@ -489,7 +491,7 @@ class EscParams(Record):
         gap="Room for the motor to modulate both ways around the friction brake's base.", tunable=True)
     slip_target_moment: float = param(
         3000.0, "N.m", "ABS and traction control: a corrective yaw moment this large holds the wheels that work "
-        "against it at slip_target_min_share of their slip target (linearly from 0); 0 = never", lo=0.0,
+        "against it at slip_target_min_share of their slip target (linearly from 0); 0 = never", lo=0.0, hi=1e5,
         gap="About 40 % of the largest corrective moment (yaw_moment_max): at the slip limit a wheel gives no "
             "more force, so the yaw control acts by taking force away.", tunable=True)
     slip_target_min_share: float = param(0.25, "1", "ABS and traction control: see slip_target_moment", lo=0.0,
@@ -547,28 +549,30 @@ class DriverParams(Record):
     direction: float = param(1.0, "1", "Direction of the first steer: 1 = left, -1 = right", choices=(1.0, -1.0))
     steering_ratio: float = param(16.0, "1", "Steering-wheel angle over road-wheel angle", lo=1.0, hi=50.0,
                                   gap="Not in the paper; 16 is typical for a passenger car.")
-    start_time: float = param(1.0, "s", "Beginning of steer (BOS)", lo=0.0)
+    start_time: float = param(1.0, "s", "Beginning of steer (BOS)", lo=0.0, hi=3600.0)
     frequency: float = param(0.7, "Hz", "Sine frequency (FMVSS 126: 0.7 Hz)", lo=0.0, lo_open=True, hi=10.0)
     dwell: float = param(0.5, "s", "Dwell at the second peak (FMVSS 126: 0.5 s)", lo=0.0, hi=10.0)
     steer_rate: float = param(6.98, "rad/s", "Steering-wheel rate of the step and ramp (ISO 7401: 200-500 deg/s)",
-                              lo=0.0, lo_open=True)
+                              lo=0.0, lo_open=True, hi=100.0)
     ramp_rate: float = param(0.2356, "rad/s", "Slowly increasing steer rate (FMVSS 126: 13.5 deg/s)",
-                             lo=0.0, lo_open=True)
+                             lo=0.0, lo_open=True, hi=100.0)
     table_file: str = param("", "", "CSV file with columns time [s], steering_wheel_angle [rad] (maneuver table)")
-    lane_change_start: float = param(20.0, "m", "Road x of the ISO 3888-2 entry gate", lo=0.0)
+    lane_change_start: float = param(20.0, "m", "Road x of the ISO 3888-2 entry gate", lo=0.0, hi=1e6)
     vehicle_width: float = param(1.9, "m", "Vehicle width W that sizes the ISO 3888-2 lanes", lo=0.5, hi=3.0)
     wheelbase: float = param(2.66, "m", "Wheelbase the path follower assumes for the car", lo=0.5, hi=10.0)
     preview_time: float = param(0.7, "s", "Look-ahead time of the path follower (pure pursuit)",
                                 lo=0.05, hi=5.0)
     steering_wheel_max: float = param(8.0, "rad", "Largest steering-wheel angle the robot commands", lo=0.0,
-                                      lo_open=True)
+                                      lo_open=True, hi=50.0)
     cruise_gain: float = param(800.0, "N.m.s/m", "Proportional gain of the cruise control (total wheel torque)",
-                               lo=0.0, tunable=True)
-    cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0, tunable=True)
-    drive_torque_max: float = param(3600.0, "N.m", "Largest total drive torque the driver demands", lo=0.0)
+                               lo=0.0, hi=1e6, tunable=True)
+    cruise_integral_gain: float = param(200.0, "N.m/m", "Integral gain of the cruise control", lo=0.0, hi=1e6,
+                                        tunable=True)
+    drive_torque_max: float = param(3600.0, "N.m", "Largest total drive torque the driver demands", lo=0.0, hi=1e5)
     brake_torque: float = param(0.0, "N.m", "Total friction brake torque the driver demands from brake_start_time "
-                                "on, throttle released (0 = no braking)", lo=0.0)
-    brake_start_time: float = param(1.0, "s", "Time the driver starts braking (with brake_torque > 0)", lo=0.0)
+                                "on, throttle released (0 = no braking)", lo=0.0, hi=1e5)
+    brake_start_time: float = param(1.0, "s", "Time the driver starts braking (with brake_torque > 0)", lo=0.0,
+                                    hi=3600.0)
     sample_time: float = param(0.001, "s", "Period of the steering robot and speed control; 0 = evaluated "
                                "continuously (every communication point)", lo=0.0, hi=0.1,
                                gap="A steering robot commands at about 1 kHz.")
