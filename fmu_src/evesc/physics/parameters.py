@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import sys
 from dataclasses import dataclass, field
 from collections.abc import Mapping
 from typing import Any
@@ -128,10 +127,11 @@ def checked(cls: Any) -> Any:
             if f.name in given:
                 value = given[f.name]
                 if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
-                    if abs(value) > sys.float_info.max:   # float() would raise OverflowError, naming nothing
-                        raise ParameterError(cls.__name__, f.name, f"{short_repr(value)} is beyond the range of a "
-                                             "double (about 1.8e308)")
-                    value = given[f.name] = float(value)
+                    try:
+                        value = given[f.name] = float(value)
+                    except OverflowError:   # named here: the bare error names nothing
+                        raise ParameterError(cls.__name__, f.name, f"{short_repr(value)} is beyond the range of "
+                                             "a double (about 1.8e308)") from None
                 _check_field(cls.__name__, f, value)
         generated(self, **given)
         self._check_relations()
