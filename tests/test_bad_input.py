@@ -190,3 +190,28 @@ def test_every_numeric_parameter_has_a_plausible_range():
 ])
 def test_an_implausible_parameter_is_refused_before_the_run(capsys, tmp_path, setting, message):
     assert run_refused(capsys, tmp_path, SCENARIO, "--set", setting).endswith(message)
+
+
+@pytest.mark.parametrize("mode", ["mono", "cosim"])
+def test_a_run_too_large_for_memory_is_refused_up_front_with_its_estimate(capsys, tmp_path, mode):
+    """An hour at a 1e-5 s step is 3.6e8 rows, about 205 GB held until the end: it was accepted, to fail
+    hours later. It is refused before anything runs, with the estimate and what makes it smaller."""
+    err = refused(capsys, "run", SCENARIO, "--mode", mode, "--set", "duration=3600", "--step", "1e-5",
+                  "--out", str(tmp_path / "out"))
+    assert "the run would keep 360,000,001 rows, about 204.8 GB in memory" in err, err
+    assert err.endswith("shorten the duration or take a longer step (cosim.step 1e-05 s)"), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_timeseries_too_large_for_the_disk_is_refused_naming_output_interval(capsys, tmp_path, monkeypatch):
+    import collections
+    import shutil
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 10**6, 10**6))   # 1 MB free
+    err = refused(capsys, "run", SCENARIO, "--mode", "mono", "--out", str(tmp_path / "out"))
+    assert err.endswith("timeseries.csv would take about 6.0 MB (6,002 rows), more than the 1.0 MB free in "
+                        f"{tmp_path}: write fewer rows with --output-interval, or shorten the run"), err
+    # Every tenth row fits.
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 10**6, 700_000))
+    assert cli.main(["run", SCENARIO, "--mode", "mono", "--no-plots", "--output-interval", "0.01",
+                     "--out", str(tmp_path / "out")]) == 0

@@ -9,13 +9,16 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
 from . import native
 from .analysis import criteria, report
 from .cosim.results import Result, output_every, write_csv, write_json
-from .cosim.scenario import Scenario, load
+from .cosim.scenario import Scenario, ScenarioError, load
+from .fmi.signals import COLUMNS
 from .support.outputs import OutputError, check_target
 
 MODES = ("cosim", "mono")
@@ -26,9 +29,67 @@ def load_scenario(path: str | Path, overrides: list[str] | dict[str, Any] = ()) 
     return load(path, overrides)
 
 
+# A run keeps every row in memory until its end (the criteria need the whole series): the row's doubles and,
+# in co-simulation, the bytes object and list slot that hold them (cosim.observers.Recorder). A row of
+# timeseries.csv takes about 960 characters on the sine with dwell (66 columns at full precision).
+ROW_BYTES_IN_MEMORY = 8 * len(COLUMNS) + 41
+CSV_BYTES_PER_ROW = 1000
+MEMORY_SHARE = 0.5   # of this machine's physical memory, at most, for one run's rows
+
+
+def run_rows(scn: Scenario, mode: str) -> int:
+    """Rows a run records: one per communication step (at most, with the adaptive step: one per min_step)."""
+    step = scn.cosim.min_step if mode == "cosim" and scn.cosim.adaptive else scn.cosim.step
+    return int(scn.duration / step) + 1
+
+
+def check_run_size(scn: Scenario, mode: str, output_interval: float | None = None,
+                   out_dir: str | Path | None = None) -> None:
+    """Refuse up front, as bad input, a run whose rows cannot fit in memory, or whose timeseries.csv cannot fit
+    on the disk of `out_dir`, naming the estimate and what makes it smaller; ScenarioError."""
+    rows = run_rows(scn, mode)
+    memory = rows * ROW_BYTES_IN_MEMORY
+    available = _physical_memory()
+    if available and memory > MEMORY_SHARE * available:
+        raise ScenarioError(f"the run would keep {rows:,} rows, about {_size(memory)} in memory, more than "
+                            f"{MEMORY_SHARE:.0%} of this machine's {_size(available)}: shorten the duration or "
+                            f"take a longer step (cosim.step {scn.cosim.step:g} s)")
+    if out_dir is None:
+        return
+    every = output_every(output_interval, scn.cosim.step) if output_interval else 1
+    csv_bytes = (rows // every + 1) * CSV_BYTES_PER_ROW
+    folder = Path(out_dir).resolve()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return
+    if csv_bytes > free:
+        raise ScenarioError(f"timeseries.csv would take about {_size(csv_bytes)} ({rows // every + 1:,} rows), "
+                            f"more than the {_size(free)} free in {folder}: write fewer rows with "
+                            f"--output-interval, or shorten the run")
+
+
+def _physical_memory() -> int:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):   # not a POSIX system: no check
+        return 0
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} TB"
+
+
 def run(scn: Scenario, mode: str = "cosim", fmu_dir: str | Path | None = None, debug: bool = False,
         **master_options) -> Result:
     """One run: `cosim` through the FMUs and evesc's fmpy master, `mono` through the monolithic reference."""
+    check_run_size(scn, mode)
     if mode == "mono":
         from .cosim.monolithic import simulate
         return simulate(scn)
@@ -90,6 +151,7 @@ def run_and_write(scn: Scenario, out_dir: str | Path, mode: str = "cosim", fmu_d
     a process that imports matplotlib meanwhile (analysis.plotter; `plotter`: one started earlier still,
     which this stops in any case)."""
     every = rows_every(scn, mode, output_interval)
+    check_run_size(scn, mode, output_interval, out_dir)
     out = prepare_run_dir(out_dir)
     streamed = mode == "cosim"
     if streamed:

@@ -77,6 +77,11 @@ def cmd_run(args) -> int:
 def _run(args, plotter) -> int:
     from . import api
     scn = _scenario(args)
+    try:
+        api.rows_every(scn, args.mode, args.output_interval)
+    except ValueError as exc:
+        raise UsageError(f"--output-interval: {exc}") from None
+    api.check_run_size(scn, args.mode, args.output_interval, args.out)   # before anything is written
     out = _out_dir(args.out)
     if args.realtime_factor is not None and not args.realtime_factor > 0:
         raise UsageError(f"--realtime-factor {args.realtime_factor}: expected a positive number")
@@ -94,10 +99,6 @@ def _run(args, plotter) -> int:
         except ValueError as exc:
             raise UsageError(f"--ecu {exc}") from None
         options["ecu"] = args.ecu
-    try:
-        api.rows_every(scn, args.mode, args.output_interval)
-    except ValueError as exc:
-        raise UsageError(f"--output-interval: {exc}") from None
     if args.compare_esc:
         if args.esc:
             raise UsageError("--compare-esc runs the ESC on and off; leave out --esc")
