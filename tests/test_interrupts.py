@@ -141,3 +141,59 @@ def test_python_m_keeps_the_exit_code_of_a_handled_interrupt(tmp_path):
                           timeout=120)
     assert proc.returncode == 2, proc.stderr   # the command's own code (a missing file), not -SIGINT
     assert proc.stderr.strip() == "evesc: error: no_such.toml: no such scenario file"
+
+
+def run_with_stopped_csv_helper(fmu_dir, tmp_path, signum):
+    """`evesc run` whose CSV helper is stopped (SIGSTOP, as a stalled filesystem would hold it) as soon as it
+    starts: the pipe fills, then the blocks that may wait, and the run has to wait for room; the signal is
+    sent just before that wait. Prints whether the helper was reaped by the run."""
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        from evesc import cli
+        from evesc.cosim import observers
+        observers.CsvStream.QUEUED = 2
+        init, send, helper = observers.CsvStream.__init__, observers.CsvStream._send, []
+        def stopped_init(self, *args, **kwargs):
+            init(self, *args, **kwargs)
+            os.kill(self.proc.pid, signal.SIGSTOP)
+            helper.append(self.proc.pid)
+        def signalled_send(self):
+            if len(self.waiting) >= self.QUEUED and len(helper) == 1:   # this block must wait for room
+                helper.append("signalled")
+                os.kill(os.getpid(), {int(signum)})
+            return send(self)
+        observers.CsvStream.__init__, observers.CsvStream._send = stopped_init, signalled_send
+        try:
+            code = cli.main(["run", "scenarios/sine_with_dwell.toml", "--out", sys.argv[2], "--fmu-dir",
+                             sys.argv[1], "--no-plots", "--set", "duration=3"])
+        finally:
+            try:
+                os.waitpid(helper[0], os.WNOHANG)
+                print("helper not reaped", helper, flush=True)
+            except ChildProcessError:
+                print("helper reaped", helper, flush=True)
+        sys.exit(code)
+    """)
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", script, str(fmu_dir), str(tmp_path / "out")], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "TMPDIR": str(temp)})
+    try:
+        out, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:   # the run did not end: neither it nor its stopped helper stays behind
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise AssertionError("the run did not end after the signal") from None
+    return proc.returncode, out, err, sorted(p.name for p in temp.iterdir())
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_ends_a_run_whose_csv_helper_is_stopped(fmu_dir, tmp_path, signum, code):
+    returncode, out, err, left = run_with_stopped_csv_helper(fmu_dir, tmp_path, signum)
+    assert returncode == code, err[-3000:]
+    assert "signalled" in out and "helper reaped" in out, out
+    if signum == signal.SIGINT:
+        assert err.strip().splitlines()[-1] == "evesc: interrupted"
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".evesc.lock"]   # no .part, no result
+    assert left == []

@@ -35,7 +35,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     c_loop: the fixed-step loop runs in C where it can (fixed_loop.py: Gauss-Seidel or Jacobi with zero-order
     hold; the same results); False: always in Python.
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
-    freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu).
+    freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu);
+    a CSV helper that stalls is waited for only until such a signal.
     """
     with interrupts.deferred() as pending:
         paths = checked_fmus(fmu_dir, check_hash)
@@ -51,7 +52,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             recorder = Recorder(comps[fmu.name].out_buf for fmu in FMUS)
             coupling = make_coupling(scn, comps)
             pacer = RealtimePacer(scn.cosim.step / realtime_factor, realtime_factor) if realtime else None
-            stream = CsvStream(csv[0], recorder, csv[1]) if csv else None
+            stream = CsvStream(csv[0], recorder, csv[1], pending) if csv else None
             coupling.initialize()
             start = wallclock.perf_counter()
             if scn.cosim.adaptive:

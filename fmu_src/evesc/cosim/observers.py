@@ -104,17 +104,24 @@ class CsvStream:
     blocks ahead). At finish this process formats the blocks still waiting itself, while the helper does the
     ones it has, and appends them after the helper's. The file is made as `replacing` makes files (a temporary
     file beside it, renamed at finish); abort() stops the helper and removes it.
+
+    Nothing here waits on the helper without looking at `pending` (the master's record of a Ctrl-C or a
+    SIGTERM, interrupts.deferred) every POLL_S: a helper that is stopped, or stuck on a stalled filesystem,
+    stops draining its pipe, and the run must still end at the signal.
     """
 
     BLOCK = 256   # rows per write to the helper
     QUEUED = 64   # blocks (about 8 MB of the plant's rows) the run may be ahead of the helper
+    POLL_S = 0.05   # a wait for the helper or the writer thread looks at `pending` this often
+    ABORT_WAIT_S = 5.0   # abort() waits this long for the killed helper and the writer thread, then leaves
 
-    def __init__(self, path: Path, recorder: Recorder, every: int = 1):
+    def __init__(self, path: Path, recorder: Recorder, every: int = 1, pending=None):
         import subprocess
         import sys
         import tempfile
         from ..support.outputs import OutputError, check_target, file_mode
         self.path, self.recorder, self.every = Path(path), recorder, every
+        self.pending = pending
         check_target(self.path)
         try:
             fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
@@ -150,7 +157,9 @@ class CsvStream:
         self.sent = len(rows)
         with self.changed:
             # A writer that stopped (the helper is gone) takes no more: finish() then says why.
-            self.changed.wait_for(lambda: len(self.waiting) < self.QUEUED or self.stopped)
+            while not self.changed.wait_for(lambda: len(self.waiting) < self.QUEUED or self.stopped,
+                                            timeout=self.POLL_S):
+                self._check()
             self.waiting.append(block)
             self.changed.notify_all()
 
@@ -186,19 +195,47 @@ class CsvStream:
             self.changed.notify_all()
         return taken
 
+    def _check(self) -> None:
+        """Unwind (interrupts.Interrupted) if a signal came while this process waits for the helper."""
+        if self.pending is not None:
+            self.pending.check()
+
+    def _helper_stderr(self) -> bytes:
+        """What the helper printed, once it has closed its end (at its exit); read as it comes, so that the
+        wait looks at `pending` and returns as soon as the helper is done."""
+        import select
+        fd, chunks = self.proc.stderr.fileno(), []
+        while True:
+            self._check()
+            if select.select([fd], [], [], self.POLL_S)[0]:
+                chunk = os.read(fd, 1 << 16)
+                if not chunk:
+                    return b"".join(chunks)
+                chunks.append(chunk)
+
     def finish(self) -> None:
         """The rest of the rows, then the file in place; OutputError (naming it) if the helper failed."""
         from array import array
         from ..support.csv_rows import format_rows
+        from subprocess import TimeoutExpired
         from ..support.outputs import OutputError, check_target
         try:
             self._send()
             # The helper's share is what it has; this process formats the rest meanwhile.
             tail = "".join(format_rows(array("d", block).tolist(), self.recorder.width)
                            for block in self._take_back())
-            self.writer.join()
-            error = self.proc.stderr.read().decode("utf-8", "replace").strip()
-            if self.proc.wait() != 0:
+            while self.writer.is_alive():
+                self._check()
+                self.writer.join(self.POLL_S)
+            error = self._helper_stderr().decode("utf-8", "replace").strip()
+            while True:   # it closed its stderr: it is exiting
+                self._check()
+                try:
+                    code = self.proc.wait(self.POLL_S)
+                    break
+                except TimeoutExpired:
+                    pass
+            if code != 0:
                 raise OutputError(f"{self.path}: cannot write ({(error.splitlines() or ['failed'])[-1]})")
             with open(self.tmp, "a", encoding="utf-8", newline="") as handle:
                 handle.write(tail)
@@ -209,18 +246,24 @@ class CsvStream:
             raise
 
     def abort(self) -> None:
-        """Stop the helper and remove the temporary file (idempotent)."""
+        """Stop the helper, reap it and remove the temporary file (idempotent). A helper the kernel cannot
+        end at once (in a filesystem call that does not return) is waited for ABORT_WAIT_S, then left."""
+        from subprocess import TimeoutExpired
         if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait()
+            self.proc.kill()   # a stopped process ends by SIGKILL too
+        try:
+            self.proc.wait(self.ABORT_WAIT_S)
+        except TimeoutExpired:
+            pass
         self._take_back()   # the writer ends: after its write, which the killed helper's pipe refuses
-        self.writer.join()
+        self.writer.join(self.ABORT_WAIT_S)
         for stream in (self.proc.stdin, self.proc.stderr):
             try:
                 stream.close()
-            except OSError:
+            except (OSError, ValueError):
                 pass
         try:
             os.unlink(self.tmp)
         except FileNotFoundError:
             pass
+
