@@ -174,3 +174,56 @@ def test_sigterm_while_writing_leaves_no_part_file(tmp_path, monkeypatch):
         signal.signal(signal.SIGTERM, previous)
     assert info.value.code == 143
     assert leftovers(out) == []
+
+
+COSIM_RUN = ["run", SCENARIO, "--set", "duration=1"]
+
+
+def test_a_killed_csv_helper_keeps_the_summary_and_names_the_missing_file(fmu_dir, tmp_path, monkeypatch, capsys):
+    """The CSV writer process killed (SIGKILL) as the run starts: the run's result does not depend on it."""
+    import json
+    import signal
+    from evesc.cosim import observers
+    init = observers.CsvStream.__init__
+
+    def killed(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        os.kill(self.proc.pid, signal.SIGKILL)
+    monkeypatch.setattr(observers.CsvStream, "__init__", killed)
+    out = tmp_path / "run"
+    assert cli.main([*COSIM_RUN, "--fmu-dir", str(fmu_dir), "--no-plots", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.strip() == (f"evesc: error: timeseries.csv: the CSV writer process died (SIGKILL, "
+                                    f"signal 9); summary.json and the other results are in {out}")
+    assert "sine_with_dwell [cosim, ESC on]" in captured.out   # the run's summary is printed first
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["missing_outputs"] == {"timeseries.csv": "the CSV writer process died (SIGKILL, signal 9)"}
+    assert sorted(p.name for p in out.iterdir()) == [".evesc.lock", "report.md", "summary.json"]
+
+
+def test_a_killed_plot_helper_keeps_the_summary_and_leaves_no_part_plot(fmu_dir, tmp_path, monkeypatch, capsys):
+    """The plot process killed (SIGKILL) while a plot is half-written: summary.json and timeseries.csv are
+    kept, no plot (whole or half) is left, and the line names the plots."""
+    import json
+    import signal
+    import time
+    from evesc.analysis import plotter
+    wait = plotter.PlotProcess.wait
+    out = tmp_path / "run"
+
+    def killed_while_drawing(self):
+        deadline = time.monotonic() + 120
+        while not list(out.glob(".*.png.*.part")):   # a plot being written
+            assert self.proc.poll() is None and time.monotonic() < deadline, "no plot was seen half-written"
+            time.sleep(0.001)
+        os.kill(self.proc.pid, signal.SIGKILL)
+        return wait(self)
+    monkeypatch.setattr(plotter.PlotProcess, "wait", killed_while_drawing)
+    assert cli.main([*COSIM_RUN, "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"evesc: error: path.png, speed_radius.png, yaw_rate.png: the plot process died (SIGKILL, "
+                   f"signal 9); summary.json and the other results are in {out}")
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["missing_outputs"]) == {"path.png", "speed_radius.png", "yaw_rate.png"}
+    assert sorted(p.name for p in out.iterdir()) == [".evesc.lock", "report.md", "summary.json", "timeseries.csv"]
+    assert "## Plots" in (out / "report.md").read_text() and ".png" not in (out / "report.md").read_text()

@@ -118,26 +118,25 @@ def test_the_plots_drawn_by_the_helper_process_are_the_ones_drawn_in_process(bui
     assert "yaw_rate.png" in (tmp_path / "helper" / "report.md").read_text()
 
 
-def test_a_helper_that_cannot_draw_fails_the_run_naming_the_folder(tmp_path):
+def test_a_helper_that_cannot_draw_says_why_and_names_the_plots(tmp_path):
     from evesc.analysis.plotter import PlotProcess
     from evesc.cosim.results import Result
-    from evesc.support.outputs import OutputError
     helper = PlotProcess(tmp_path / "missing" / "folder")
     helper.draw({"x": Result(columns=("time",), data=np.zeros((3, 1)), mode="mono", wall_time_s=0.0)}, "t")
-    with pytest.raises(OutputError, match="plots could not be drawn"):
-        helper.wait()
+    helper.wait()
+    assert helper.failure.startswith("the plot process failed (")
+    assert helper.missing == ["path.png", "speed_radius.png", "yaw_rate.png"]
     helper.abort()
 
 
-def test_a_csv_helper_that_dies_fails_the_run_and_leaves_nothing(tmp_path, monkeypatch):
+def test_a_csv_helper_that_dies_leaves_nothing_and_says_why(tmp_path, monkeypatch):
     """The run must neither wait for a writer that has stopped (the helper gone, its pipe broken) nor keep a
-    half-written file; the failure names the file. With room for one block the run is waiting for room
+    half-written file; `failure` says what happened. With room for one block the run is waiting for room
     when the writer stops (a stop it once missed, and waited for ever)."""
     import signal
     import struct
     from types import SimpleNamespace
     from evesc.cosim.observers import CsvStream
-    from evesc.support.outputs import OutputError
     monkeypatch.setattr(CsvStream, "QUEUED", 1)
 
     def waited_for_ever(signum, frame):
@@ -155,8 +154,8 @@ def test_a_csv_helper_that_dies_fails_the_run_and_leaves_nothing(tmp_path, monke
             for k in range(CsvStream.BLOCK * 8):   # more blocks than may wait
                 recorder.rows.append(struct.pack("3d", k, 1.0, 2.0))
                 stream.observe(k, float(k))
-            with pytest.raises(OutputError, match="timeseries.csv: cannot write"):
-                stream.finish()
+            assert stream.finish() == {"timeseries.csv": "the CSV writer process died (SIGKILL, signal 9)"}
+            assert stream.failure == "the CSV writer process died (SIGKILL, signal 9)"
             assert list(folder.iterdir()) == []
     finally:
         signal.alarm(0)

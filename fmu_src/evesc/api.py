@@ -19,7 +19,7 @@ from .analysis import criteria, report
 from .cosim.results import Result, output_every, write_csv, write_json
 from .cosim.scenario import Scenario, ScenarioError, load
 from .fmi.signals import COLUMNS
-from .support.outputs import OutputError, check_target
+from .support.outputs import OutputError, PartialOutput, check_target
 
 MODES = ("cosim", "mono")
 
@@ -191,6 +191,8 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     the criteria, metrics and plots still use every step). Without plots, those of an earlier run in the
     directory are removed, so that report.md shows none that belong to another run. csv_written: the run
     wrote timeseries.csv itself; plotter: a PlotProcess drawing the plots (both from run_and_write).
+    An output lost by a helper process (the CSV writer's `result.missing`, the plotter's) does not cost the
+    others: summary.json is written, naming it in `missing_outputs`, and then PartialOutput is raised.
     """
     every = rows_every(scn, result.mode, output_interval)
     out = prepare_run_dir(out_dir)
@@ -204,10 +206,16 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
             if (out / name).is_file():
                 (out / name).unlink()
     summary = summarize(result, scn)
+    missing = dict(result.missing)
     if plotter is not None:
         plotter.wait()   # report.md lists the plots that exist
+        missing.update(dict.fromkeys(plotter.missing, plotter.failure))
+    if missing:
+        summary["missing_outputs"] = missing
     report.write_report(report.run_report(summary, scn, out), out)
     write_json(summary, out / "summary.json")
+    if missing:   # the run's results are kept: only what its helper processes lost is missing
+        raise PartialOutput(out, missing, summary)
     return summary
 
 

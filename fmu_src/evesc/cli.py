@@ -111,9 +111,14 @@ def _run(args, plotter) -> int:
                 print(f"  ESC on against off: {key} {e['off']:.4g} -> {e['on']:.4g} ({e['reduction']:+.0%} reduction)")
         print(f"comparison in {out} (esc_comparison.json, report.md, plots)")
         return 0
-    _, summary = api.run_and_write(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug,
-                                   make_plots=not args.no_plots, output_interval=args.output_interval,
-                                   plotter=plotter, **options)
+    from .support.outputs import PartialOutput
+    try:
+        _, summary = api.run_and_write(scn, out, mode=args.mode, fmu_dir=args.fmu_dir, debug=args.debug,
+                                       make_plots=not args.no_plots, output_interval=args.output_interval,
+                                       plotter=plotter, **options)
+    except PartialOutput as partial:   # the run's summary first, then the line naming what is missing
+        _print_summary(partial.summary, out)
+        raise
     _print_summary(summary, out)
     return 0
 

@@ -4,7 +4,8 @@ matplotlib takes about 0.35 s to import and the three run plots about 0.35 s to 
 the sine with dwell's whole co-simulation. `evesc run` starts this process before the run (the import then
 happens on the other core), hands it the results when the run is done, and writes the CSV and the
 criteria while it draws, on both cores (one plot in a forked child). The plots are run_plots' own, so they
-are the same as drawn in the process itself; a failure in the helper becomes an OutputError with its message.
+are the same as drawn in the process itself. A helper that fails or is killed costs only the plots: `failure`
+says what happened, and none of them (whole or half-written) is left, from this run or an earlier one.
 
     python -m evesc.analysis.plotter OUT_DIR   # stdin: the name of a pickle of (title, {label: (columns, data, mode)})
 """
@@ -31,9 +32,14 @@ class PlotProcess:
 
     def __init__(self, out_dir: Path):
         self.out_dir = Path(out_dir)
+        # A process group of its own: the children it forks to draw are found and stopped through it if the
+        # helper itself dies (they would go on drawing, or leave a half-written plot).
         self.proc = subprocess.Popen([sys.executable, "-m", __name__, str(self.out_dir)],
-                                     stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                     stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     **({"process_group": 0} if hasattr(os, "killpg") else {}))
         self.handed_over: str | None = None   # the file of the results, until the helper has read it
+        self.failure: str | None = None   # why there are no plots, once wait() found the helper failed
+        self.missing: list[str] = []      # then the plots' names
 
     def draw(self, runs, title: str = "") -> None:
         """Hand over the runs ({label: Result}); the helper draws while the caller goes on.
@@ -51,12 +57,57 @@ class PlotProcess:
             pass   # the helper failed already: wait() says why
 
     def wait(self) -> None:
+        """Until the helper is done. If it failed (an error, a signal), `failure` says so in one line, its
+        children are stopped and the run's plots removed, with any half-written one."""
+        from ..cosim.observers import helper_failure
         error = self.proc.stderr.read().decode("utf-8", "replace").strip()
         self.proc.stderr.close()
         self._remove_handed_over()
-        if self.proc.wait() != 0:
-            raise OutputError(f"{self.out_dir}: the plots could not be drawn "
-                              f"({(error.splitlines() or ['no message'])[-1]})")
+        code = self.proc.wait()
+        if code != 0:
+            self._stop_children()
+            self.missing = self._remove_plots()
+            self.failure = helper_failure(code, error, "the plot process")
+
+    def _stop_children(self) -> None:
+        """The children the helper forked, if it died before them: SIGTERM (each removes the plot it was
+        writing), then SIGKILL to any still there after ABORT_WAIT_S; never longer than twice that (an
+        orphan's parent, which reaps it, may be slow)."""
+        import time
+        if not hasattr(os, "killpg"):
+            return
+        start = time.monotonic()
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(self.proc.pid, sig)
+            except (ProcessLookupError, PermissionError):   # none left
+                return
+            while time.monotonic() - start < ABORT_WAIT_S * (1 if sig == signal.SIGTERM else 2):
+                time.sleep(0.01)
+                try:
+                    os.killpg(self.proc.pid, 0)
+                except (ProcessLookupError, PermissionError):
+                    return
+
+    def _remove_parts(self) -> None:
+        from .report import RUN_PLOTS
+        for name, _ in RUN_PLOTS:
+            for path in self.out_dir.glob(f".{name}.*.part"):
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+
+    def _remove_plots(self) -> list[str]:
+        """The run's plots and their temporary files removed from the folder; their names."""
+        from .report import RUN_PLOTS
+        self._remove_parts()
+        for name, _ in RUN_PLOTS:
+            try:
+                (self.out_dir / name).unlink()
+            except FileNotFoundError:
+                pass
+        return [name for name, _ in RUN_PLOTS]
 
     def abort(self) -> None:
         """Stop the helper (it removes the plot it was writing, if any); idempotent.
@@ -76,6 +127,9 @@ class PlotProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        if self.proc.returncode != 0:   # killed, or failed: its children and their part plots too
+            self._stop_children()
+            self._remove_parts()
         self._remove_handed_over()
 
     def _remove_handed_over(self) -> None:

@@ -36,7 +36,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     hold; the same results); False: always in Python.
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu);
-    a CSV helper that stalls is waited for only until such a signal.
+    a CSV helper that stalls is waited for only until such a signal. A CSV helper that dies leaves the run's
+    result whole: the file is named in `Result.missing`.
     """
     with interrupts.deferred() as pending:
         paths = checked_fmus(fmu_dir, check_hash)
@@ -67,9 +68,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
                          connections=len(CONNECTIONS), **({"realtime": pacer.report()} if pacer else {}))
-            if stream is not None:
-                stream.finish()
-            return recorder.result(wall, extra)
+            missing = stream.finish() if stream is not None else {}
+            return recorder.result(wall, extra, missing)
         finally:
             if stream is not None:
                 stream.abort()

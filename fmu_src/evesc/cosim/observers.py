@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import os
+import signal
 import struct
 import threading
 import time as wallclock
@@ -42,9 +43,10 @@ class Recorder:
     def observe(self, k: int, t: float) -> None:
         self.rows.append(self.snapshot(t))
 
-    def result(self, wall_time_s: float, extra: dict) -> Result:
+    def result(self, wall_time_s: float, extra: dict, missing: dict[str, str] | None = None) -> Result:
         data = np.frombuffer(bytearray(b"".join(self.rows)), dtype=float).reshape(len(self.rows), self.width)
-        return Result(columns=COLUMNS, data=data, mode="cosim", wall_time_s=wall_time_s, extra=extra)
+        return Result(columns=COLUMNS, data=data, mode="cosim", wall_time_s=wall_time_s, extra=extra,
+                      missing=dict(missing or {}))
 
 
 class RealtimePacer:
@@ -107,7 +109,8 @@ class CsvStream:
 
     Nothing here waits on the helper without looking at `pending` (the master's record of a Ctrl-C or a
     SIGTERM, interrupts.deferred) every POLL_S: a helper that is stopped, or stuck on a stalled filesystem,
-    stops draining its pipe, and the run must still end at the signal.
+    stops draining its pipe, and the run must still end at the signal. A helper that dies (a signal, an
+    error) does not cost the run: finish() leaves the file out and `failure` says what happened.
     """
 
     BLOCK = 256   # rows per write to the helper
@@ -122,6 +125,7 @@ class CsvStream:
         from ..support.outputs import OutputError, check_target, file_mode
         self.path, self.recorder, self.every = Path(path), recorder, every
         self.pending = pending
+        self.failure: str | None = None   # why the file is missing, once finish() found the helper failed
         check_target(self.path)
         try:
             fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
@@ -213,12 +217,13 @@ class CsvStream:
                     return b"".join(chunks)
                 chunks.append(chunk)
 
-    def finish(self) -> None:
-        """The rest of the rows, then the file in place; OutputError (naming it) if the helper failed."""
+    def finish(self) -> dict[str, str]:
+        """The rest of the rows, then the file in place; {}. If the helper failed, no file: {its name: what
+        happened} (also in `failure`), and the run's other results are still written."""
         from array import array
         from ..support.csv_rows import format_rows
         from subprocess import TimeoutExpired
-        from ..support.outputs import OutputError, check_target
+        from ..support.outputs import check_target
         try:
             self._send()
             # The helper's share is what it has; this process formats the rest meanwhile.
@@ -236,11 +241,14 @@ class CsvStream:
                 except TimeoutExpired:
                     pass
             if code != 0:
-                raise OutputError(f"{self.path}: cannot write ({(error.splitlines() or ['failed'])[-1]})")
+                self.failure = helper_failure(code, error, "the CSV writer process")
+                self.abort()
+                return {self.path.name: self.failure}
             with open(self.tmp, "a", encoding="utf-8", newline="") as handle:
                 handle.write(tail)
             check_target(self.path)
             os.replace(self.tmp, self.path)
+            return {}
         except BaseException:
             self.abort()
             raise
@@ -267,3 +275,14 @@ class CsvStream:
         except FileNotFoundError:
             pass
 
+
+def helper_failure(code: int, error: str, what: str) -> str:
+    """Why a helper process ended without its output, in a few words: the signal that killed it (a negative
+    exit code), else the last line it printed."""
+    if code < 0:
+        try:
+            name = f"{signal.Signals(-code).name}, signal {-code}"
+        except ValueError:
+            name = f"signal {-code}"
+        return f"{what} died ({name})"
+    return f"{what} failed ({(error.splitlines() or [f'exit code {code}'])[-1]})"

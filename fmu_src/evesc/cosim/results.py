@@ -27,6 +27,9 @@ class Result:
     mode: str                        # "mono" or "cosim"
     wall_time_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+    # Output files the run could not write though it finished (name: what happened), e.g. timeseries.csv
+    # whose writer process died: write_run writes the rest and names these (support.outputs.PartialOutput).
+    missing: dict[str, str] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:

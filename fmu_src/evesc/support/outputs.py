@@ -19,6 +19,20 @@ class OutputError(ValueError):
     """An output path that must not or cannot be written (exit 2, one message naming it)."""
 
 
+class PartialOutput(OutputError):
+    """A run that finished and wrote its summary.json, but not every output: `missing` maps each file left
+    out to what happened (a helper process that died, say); `summary` is what summary.json holds. Exit 2,
+    one line naming the missing files, after the run's summary."""
+
+    def __init__(self, out: Path, missing: dict[str, str], summary: dict):
+        self.out, self.missing, self.summary = Path(out), dict(missing), summary
+        reasons: dict[str, list[str]] = {}
+        for name, why in self.missing.items():
+            reasons.setdefault(why, []).append(name)
+        text = "; ".join(f"{', '.join(names)}: {why}" for why, names in reasons.items())
+        super().__init__(f"{text}; summary.json and the other results are in {self.out}")
+
+
 def check_target(path: Path) -> None:
     """Refuse an output target that exists and is not a regular file (a directory, a device, a FIFO, a
     socket or a symlink: nothing is ever written through or over one)."""
