@@ -203,6 +203,35 @@ def test_workers_end_with_a_command_that_is_killed_outright():
     assert not any(_running(pid) for pid in pids)
 
 
+def test_workers_whose_command_is_killed_mid_item_exit_without_a_traceback(tmp_path):
+    """SIGKILL while both workers run an item: each finishes it, finds no one to send the result to, and
+    exits quietly (it printed a BrokenPipeError traceback each)."""
+    script = textwrap.dedent("""
+        import functools, os, sys, time
+        from evesc.procedures.local_workers import LocalWorkers
+        from evesc.procedures.run_pool import _warm_worker
+        folder = sys.argv[1]
+        def held(item):
+            open(os.path.join(folder, f"started-{item}"), "w").close()
+            while not os.path.exists(os.path.join(folder, "go")):
+                time.sleep(0.01)
+            return item
+        with LocalWorkers(2, functools.partial(_warm_worker, None, None, "mono")) as workers:
+            for _ in workers.run(held, range(2)):
+                pass
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not all((tmp_path / f"started-{i}").exists() for i in range(2)):
+        assert proc.poll() is None and time.monotonic() < deadline, "the workers did not start their items"
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait()
+    (tmp_path / "go").touch()   # the items end now, with their command gone
+    err = proc.stderr.read()    # to its end: once both workers, which hold the pipe too, have exited
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
 def _running(pid: int) -> bool:
     """Alive and not a zombie (an orphan's exit may wait for a reaper that a container does not have)."""
     try:

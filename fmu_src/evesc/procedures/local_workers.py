@@ -278,8 +278,8 @@ def _raise(exc: BaseException, item: Any) -> Any:
 
 
 def _serve(conn, prepare: Callable[[], None], inherited: Sequence[Any]) -> None:
-    """In a worker: items until told to stop or this process's end of the pipe is gone; each result, or the
-    exception in its place."""
+    """In a worker: items until told to stop or this process's end of the pipe is gone (then it exits
+    quietly, also with a result it could not send); each result, or the exception in its place."""
     for other in inherited:
         other.close()
     import cloudpickle
@@ -307,4 +307,7 @@ def _serve(conn, prepare: Callable[[], None], inherited: Sequence[Any]) -> None:
             reply = cloudpickle.dumps(result)
         except Exception as exc:
             reply = cloudpickle.dumps(RuntimeError(f"the result could not be pickled: {type(exc).__name__}: {exc}"))
-        conn.send_bytes(reply)
+        try:
+            conn.send_bytes(reply)
+        except OSError:   # the command is gone (killed outright): nobody waits for the result, nor a traceback
+            return
