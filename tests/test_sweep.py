@@ -168,3 +168,52 @@ def test_no_more_local_workers_than_points(fmus, tmp_path, capsys):
     assert "sweep: runs in this process (one worker)" in capsys.readouterr().err
     sweep(scn, parse_grid(["road.mu=0.5,0.7,0.9"]), tmp_path / "three", workers=8, mode="mono", fmu_dir=fmus)
     assert "sweep: runs on 3 local worker processes" in capsys.readouterr().err
+
+
+def stop_worker_once(marker, scn, point, mode, fmu_dir):
+    """A stand-in row; the first worker to get here stops itself (SIGSTOP) instead, as a worker that a user
+    or a stalled filesystem stops would."""
+    import os
+    import signal
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL)
+    except FileExistsError:
+        return {**{k: str(v) for k, v in point.items()}, "passed": True, "error": "", "wall_time_s": 0.0}
+    os.close(fd)
+    os.kill(os.getpid(), signal.SIGSTOP)
+    return {**{k: str(v) for k, v in point.items()}, "passed": True, "error": "", "wall_time_s": 0.0}
+
+
+def test_a_stopped_worker_is_an_error_row_after_the_point_timeout_and_the_sweep_goes_on(tmp_path):
+    import sys
+
+    import cloudpickle
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.0})
+    grid = parse_grid(["road.mu=0.3,0.4,0.5,0.6,0.7,0.8"])
+    runner = functools.partial(stop_worker_once, str(tmp_path / "stopped"))
+    rows = sweep(scn, grid, tmp_path / "out", mode="mono", progress=False, runner=runner, workers=2,
+                 point_timeout=3.0)
+    on_disk = read_rows(tmp_path / "out" / "runs.csv")
+    assert len(rows) == len(on_disk) == 6
+    errors = [r["error"] for r in on_disk if r["error"]]
+    assert errors == ["timed out: still running after 3 s; its worker was killed and replaced"]
+    assert (tmp_path / "stopped").exists()
+
+
+def test_the_default_point_timeout_grows_with_the_points_steps():
+    from evesc.procedures.sweep import POINT_TIMEOUT_FLOOR_S, POINT_TIMEOUT_PER_STEP_S, default_point_timeout
+    short = Scenario(name="sine_with_dwell").with_overrides({"duration": 6.0})
+    long = short.with_overrides({"duration": 3600.0, "cosim.step": 1e-4})
+    assert default_point_timeout([short]) == POINT_TIMEOUT_FLOOR_S
+    assert default_point_timeout([short, long]) == POINT_TIMEOUT_PER_STEP_S * 3600.0 / 1e-4
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+def test_a_bad_point_timeout_is_one_line(tmp_path, capsys, value):
+    from evesc import cli
+    scenario = str(Path(__file__).resolve().parents[1] / "scenarios" / "sine_with_dwell.toml")
+    assert cli.main(["sweep", scenario, "--grid", "road.mu=0.5", "--point-timeout", value,
+                     "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip() == (f"evesc: error: --point-timeout {float(value)}: expected seconds, "
+                                               f"0 or more (0: no limit)")

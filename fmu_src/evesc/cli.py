@@ -250,9 +250,12 @@ def cmd_sweep(args) -> int:
     if not grid:
         raise UsageError("sweep: give at least one --grid SECTION.KEY=V1,V2,...")
     _check_workers(args.workers)
+    if args.point_timeout is not None and not 0 <= args.point_timeout < float("inf"):
+        raise UsageError(f"--point-timeout {args.point_timeout}: expected seconds, 0 or more (0: no limit)")
     out = _out_dir(args.out)
     rows = sweep(scn, grid, out, workers=args.workers, scheduler=args.scheduler, mode=args.mode,
-                 fmu_dir=args.fmu_dir, fresh=args.fresh, progress=not args.no_progress)
+                 fmu_dir=args.fmu_dir, fresh=args.fresh, progress=not args.no_progress,
+                 point_timeout=args.point_timeout)
     failed = sum(1 for r in rows if r.get("error"))
     passed = sum(1 for r in rows if str(r.get("passed")).lower() == "true")
     if args.metric:
@@ -359,6 +362,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--metric", help="colour the robustness map by this runs.csv column instead of pass/fail")
     p.add_argument("--fresh", action="store_true",
                    help="start over: remove the runs.csv (and sweep.json, robustness_map.png) of an earlier sweep")
+    p.add_argument("--point-timeout", type=float, metavar="S",
+                   help="seconds a point may run on a local worker process before it is an error row and its "
+                        "worker is replaced (default: 2 ms per communication step of the largest point, at "
+                        "least 600 s; 0: no limit)")
     p.add_argument("--out", default="out/sweep")
     p.set_defaults(func=cmd_sweep)
 

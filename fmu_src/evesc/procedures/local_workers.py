@@ -12,7 +12,9 @@ the scheduler's, nannies' and workers' event loops, was about 0.5 s of CPU for a
 runs (benchmarks/NOTES.md, sixth round), CPU the runs need, for nothing a sweep uses here. Dask is for runs
 that go beyond this machine (`--scheduler`). As there, an item whose worker dies running it runs again on a
 replacement, RETRIES times, and then is WorkerLost; a caller that leaves (a Ctrl-C, an error) kills the
-workers that are running an item instead of waiting for it.
+workers that are running an item instead of waiting for it. An item still running after the caller's
+`timeout` (a run that cannot finish, a worker stopped by SIGSTOP) is ItemTimeout, not retried: its worker is
+killed and replaced, and the others go on.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ NAME = "evesc-worker"
 
 class WorkerLost(Exception):
     """An item's worker died more often than the retries allow."""
+
+
+class ItemTimeout(Exception):
+    """An item ran longer than the caller's timeout; its worker was killed and replaced."""
 
 
 def start_method() -> str:
@@ -87,8 +93,8 @@ class _Call:
     """One `run()`: the items, which are left (`todo`), how often each one's worker died, and where the
     results go."""
 
-    def __init__(self, call_id: int, task: bytes, items: list[Any]):
-        self.id, self.task, self.items = call_id, task, items
+    def __init__(self, call_id: int, task: bytes, items: list[Any], timeout: float | None = None):
+        self.id, self.task, self.items, self.timeout = call_id, task, items, timeout
         self.todo = collections.deque(range(len(items)))
         self.deaths: collections.Counter = collections.Counter()
         # (index, result or the exception in its place), or a feeder's _Replacement request
@@ -147,12 +153,13 @@ class LocalWorkers:
             self._before_fork()
         return self._start(slot)
 
-    def run(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        """Each item once, in the order they finish; an exception (the task's, WorkerLost, or the one that
-        kept an item or its result from travelling) in place of its result. A task that cannot be pickled
-        is refused here, before anything runs."""
+    def run(self, task: Callable[[Any], Any], items: Sequence[Any],
+            timeout: float | None = None) -> Iterator[tuple[int, Any]]:
+        """Each item once, in the order they finish; an exception (the task's, WorkerLost, ItemTimeout
+        after `timeout` seconds of an item, or the one that kept an item or its result from travelling) in
+        place of its result. A task that cannot be pickled is refused here, before anything runs."""
         import cloudpickle
-        call = _Call(next(self._calls), TASK + cloudpickle.dumps(task), list(items))
+        call = _Call(next(self._calls), TASK + cloudpickle.dumps(task), list(items), timeout)
         if not call.items:
             return
         for slot, worker in enumerate(self._workers):   # one killed when an earlier caller left
@@ -221,6 +228,11 @@ class LocalWorkers:
                     worker.conn.send_bytes(call.task)
                     worker.task_id = call.id
                 worker.conn.send_bytes(message)
+                # poll: True also once the pipe is closed (the worker died), which recv_bytes then raises
+                if call.timeout is not None and not worker.conn.poll(call.timeout):
+                    if not self._lost(slot, worker, call, index, timed_out=True):
+                        return
+                    continue
                 reply = worker.conn.recv_bytes()
             except (EOFError, OSError):   # the worker died (killed, or its run crashed the interpreter)
                 if not self._lost(slot, worker, call, index):
@@ -237,17 +249,24 @@ class LocalWorkers:
             worker.running = None
         call.results.put((index, result))
 
-    def _lost(self, slot: int, worker: _Worker, call: _Call, index: int) -> bool:
+    def _lost(self, slot: int, worker: _Worker, call: _Call, index: int, timed_out: bool = False) -> bool:
         """After `worker` died running `index`: the item runs again (first of those left) or, after RETRIES,
         is WorkerLost; this feeder waits for the caller's thread to fork a new worker into the slot. False if
-        the caller has left (it killed the worker, or leaves before the new one is there)."""
+        the caller has left (it killed the worker, or leaves before the new one is there). `timed_out`: the
+        worker was still running the item at the call's timeout: it is killed (SIGKILL ends a stopped
+        process too) and the item is ItemTimeout, not run again (it would most likely time out again)."""
+        if timed_out:
+            worker.process.kill()
         worker.process.join(JOIN_S)
         with self._lock:
             worker.running = None
             if not call.open:
                 return False
             call.deaths[index] += 1
-            if call.deaths[index] > RETRIES:
+            if timed_out:
+                call.results.put((index, ItemTimeout(f"timed out: still running after {call.timeout:g} s; its "
+                                                     f"worker was killed and replaced")))
+            elif call.deaths[index] > RETRIES:
                 call.results.put((index, WorkerLost(f"worker lost: it died running this item {RETRIES + 1} "
                                                     f"times (last exit code {worker.process.exitcode})")))
             else:

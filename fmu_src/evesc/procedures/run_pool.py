@@ -181,9 +181,12 @@ class RunPool:
                 self._importer.join()
                 self._importer = None
 
-    def unordered(self, task: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        """(index, task(items[index])) as they finish; an exception (the task's, or WorkerLost) in place of
-        the result of its item."""
+    def unordered(self, task: Callable[[Any], Any], items: Sequence[Any],
+                  timeout: float | None = None) -> Iterator[tuple[int, Any]]:
+        """(index, task(items[index])) as they finish; an exception (the task's, WorkerLost, ItemTimeout)
+        in place of the result of its item. `timeout`: seconds an item may run on a local worker process
+        before that worker is killed and replaced (neither a run in this process nor a Dask cluster's is
+        stopped)."""
         if self.in_process:
             for index, item in enumerate(items):
                 try:
@@ -192,7 +195,7 @@ class RunPool:
                     yield index, exc
             return
         if self.local is not None:
-            yield from self.local.run(task, items)
+            yield from self.local.run(task, items, timeout)
             return
         yield from self._on_cluster(task, list(items))
 

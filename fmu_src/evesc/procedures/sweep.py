@@ -6,7 +6,10 @@ of an existing Dask cluster with `--scheduler` (run_pool.py: local workers forke
 warm with the FMUs extracted; batches on a cluster).
 ``runs.csv`` grows as results arrive, one row per grid point; a failing run is a
 row with its error, never the end of the sweep; running the same sweep into the
-same directory again skips the points already done.
+same directory again skips the points already done. A point still running after the
+point timeout (default_point_timeout) is a row with that error, and its local worker
+is killed and replaced: a run that cannot finish, or a stopped worker, never stalls
+the sweep.
 """
 
 from __future__ import annotations
@@ -23,10 +26,18 @@ from typing import Any
 
 from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
+from .local_workers import ItemTimeout
 from .run_pool import ProgressBar, RunPool, WorkerLost
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
 MAP_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg")   # robustness_map's
+# The default point timeout: a point of n communication steps may run max(floor, n x per step) seconds. The
+# per-step share is far above what a step of the closed loop costs, in either mode, even on a loaded machine
+# (benchmarks/NOTES.md), so it grows with a point that is long by design; the floor covers a short point's
+# start-up (an FMU extracted, a first import) however slow the machine. A point past it is stuck (a run that
+# cannot finish, a stopped worker), not slow.
+POINT_TIMEOUT_FLOOR_S = 600.0
+POINT_TIMEOUT_PER_STEP_S = 0.002
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -232,7 +243,8 @@ def _short(value) -> str:
 
 def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | None = None,
           scheduler: str | None = None, mode: str = "cosim", fmu_dir: str | None = None,
-          progress: bool = True, runner=run_point, fresh: bool = False) -> list[dict[str, Any]]:
+          progress: bool = True, runner=run_point, fresh: bool = False,
+          point_timeout: float | None = None) -> list[dict[str, Any]]:
     """Run every grid point (skipping those runs.csv already holds); returns all rows, old and new.
 
     `runner(scn, point, mode, fmu_dir) -> row` runs one point on a worker (run_point unless a caller
@@ -240,13 +252,16 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
     `scheduler` the workers of an existing Dask cluster (run_pool.py). A worker that dies is replaced and
     its points retried. Rows already in runs.csv are reused only if sweep.json says they were made by the
     same scenario, mode and physics code; otherwise the sweep is refused naming what differs (`fresh`:
-    start over).
+    start over). `point_timeout`: seconds a point may run on a local worker process before it is an error
+    row and its worker is replaced (None: default_point_timeout of the points; 0: no limit).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = grid_points(grid)
-    for point in points:  # a bad key or value fails here, before any worker starts
-        scn.with_overrides(point)
+    # A bad key or value fails here, before any worker starts.
+    variants = [scn.with_overrides(point) for point in points]
+    if point_timeout is None:
+        point_timeout = default_point_timeout(variants)
     runs = RunsFile(out / "runs.csv", list(grid), sweep_identity(scn, mode), fresh=fresh)
     todo = [p for p in points if point_key(p) not in runs.done]
     rows = list(runs.done.values())
@@ -265,7 +280,8 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         if progress:
             print(f"sweep: {_where(pool)}", file=sys.stderr)
         bar = ProgressBar(len(todo), enabled=progress)
-        for index, row in pool.unordered(_PointTask(runner, scn, mode, pool.fmu_dir), todo):
+        for index, row in pool.unordered(_PointTask(runner, scn, mode, pool.fmu_dir), todo,
+                                         timeout=point_timeout or None):
             if isinstance(row, BaseException):
                 row = {**{k: _cell(v) for k, v in todo[index].items()}, "passed": "",
                        "error": _error_text(row), "wall_time_s": ""}
@@ -299,8 +315,14 @@ def _where(pool: RunPool) -> str:
     return f"runs on {pool.workers} local worker processes, ready in {pool.startup_s:.1f} s"
 
 
+def default_point_timeout(variants: list[Scenario]) -> float:
+    """Seconds the largest of these points may run (POINT_TIMEOUT_FLOOR_S, POINT_TIMEOUT_PER_STEP_S)."""
+    steps = max((v.duration / v.cosim.step for v in variants if v.cosim.step > 0), default=0.0)
+    return max(POINT_TIMEOUT_FLOOR_S, POINT_TIMEOUT_PER_STEP_S * steps)
+
+
 def _error_text(exc: BaseException) -> str:
-    if isinstance(exc, WorkerLost):
+    if isinstance(exc, (WorkerLost, ItemTimeout)):
         return str(exc)
     return f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0]}"
 
