@@ -190,3 +190,17 @@ def test_stopping_a_plot_helper_that_missed_its_sigterm_does_not_wait_for_ever(t
         signal.signal(signal.SIGALRM, previous)
     helper.proc.stdout.close()
     assert helper.proc.returncode is not None and time.perf_counter() - started < 5
+
+
+def test_stopping_a_stopped_plot_helper_ends_it_by_its_sigterm_not_by_a_kill(tmp_path):
+    """A helper stopped by SIGSTOP (a Ctrl-C during its wait, say) is continued to take its SIGTERM, and so
+    removes what it was writing, instead of being killed ABORT_WAIT_S later."""
+    import os
+    import signal
+    from evesc.analysis.plotter import PlotProcess
+    helper = PlotProcess(tmp_path / "out")
+    os.kill(helper.proc.pid, signal.SIGSTOP)
+    while Path(f"/proc/{helper.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "T":
+        pass
+    helper.abort()
+    assert helper.proc.returncode in (-signal.SIGTERM, 128 + signal.SIGTERM)

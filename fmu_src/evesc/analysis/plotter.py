@@ -113,10 +113,18 @@ class PlotProcess:
         """Stop the helper (it removes the plot it was writing, if any); idempotent.
 
         SIGTERM first, then the end of its input, for a helper that was waiting for its results and did not
-        stop: a SIGTERM whose handler runs inside a finaliser is reported there and lost. One that is still
-        there after ABORT_WAIT_S is killed."""
+        stop: a SIGTERM whose handler runs inside a finaliser is reported there and lost. A stopped helper
+        (SIGSTOP) is continued to take the SIGTERM, with its children. One that is still there after
+        ABORT_WAIT_S is killed."""
         if self.proc.poll() is None:
             self.proc.terminate()
+            try:
+                if hasattr(os, "killpg"):
+                    os.killpg(self.proc.pid, signal.SIGCONT)
+                else:
+                    self.proc.send_signal(signal.SIGCONT)
+            except (ProcessLookupError, PermissionError, AttributeError):
+                pass
         for stream in (self.proc.stdin, self.proc.stderr):
             try:
                 stream.close()
