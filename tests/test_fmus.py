@@ -539,3 +539,24 @@ def test_a_step_beyond_the_documented_maximum_is_refused_at_once(fmus, unzipped)
     assert f"1e+308 s is beyond the maximum {MAX_STEP_SIZE:g} s" in _refused(instance, instance.slave.doStep, 0.0, 1e308)
     instance.slave.doStep(0.0, STEP)   # still usable
     instance.free()
+
+
+def test_the_loaders_log_messages_are_formatted_for_any_logger(fmus, unzipped):
+    """FMI 2.0's logger takes a printf format and arguments, but a host may print the format alone (fmpy's
+    ctypes callbacks cannot take the arguments): every message the loader logs is formatted already, its
+    '%' doubled, with no arguments after it."""
+    from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+    log = []
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(
+        lambda env, name, status, category, message: log.append((status, message.decode())))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    md = read_model_description(str(fmus["Driver"]))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped["Driver"], modelIdentifier="Driver", instanceName="raw")
+    fmu.instantiate(callbacks=callbacks, loggingOn=True)
+    import sys
+    version = "%d.%d.%d" % sys.version_info[:3]
+    assert log[0][1].startswith(f"Python {version} from "), log[0]
+    assert all("%s" not in m and "%u" not in m for _, m in log), log
+    fmu.freeInstance()

@@ -330,29 +330,35 @@ static int load_wrapper(message_t *m)
     return 0;
 }
 
-/* The message goes to the host's logger as its format string: '%' doubled. */
+/* A message to the host's logger. FMI 2.0's logger takes a printf format and its arguments, but a host may
+   print the format as it is (fmpy's ctypes callbacks cannot take the arguments): the message is formatted
+   here and passed as the format, its '%' doubled, with no arguments. */
+static void log_to(fmi2CallbackLogger logger, fmi2ComponentEnvironment environment, fmi2String instance,
+                   fmi2Status status, const char *category, const char *format, ...)
+{
+    char text[sizeof ((message_t *)0)->text + 1024], escaped[2 * sizeof text];
+    size_t i, j = 0;
+    va_list args;
+    if (logger == NULL) return;
+    va_start(args, format);
+    vsnprintf(text, sizeof text, format, args);
+    va_end(args);
+    for (i = 0; text[i] != '\0' && j < sizeof escaped - 2; i++) {
+        if (text[i] == '%') escaped[j++] = '%';
+        escaped[j++] = text[i];
+    }
+    escaped[j] = '\0';
+    logger(environment, instance ? instance : "", status, category, escaped);
+}
+
 static void report(const fmi2CallbackFunctions *functions, fmi2String instance, const char *model,
                    const char *text)
 {
-    char escaped[2 * sizeof ((message_t *)0)->text + 256];
-    size_t j = 0;
-    const char *p;
-    char head[512];
-    snprintf(head, sizeof head, "%s: the FMU cannot start its Python runtime: ", model);
-    fprintf(stderr, "%s%s\n", head, text);
+    fprintf(stderr, "%s: the FMU cannot start its Python runtime: %s\n", model, text);
     fflush(stderr);
-    if (functions == NULL || functions->logger == NULL) return;
-    for (p = head; *p && j < sizeof escaped - 2; p++) {
-        if (*p == '%') escaped[j++] = '%';
-        escaped[j++] = *p;
-    }
-    for (p = text; *p && j < sizeof escaped - 2; p++) {
-        if (*p == '%') escaped[j++] = '%';
-        escaped[j++] = *p;
-    }
-    escaped[j] = '\0';
-    functions->logger(functions->componentEnvironment, instance ? instance : "", fmi2Error,
-                      "logStatusError", escaped);
+    if (functions == NULL) return;
+    log_to(functions->logger, functions->componentEnvironment, instance, fmi2Error, "logStatusError",
+           "%s: the FMU cannot start its Python runtime: %s", model, text);
 }
 
 static const char *model_name(char *buffer, size_t size)
@@ -760,9 +766,9 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     pthread_mutex_unlock(&load_lock);
     if (!ok) return NULL;
     if (loggingOn && functions != NULL && functions->logger != NULL)
-        functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2OK, "logAll",
-                          "Python %s from %s%s%s", python_version, python_from,
-                          tried.used ? "; not loaded before it:" : "", tried.text);
+        log_to(functions->logger, functions->componentEnvironment, instanceName, fmi2OK, "logAll",
+               "Python %s from %s%s%s", python_version, python_from, tried.used ? "; not loaded before it:" : "",
+               tried.text);
     {
         shared_t offer = { 0 };
         fmi2Component c;
