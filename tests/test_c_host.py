@@ -102,7 +102,7 @@ def fmpy_alone(path: Path, steps: int, h: float) -> list[list[str]]:
 
 
 def test_the_fmus_carry_the_loader_exporting_only_the_fmi_functions(fmus, unzipped):
-    """The FMI 2.0 functions, and evesc_share_reals, which the slaves call to share their Reals with it."""
+    """The FMI 2.0 functions, and evesc_share_buffers, which the slaves call to share their Reals with it."""
     for model, folder in unzipped.items():
         binaries = folder / "binaries" / "linux64"
         assert (binaries / f"{model}{WRAPPER_SUFFIX}.so").is_file()
@@ -114,7 +114,7 @@ def test_the_fmus_carry_the_loader_exporting_only_the_fmi_functions(fmus, unzipp
         wrapper = subprocess.run(["nm", "-D", "--defined-only", str(binaries / f"{model}{WRAPPER_SUFFIX}.so")],
                                  capture_output=True, text=True).stdout
         fmi2 = {line.split()[-1] for line in wrapper.splitlines() if line.split()[-1].startswith("fmi2")}
-        assert exported == fmi2 | {"evesc_share_reals"} and len(fmi2) == 34
+        assert exported == fmi2 | {"evesc_share_buffers"} and len(fmi2) == 34
 
 
 @pytest.mark.parametrize("model", ["EvVehicle", "Driver", "EscController"])

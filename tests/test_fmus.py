@@ -460,7 +460,7 @@ def _hosted_slave(name: str):
 
 def test_the_loader_answers_the_stepping_exchange_from_the_slaves_own_buffer(fmus, unzipped):
     """While stepping, the FMU's loader answers fmi2GetReal and fmi2SetReal of the inputs from the slave's
-    Real list (fmu_loader.c: evesc_share_reals): the values are the slave's, set inputs reach it, and whatever
+    Real list (fmu_loader.c: evesc_share_buffers): the values are the slave's, set inputs reach it, and whatever
     the loader does not answer (a parameter, another state) still goes to the slave's checks."""
     instance = Instance(fmus, unzipped, "EvVehicle", "shared-exchange")
     slave = _hosted_slave("shared-exchange")
@@ -558,5 +558,92 @@ def test_the_loaders_log_messages_are_formatted_for_any_logger(fmus, unzipped):
     import sys
     version = "%d.%d.%d" % sys.version_info[:3]
     assert log[0][1].startswith(f"Python {version} from "), log[0]
+    refused = len(log)
+    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+    assert fmu.dll.fmi2GetReal(fmu.component, (fmi2ValueReference * 1)(0xFFFFFFFF), 1, (fmi2Real * 1)()) == 3
+    messages = [message for _, message in log[refused:]]
+    assert any("value reference 4294967295 is not a Real variable" in m for m in messages), messages
     assert all("%s" not in m and "%u" not in m for _, m in log), log
     fmu.freeInstance()
+
+
+# -- value references that name no variable: fmi2Error, the instance usable (FMI 2.0, 2.1.7)
+
+_TYPE_CTYPES = {"Real": "fmi2Real", "Integer": "fmi2Integer", "Boolean": "fmi2Boolean", "String": "fmi2String"}
+
+
+def _raw_call(instance, function: str, kind: str, refs, values=None):
+    """fmi2Get<kind> or fmi2Set<kind> as a C host calls it: value references of any 32-bit pattern (fmpy's own
+    methods take Python ints only), the status returned rather than raised."""
+    import fmpy.fmi2 as fmi2
+    ctype = getattr(fmi2, _TYPE_CTYPES[kind])
+    vr = (fmi2.fmi2ValueReference * len(refs))(*refs)
+    if values is None:
+        buffer = (ctype * len(refs))()
+    elif kind == "String":
+        buffer = (ctype * len(refs))(*(v.encode() for v in values))
+    else:
+        buffer = (ctype * len(refs))(*values)
+    status = getattr(instance.slave.dll, f"fmi2{function}{kind}")(instance.slave.component, vr, len(refs), buffer)
+    return status, list(buffer)
+
+
+def _layout(instance) -> dict[str, list[int]]:
+    refs: dict[str, list[int]] = {kind: [] for kind in _TYPE_CTYPES}
+    for v in instance.md.modelVariables:
+        refs[v.type].append(v.valueReference)
+    return refs
+
+
+@pytest.mark.parametrize("state", ["instantiated", "initialization", "stepping"])
+def test_a_value_reference_of_no_variable_is_an_error_and_the_instance_stays_usable(fmus, unzipped, state):
+    """0xFFFFFFFF (pythonfmu reads it as -1: the last Real), the vrs below it, one past the Reals and any vr
+    of another type: each get and set refuses with fmi2Error, names the value reference, sets nothing, and a
+    good call after it answers the slave's own values; in every state (the loader answers the stepping
+    exchange itself and forwards the rest)."""
+    instance = Instance(fmus, unzipped, "EvVehicle", f"bad-vr-{state}")
+    slave = _hosted_slave(f"bad-vr-{state}")
+    if state != "instantiated":
+        instance.slave.setupExperiment(startTime=0.0)
+        instance.slave.enterInitializationMode()
+    if state == "stepping":
+        instance.slave.exitInitializationMode()
+        instance.run(3, 0.0, ["vx"])
+    refs = _layout(instance)
+    n_real, every = len(refs["Real"]), sum(len(r) for r in refs.values())
+    assert refs["Real"] == list(range(n_real)) and not refs["Integer"]
+    last = 0xFFFFFFFF
+    bad = {"Real": [last, last - 1, last - 100, 2 ** 31, n_real, every],
+           "Integer": [0, refs["Boolean"][0], last],
+           "Boolean": [0, n_real - 1, refs["String"][0], last, last - n_real],
+           "String": [0, refs["Boolean"][0], every, last]}
+    delta = instance.vr["delta"]
+    good = {"Real": ([delta], [0.02]), "Boolean": ([instance.vr["dense_output"]], [1]), "Integer": ([], []),
+            "String": ([], [])}
+    outputs = [v.valueReference for v in instance.md.modelVariables if v.causality == "output"]
+    for kind, vrs in bad.items():
+        for vr in vrs:
+            for function in ("Get", "Set"):
+                before = len(instance.log)
+                if function == "Get":
+                    status, _ = _raw_call(instance, "Get", kind, [vr])
+                else:
+                    # a good value reference first: nothing of a refused call is set
+                    good_refs, good_values = good[kind] if state != "stepping" or kind == "Real" else ([], [])
+                    values = [*good_values, "x" if kind == "String" else 7]
+                    before_values = [list(buffer) for buffer in slave._buffers.values()]
+                    status, _ = _raw_call(instance, "Set", kind, [*good_refs, vr], values)
+                    assert [list(b) for b in slave._buffers.values()] == before_values, \
+                        f"fmi2Set{kind} of {vr} set something"
+                assert status == 3, f"fmi2{function}{kind} of value reference {vr} in the {state} state: {status}"
+                logged = "\n".join(message for _, message in instance.log[before:])
+                assert f"value reference {vr} " in logged, logged
+                # The instance stays usable: a good get answers the slave's values.
+                status, values = _raw_call(instance, "Get", "Real", outputs)
+                assert status == 0 and values == [slave._real[r] for r in outputs]
+    if state == "stepping":
+        instance.set(delta=0.01)
+        instance.run(3, 3 * STEP, ["vx"])
+        assert slave._real[delta] == 0.01
+    instance.slave.freeInstance()
+

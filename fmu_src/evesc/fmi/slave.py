@@ -116,9 +116,12 @@ def running_build() -> str:
 
 
 def share_reals(slave: "EvescSlave") -> bool:
-    """Offer the slave's Real buffer to its FMU's loader (fmi/loader/fmu_loader.c: evesc_share_reals), which
+    """Offer the slave's Real buffer to its FMU's loader (fmi/loader/fmu_loader.c: evesc_share_buffers), which
     then answers fmi2GetReal, and fmi2SetReal of the inputs, while the instance steps, without calling Python,
     and calls do_step itself at fmi2DoStep (pythonfmu flushes the log queue when do_step left messages in it).
+    With it go the value references of each type, so that the loader refuses, in any state, a get or set of a
+    value reference that names no variable of its type, with fmi2Error (pythonfmu would pass it to Python as a
+    C int, and make any exception fmi2Fatal).
 
     Called from the constructor, inside the host's fmi2Instantiate. False where the FMU's binary is not evesc's
     loader (pythonfmu's wrapper alone, another platform) or the host loaded it from elsewhere: pythonfmu then
@@ -133,15 +136,22 @@ def share_reals(slave: "EvescSlave") -> bool:
         loader = ctypes.PyDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
     except OSError:
         return False
+    # [lo, hi) of each FMI type's value references, Real, Integer, Boolean, String (an evesc slave has no Integer)
+    refs = (ctypes.c_size_t * 8)()
+    for i, kind in enumerate((float, int, bool, str)):
+        lo = slave._offsets.get(kind, 0)
+        refs[2 * i], refs[2 * i + 1] = lo, lo + len(slave._buffers.get(kind, ()))
     try:
-        share = loader.evesc_share_reals
+        # Another name than the older evesc_share_reals, which took no value references: a loader and a slave of
+        # different evesc versions share nothing.
+        share = loader.evesc_share_buffers
         share.restype = ctypes.c_int
         share.argtypes = (ctypes.py_object, ctypes.py_object, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t,
-                          ctypes.py_object, ctypes.py_object)
+                          ctypes.py_object, ctypes.py_object, ctypes.c_void_p)
         return share(slave._real, slave._stepping_flag, ctypes.addressof(slave._stepping_flag), slave._in_lo,
-                     slave._in_hi, slave._stepping.do_step, slave.log_queue) == 1
+                     slave._in_hi, slave._stepping.do_step, slave.log_queue, ctypes.addressof(refs)) == 1
     except AttributeError:
-        return False   # the loader of an older evesc
+        return False   # the loader of another evesc version
     finally:
         _ctypes.dlclose(loader._handle)   # the reference RTLD_NOLOAD took: the host decides when to unload
 
@@ -314,6 +324,10 @@ class EvescSlave(Fmi2Slave):
             buffer = self._real
             if vrs == self._all_outputs:
                 return buffer[self._out_lo:self._out_hi]
+            # pythonfmu passes a value reference as a C int: 0xFFFFFFFF arrives as -1, an index from the end.
+            if vrs and not (min(vrs) >= 0 and max(vrs) < len(buffer)):
+                bad = next(vr for vr in vrs if not 0 <= vr < len(buffer))
+                raise SlaveError(f"value reference {bad % 2 ** 32} is not a Real variable")
             return [buffer[vr] for vr in vrs]
         except BaseException as exc:
             raise self._fail("fmi2GetReal", exc) from None
@@ -338,7 +352,7 @@ class EvescSlave(Fmi2Slave):
         values = []
         for vr in vrs:
             if not 0 <= vr - offset < len(buffer):
-                raise SlaveError(f"value reference {vr} is not a {TYPE_NAME[kind]} variable")
+                raise SlaveError(f"value reference {vr % 2 ** 32} is not a {TYPE_NAME[kind]} variable")
             values.append(buffer[vr - offset])
         return values
 

@@ -449,13 +449,19 @@ static fmi2Status refused(const char *function)
    this loader reads and writes that list itself, under the GIL, through Python's stable C API.
 
    The slave offers its list during fmi2Instantiate, from its constructor: it opens this library by its path
-   (dlopen RTLD_NOLOAD: the host has loaded it) and calls evesc_share_reals with the list, a ctypes int that is
-   nonzero while it is in the stepping state, and the value references of its inputs. The offer is taken only
+   (dlopen RTLD_NOLOAD: the host has loaded it) and calls evesc_share_buffers with the list, a ctypes int that
+   is nonzero while it is in the stepping state, the value references of its inputs and those of each type. The offer is taken only
    while this thread is inside this library's fmi2Instantiate (or fmi2Reset, where pythonfmu makes a new
    slave), and kept only if the instance is created.
    Getting Reals, and setting inputs, are then answered here while the flag is set; anything else (another
    state, a parameter, a value reference out of range, an item that is not a number) goes to pythonfmu as
    before.
+
+   Whatever the state, a get or set of such an instance naming a value reference that is no variable of its
+   type is refused here with fmi2Error, logged to the host, before pythonfmu sees it: pythonfmu passes a value
+   reference to Python as a C int (0xFFFFFFFF, a common "no variable", becomes -1, a valid index from the end
+   of a list), and any exception the slave raises for it becomes fmi2Fatal, which ends the instance. FMI 2.0
+   asks for fmi2Error and a usable instance. A check is one comparison per value reference.
 
    fmi2DoStep of such an instance in the stepping state calls the do_step the slave offered here (its compiled
    step, evesc/fmi/stepping.py; in another state pythonfmu's call reaches the slave's checks, which refuse
@@ -505,7 +511,14 @@ typedef struct {
     void *log_queue;              /* the slave's list of log messages, which pythonfmu flushes */
     double last_successful_time;  /* as pythonfmu's fmi2DoStep keeps them: NaN before the first step */
     int wants_to_terminate;
+    size_t refs[4][2];            /* the value references of each type (TYPE_REAL...): [lo, hi) */
+    fmi2CallbackLogger logger;    /* the host's, for the loader's own refusals (NULL: stderr) */
+    fmi2ComponentEnvironment environment;
+    char *instance;               /* the instance's name (owned) */
 } shared_t;
+
+enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN, TYPE_STRING };
+static const char *const type_names[] = { "a Real", "an Integer", "a Boolean", "a String" };
 
 static __thread shared_t *offered;   /* set while this thread is in fmi2Instantiate: where an offer goes */
 static pthread_mutex_t shared_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -534,14 +547,23 @@ static int find_python_api(void)
     return 0;
 }
 
-/* Called by the slave's constructor with the GIL held (ctypes.PyDLL). 1 if the offer is taken. */
-__attribute__((visibility("default"))) int evesc_share_reals(void *reals, void *flag_owner, const int *stepping,
-                                                             size_t inputs_lo, size_t inputs_hi, void *do_step,
-                                                             void *log_queue)
+/* Called by the slave's constructor with the GIL held (ctypes.PyDLL). 1 if the offer is taken. refs: the
+   value references of each type, [lo, hi), in the order Real, Integer, Boolean, String. */
+__attribute__((visibility("default"))) int evesc_share_buffers(void *reals, void *flag_owner, const int *stepping,
+                                                               size_t inputs_lo, size_t inputs_hi, void *do_step,
+                                                               void *log_queue, const size_t refs[8])
 {
+    int i;
     if (offered == NULL || offered->reals != NULL || reals == NULL || flag_owner == NULL || stepping == NULL ||
-        do_step == NULL || log_queue == NULL || inputs_lo > inputs_hi || find_python_api() != 0)
+        do_step == NULL || log_queue == NULL || inputs_lo > inputs_hi || refs == NULL || find_python_api() != 0)
         return 0;
+    for (i = 0; i < 4; i++)
+        if (refs[2 * i] > refs[2 * i + 1]) return 0;
+    if (inputs_lo < refs[0] || inputs_hi > refs[1]) return 0;
+    for (i = 0; i < 4; i++) {
+        offered->refs[i][0] = refs[2 * i];
+        offered->refs[i][1] = refs[2 * i + 1];
+    }
     py.incref(reals);
     py.incref(flag_owner);
     py.incref(do_step);
@@ -568,6 +590,8 @@ static shared_t *entry_of(fmi2Component c)
 static void release_shared(shared_t *s)
 {
     int gil;
+    free(s->instance);
+    s->instance = NULL;
     if (s->reals == NULL) return;
     gil = py.gil_ensure();
     py.decref(s->reals);
@@ -587,17 +611,24 @@ static void keep_shared(fmi2Component c, shared_t *s)
         shared_list = grown;
         s->component = c;
         shared_list[shared_count++] = *s;
-        s->reals = NULL;   /* the list holds the references now */
+        s->reals = NULL;   /* the list holds the references and the name now */
+        s->instance = NULL;
     }
     pthread_mutex_unlock(&shared_lock);
     release_shared(s);     /* not kept (no memory): pythonfmu answers every call */
 }
 
 /* Around a forwarded call in which pythonfmu constructs a slave (fmi2Instantiate, fmi2Reset): the slave's
-   constructor may offer its Reals (evesc_share_reals) into *offer; kept for instance c if the call made one. */
-static void open_offer(shared_t *offer)
+   constructor may offer its Reals (evesc_share_buffers) into *offer; kept for instance c if the call made one.
+   The host's logger and the instance's name (fmi2Instantiate; NULL: fmi2Reset, which keeps the old ones). */
+static void open_offer(shared_t *offer, const fmi2CallbackFunctions *functions, fmi2String instance)
 {
     offer->last_successful_time = NAN;   /* pythonfmu's, before the first step */
+    if (functions != NULL) {
+        offer->logger = functions->logger;
+        offer->environment = functions->componentEnvironment;
+    }
+    if (instance != NULL) offer->instance = strdup(instance);
     offered = offer;
 }
 
@@ -621,6 +652,10 @@ static void forget_shared(fmi2Component c, shared_t *kept)
     if (kept != NULL && s.reals != NULL) {
         kept->last_successful_time = s.last_successful_time;
         kept->wants_to_terminate = s.wants_to_terminate;
+        kept->logger = s.logger;
+        kept->environment = s.environment;
+        kept->instance = s.instance;   /* moved */
+        s.instance = NULL;
     }
     release_shared(&s);
 }
@@ -634,14 +669,60 @@ static int find_shared(fmi2Component c, shared_t *found)
     return e != NULL;
 }
 
-/* 1 if every value was read from the shared list; 0: ask pythonfmu (v may be partly written). */
-static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
+/* A call refused with fmi2Error, why logged to the host (stderr where the loader has no logger for it). */
+static fmi2Status refuse(const shared_t *s, const char *function, const char *format, ...)
+{
+    char why[512], model[256];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(why, sizeof why, format, args);
+    va_end(args);
+    model_name(model, sizeof model);
+    if (s != NULL && s->logger != NULL)
+        log_to(s->logger, s->environment, s->instance, fmi2Error, "logStatusError", "%s %s: %s refused: %s", model,
+               s->instance ? s->instance : "", function, why);
+    else
+        fprintf(stderr, "evesc FMU loader: %s: %s refused: %s\n", model, function, why);
+    return fmi2Error;
+}
+
+/* fmi2OK if each of the n value references is a variable of the type; else the call is refused. */
+static fmi2Status check_references(const shared_t *s, const char *function, int type,
+                                   const fmi2ValueReference vr[], size_t n)
+{
+    size_t i, lo = s->refs[type][0], hi = s->refs[type][1];
+    for (i = 0; i < n; i++) {
+        if (vr[i] >= lo && vr[i] < hi) continue;
+        if (lo == hi)
+            return refuse(s, function, "value reference %lu is not %s variable (the model has none)",
+                          (unsigned long)vr[i], type_names[type]);
+        return refuse(s, function, "value reference %lu is not %s variable (those are %zu to %zu)",
+                      (unsigned long)vr[i], type_names[type], lo, hi - 1);
+    }
+    return fmi2OK;
+}
+
+/* 1 if the call of a get or set of the type was refused here (*status), for a value reference of no variable
+   of its type; 0: forward it. */
+static int refused_references(fmi2Component c, const char *function, int type, const fmi2ValueReference vr[],
+                              size_t n, const void *values, fmi2Status *status)
+{
+    shared_t s;
+    if (!find_shared(c, &s) || (n > 0 && (vr == NULL || values == NULL))) return 0;
+    *status = check_references(&s, function, type, vr, n);
+    return *status != fmi2OK;
+}
+
+/* 1 if the call was answered here: every value read from the shared list, or refused (*status); 0: ask
+   pythonfmu (v may be partly written). */
+static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[], fmi2Status *status)
 {
     shared_t s;
     int gil, ok = 1;
     long size;
     size_t i;
     if (!find_shared(c, &s) || (n > 0 && (vr == NULL || v == NULL))) return 0;
+    if ((*status = check_references(&s, "fmi2GetReal", TYPE_REAL, vr, n)) != fmi2OK) return 1;
     gil = py.gil_ensure();
     if (!*s.stepping) {
         ok = 0;
@@ -714,13 +795,16 @@ static int shared_do_step(fmi2Component c, double t, double h, fmi2Status *statu
     return 1;
 }
 
-/* 1 if every value was an input and was set; 0 (nothing set): ask pythonfmu. */
-static int shared_set(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
+/* 1 if every value was an input and was set, or the call was refused (*status, nothing set); 0 (nothing
+   set): ask pythonfmu. */
+static int shared_set(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[],
+                      fmi2Status *status)
 {
     shared_t s;
     int gil, ok = 1;
     size_t i;
     if (!find_shared(c, &s) || (n > 0 && (vr == NULL || v == NULL))) return 0;
+    if ((*status = check_references(&s, "fmi2SetReal", TYPE_REAL, vr, n)) != fmi2OK) return 1;
     for (i = 0; i < n; i++)
         if (vr[i] < s.inputs_lo || vr[i] >= s.inputs_hi) return 0;
     gil = py.gil_ensure();
@@ -772,7 +856,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         shared_t offer = { 0 };
         fmi2Component c;
-        open_offer(&offer);
+        open_offer(&offer, functions, instanceName);
         c = ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
                                                                      fmuResourceLocation, functions, visible,
                                                                      loggingOn);
@@ -825,29 +909,27 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
     fmi2Status status;
     if (!loaded) return not_loaded("fmi2Reset");
     if (is_fatal(c)) return refused("fmi2Reset");
-    open_offer(&offer);
+    open_offer(&offer, NULL, NULL);
     forget_shared(c, &offer);   /* pythonfmu keeps its step status over a reset */
     status = ((fmi2ResetTYPE *)forwarded[SLOT_fmi2Reset])(c);
     close_offer(c, status <= fmi2Warning, &offer);
     if (status == fmi2Fatal) mark_fatal(c);
     return status;
 }
-FORWARD_UNLESS(shared_get(c, vr, n, v), fmi2GetReal,
+FORWARD_UNLESS(shared_get(c, vr, n, v, &status), fmi2GetReal,
                (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v))
-FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-        (c, vr, n, v))
-FORWARD_UNLESS(shared_set(c, vr, n, v), fmi2SetReal,
+#define CHECKED(name, type, value_type) \
+    FORWARD_UNLESS(refused_references(c, #name, type, vr, n, v, &status), name, \
+                   (fmi2Component c, const fmi2ValueReference vr[], size_t n, value_type v[]), (c, vr, n, v))
+CHECKED(fmi2GetInteger, TYPE_INTEGER, fmi2Integer)
+CHECKED(fmi2GetBoolean, TYPE_BOOLEAN, fmi2Boolean)
+CHECKED(fmi2GetString, TYPE_STRING, fmi2String)
+FORWARD_UNLESS(shared_set(c, vr, n, v, &status), fmi2SetReal,
                (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), (c, vr, n, v))
-FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
-        (c, vr, n, v))
+CHECKED(fmi2SetInteger, TYPE_INTEGER, const fmi2Integer)
+CHECKED(fmi2SetBoolean, TYPE_BOOLEAN, const fmi2Boolean)
+CHECKED(fmi2SetString, TYPE_STRING, const fmi2String)
+#undef CHECKED
 FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
 FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
 FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
