@@ -192,3 +192,48 @@ def test_nothing_touches_freed_memory_when_the_host_exits(fmu_dir, freed):
     ours = [b for b in blocks if re.search(r"== (Invalid (read|write|free)|Mismatched free)", b)
             and ("_pythonfmu.so" in b or "/binaries/linux64/" in b)]
     assert not ours, "\n\n".join(ours)[:4000]
+
+
+def test_null_arrays_are_errors_and_the_host_survives(fmu_dir):
+    """nvr > 0 with vr = NULL or value = NULL (a C host's slip) is fmi2Error for every get and set, in the
+    stepping exchange the loader answers and in the calls it forwards; nvr = 0 with NULL stays fmi2OK; the
+    instance answers a good call after it."""
+    out = run_host(fmu_dir, """
+        import ctypes
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+        statuses = []
+        for stepping in (False, True):
+            car = instance(f"car{stepping}") if not stepping else initialised("car")
+            if stepping:
+                car.doStep(0.0, 0.001)
+            dll, c = car.dll, car.component
+            vr = (fmi2ValueReference * 1)(0)
+            for kind in ("Real", "Integer", "Boolean", "String"):
+                for function in ("Get", "Set"):
+                    call = getattr(dll, f"fmi2{function}{kind}")
+                    value = (call.argtypes[3]._type_ * 1)()
+                    statuses.append((call(c, None, 1, value), call(c, vr, 1, None), call(c, None, 0, None)))
+                    gc.collect()
+            good = (fmi2Real * 1)()
+            statuses.append((dll.fmi2GetReal(c, vr, 1, good), car.getReal([0]) == [good[0]]))
+            # The other pointers the wrapper reads or writes through.
+            state = car.getFMUstate()
+            others = (dll.fmi2GetRealStatus(c, 2, None), dll.fmi2GetBooleanStatus(c, 4, None),
+                      dll.fmi2GetFMUstate(c, None), dll.fmi2SetFMUstate(c, None), dll.fmi2FreeFMUstate(c, None),
+                      dll.fmi2SerializedFMUstateSize(c, state, None), dll.fmi2SerializedFMUstateSize(c, None, None),
+                      dll.fmi2SerializeFMUstate(c, state, None, 10), dll.fmi2DeSerializeFMUstate(c, None, 10, None),
+                      dll.fmi2SetDebugLogging(c, 1, 2, None), dll.fmi2GetReal(None, vr, 1, good),
+                      dll.fmi2DoStep(None, 0.0, 0.001, 1))
+            gc.collect()
+            statuses.append(others)
+            car.freeFMUstate(state)
+            statuses.append((dll.fmi2GetReal(c, vr, 1, good), car.getReal([0]) == [good[0]]))
+            car.freeInstance(); gc.collect()
+        print("statuses", statuses)
+        cycles(5)
+    """)
+    statuses = eval(out.split("statuses ", 1)[1].splitlines()[0])
+    for first in (0, 11):
+        assert all(s == (3, 3, 0) for s in statuses[first:first + 8]), statuses
+        assert statuses[first + 8] == statuses[first + 10] == (0, True), statuses
+        assert all(s == 3 for s in statuses[first + 9]), statuses

@@ -702,13 +702,34 @@ static fmi2Status check_references(const shared_t *s, const char *function, int 
     return fmi2OK;
 }
 
-/* 1 if the call of a get or set of the type was refused here (*status), for a value reference of no variable
-   of its type; 0: forward it. */
+/* 1 if a get or set of n values has a NULL array (refused: *status); pythonfmu would read through it. */
+static int null_arrays(const shared_t *s, const char *function, const void *vr, size_t n, const void *values,
+                       fmi2Status *status)
+{
+    if (n == 0 || (vr != NULL && values != NULL)) return 0;
+    *status = refuse(s, function, "%s is NULL with nvr = %zu", vr == NULL ? "the value reference array" :
+                     "the value array", n);
+    return 1;
+}
+
+/* 1 if a pointer argument the wrapper would read or write through is NULL (refused: *status). */
+static int null_argument(fmi2Component c, const char *function, int is_null, const char *what, fmi2Status *status)
+{
+    shared_t s;
+    if (!is_null) return 0;
+    *status = refuse(find_shared(c, &s) ? &s : NULL, function, "%s is NULL", what);
+    return 1;
+}
+
+/* 1 if the call of a get or set of the type was refused here (*status), for a NULL array or a value reference
+   of no variable of its type; 0: forward it. */
 static int refused_references(fmi2Component c, const char *function, int type, const fmi2ValueReference vr[],
                               size_t n, const void *values, fmi2Status *status)
 {
     shared_t s;
-    if (!find_shared(c, &s) || (n > 0 && (vr == NULL || values == NULL))) return 0;
+    int found = find_shared(c, &s);
+    if (null_arrays(found ? &s : NULL, function, vr, n, values, status)) return 1;
+    if (!found) return 0;
     *status = check_references(&s, function, type, vr, n);
     return *status != fmi2OK;
 }
@@ -721,7 +742,9 @@ static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, 
     int gil, ok = 1;
     long size;
     size_t i;
-    if (!find_shared(c, &s) || (n > 0 && (vr == NULL || v == NULL))) return 0;
+    int found = find_shared(c, &s);
+    if (null_arrays(found ? &s : NULL, "fmi2GetReal", vr, n, v, status)) return 1;
+    if (!found) return 0;
     if ((*status = check_references(&s, "fmi2GetReal", TYPE_REAL, vr, n)) != fmi2OK) return 1;
     gil = py.gil_ensure();
     if (!*s.stepping) {
@@ -803,7 +826,9 @@ static int shared_set(fmi2Component c, const fmi2ValueReference vr[], size_t n, 
     shared_t s;
     int gil, ok = 1;
     size_t i;
-    if (!find_shared(c, &s) || (n > 0 && (vr == NULL || v == NULL))) return 0;
+    int found = find_shared(c, &s);
+    if (null_arrays(found ? &s : NULL, "fmi2SetReal", vr, n, v, status)) return 1;
+    if (!found) return 0;
     if ((*status = check_references(&s, "fmi2SetReal", TYPE_REAL, vr, n)) != fmi2OK) return 1;
     for (i = 0; i < n; i++)
         if (vr[i] < s.inputs_lo || vr[i] >= s.inputs_hi) return 0;
@@ -878,14 +903,16 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
     ((fmi2FreeInstanceTYPE *)forwarded[SLOT_fmi2FreeInstance])(c);
 }
 
-/* Every other function: the wrapper's; fmi2Error before the wrapper is loaded; fmi2Fatal, not forwarded, for an
-   instance that returned fmi2Fatal before. Some first try the slave's shared objects: `answered` is nonzero
-   if the loader answered the call itself (with fmi2OK, unless it set `status`). */
+/* Every other function: the wrapper's; fmi2Error before the wrapper is loaded or for a NULL instance (the
+   wrapper would read through it); fmi2Fatal, not forwarded, for an instance that returned fmi2Fatal before.
+   Some first try the slave's shared objects or check their arguments: `answered` is nonzero if the loader
+   answered the call itself (with fmi2OK, unless it set `status`). */
 #define FORWARD_UNLESS(answered, name, params, args) \
     FMI2_Export fmi2Status name params \
     { \
         fmi2Status status = fmi2OK; \
         if (!loaded) return not_loaded(#name); \
+        if (c == NULL) return refuse(NULL, #name, "the instance is NULL"); \
         if (is_fatal(c)) return refused(#name); \
         if (!(answered)) status = ((name##TYPE *)forwarded[SLOT_##name]) args; \
         if (status == fmi2Fatal) mark_fatal(c); \
@@ -893,8 +920,10 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
     }
 #define FORWARD(name, params, args) FORWARD_UNLESS(0, name, params, args)
 
-FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[]),
-        (c, on, n, categories))
+FORWARD_UNLESS(null_argument(c, "fmi2SetDebugLogging", n > 0 && categories == NULL, "the category array",
+                             &status),
+               fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[]),
+               (c, on, n, categories))
 FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start,
                               fmi2Boolean stopDefined, fmi2Real stop),
         (c, tolDefined, tol, start, stopDefined, stop))
@@ -930,14 +959,23 @@ CHECKED(fmi2SetInteger, TYPE_INTEGER, const fmi2Integer)
 CHECKED(fmi2SetBoolean, TYPE_BOOLEAN, const fmi2Boolean)
 CHECKED(fmi2SetString, TYPE_STRING, const fmi2String)
 #undef CHECKED
-FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
-FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
-FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size),
-        (c, s, bytes, size))
-FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s),
-        (c, bytes, size, s))
+FORWARD_UNLESS(null_argument(c, "fmi2GetFMUstate", s == NULL, "the FMU state pointer", &status),
+               fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD_UNLESS(null_argument(c, "fmi2SetFMUstate", s == NULL, "the FMU state", &status),
+               fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
+FORWARD_UNLESS(null_argument(c, "fmi2FreeFMUstate", s == NULL, "the FMU state pointer", &status),
+               fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD_UNLESS(null_argument(c, "fmi2SerializedFMUstateSize", s == NULL || size == NULL,
+                             s == NULL ? "the FMU state" : "the size pointer", &status),
+               fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
+FORWARD_UNLESS(null_argument(c, "fmi2SerializeFMUstate", s == NULL || (size > 0 && bytes == NULL),
+                             s == NULL ? "the FMU state" : "the byte array", &status),
+               fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size),
+               (c, s, bytes, size))
+FORWARD_UNLESS(null_argument(c, "fmi2DeSerializeFMUstate", s == NULL || (size > 0 && bytes == NULL),
+                             s == NULL ? "the FMU state pointer" : "the byte array", &status),
+               fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s),
+               (c, bytes, size, s))
 FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference unknown[], size_t nu,
                                        const fmi2ValueReference known[], size_t nk, const fmi2Real dv_known[],
                                        fmi2Real dv_unknown[]),
@@ -952,25 +990,27 @@ FORWARD_UNLESS(shared_do_step(c, t, h, &status), fmi2DoStep,
                (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
 FORWARD(fmi2CancelStep, (fmi2Component c), (c))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (c, s, v))
-static int shared_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *v)
+static int shared_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *v, fmi2Status *status)
 {
     shared_t s;
-    if (kind != fmi2LastSuccessfulTime || v == NULL || !find_shared(c, &s)) return 0;
+    if (null_argument(c, "fmi2GetRealStatus", v == NULL, "the value pointer", status)) return 1;
+    if (kind != fmi2LastSuccessfulTime || !find_shared(c, &s)) return 0;
     *v = s.last_successful_time;
     return 1;
 }
 
-static int shared_boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *v)
+static int shared_boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *v, fmi2Status *status)
 {
     shared_t s;
-    if (kind != fmi2Terminated || v == NULL || !find_shared(c, &s)) return 0;
+    if (null_argument(c, "fmi2GetBooleanStatus", v == NULL, "the value pointer", status)) return 1;
+    if (kind != fmi2Terminated || !find_shared(c, &s)) return 0;
     *v = s.wants_to_terminate ? fmi2True : fmi2False;
     return 1;
 }
 
-FORWARD_UNLESS(shared_real_status(c, s, v), fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v),
+FORWARD_UNLESS(shared_real_status(c, s, v, &status), fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v),
                (c, s, v))
 FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (c, s, v))
-FORWARD_UNLESS(shared_boolean_status(c, s, v), fmi2GetBooleanStatus,
+FORWARD_UNLESS(shared_boolean_status(c, s, v, &status), fmi2GetBooleanStatus,
                (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (c, s, v))
 FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v), (c, s, v))
