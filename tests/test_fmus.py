@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import zipfile
 from ctypes import byref
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -646,4 +647,40 @@ def test_a_value_reference_of_no_variable_is_an_error_and_the_instance_stays_usa
         instance.run(3, 3 * STEP, ["vx"])
         assert slave._real[delta] == 0.01
     instance.slave.freeInstance()
+
+
+def test_the_step_status_after_a_refused_step_is_pythonfmus(fmus, unzipped):
+    """A doStep the slave refuses out of the stepping state (pythonfmu: fmi2Discard, the instance usable) is
+    recorded as pythonfmu's fmi2DoStep records any discard: its start is the last successful time and the
+    slave asks to terminate (FMI 2.0: fmi2Terminated after fmi2Discard). The loader answers both status
+    queries itself and must agree with pythonfmu's own (its wrapper library, asked directly)."""
+    import ctypes
+    from fmpy.fmi2 import fmi2Boolean, fmi2LastSuccessfulTime, fmi2Real, fmi2Terminated
+    wrapper = ctypes.CDLL(str(Path(unzipped["EvVehicle"]) / "binaries" / "linux64" / "EvVehicle_pythonfmu.so"))
+
+    def statuses(instance):
+        terminated, last = fmi2Boolean(), fmi2Real()
+        c = ctypes.c_void_p(instance.slave.component)
+        assert wrapper.fmi2GetBooleanStatus(c, fmi2Terminated, ctypes.byref(terminated)) == 0
+        assert wrapper.fmi2GetRealStatus(c, fmi2LastSuccessfulTime, ctypes.byref(last)) == 0
+        pythonfmus = (bool(terminated.value), last.value)
+        ours = (instance.slave.getBooleanStatus(fmi2Terminated), instance.slave.getRealStatus(fmi2LastSuccessfulTime))
+        return ours, pythonfmus
+
+    before = Instance(fmus, unzipped, "EvVehicle", "step-before-initialisation")
+    with pytest.raises(FMICallException, match="discard"):
+        before.slave.doStep(0.0, STEP)
+    ours, pythonfmus = statuses(before)
+    assert ours == pythonfmus == (True, 0.0)
+    before.slave.freeInstance()
+
+    after = Instance(fmus, unzipped, "EvVehicle", "step-after-terminate")
+    after.initialize()
+    after.run(2, 0.0, ["vx"])
+    after.slave.terminate()
+    with pytest.raises(FMICallException, match="discard"):
+        after.slave.doStep(2 * STEP, STEP)
+    ours, pythonfmus = statuses(after)
+    assert ours == pythonfmus == (True, 2 * STEP)
+    after.slave.freeInstance()
 

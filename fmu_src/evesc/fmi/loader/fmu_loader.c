@@ -469,7 +469,11 @@ static fmi2Status refused(const char *function)
    do_step left messages in the slave's log queue is pythonfmu asked to flush them to the host's logger (by
    an fmi2GetReal of no variables, which calls the slave and then flushes). The loader then also keeps what
    pythonfmu's fmi2DoStep keeps for fmi2GetRealStatus (fmi2LastSuccessfulTime) and fmi2GetBooleanStatus
-   (fmi2Terminated), with pythonfmu's values, and answers those two itself. The loader holds a reference to
+   (fmi2Terminated), with pythonfmu's values, for the steps it makes and those it forwards, and answers those
+   two itself. Those values: after fmi2OK the step's end; after fmi2Discard (a step the slave refused, the
+   instance unchanged and usable) the step's start, and fmi2Terminated true from then on. FMI 2.0 lets
+   fmi2Terminated be asked after a discard; true tells the master that the slave goes no further by itself,
+   and a binary without this loader (pythonfmu's wrapper alone) answers the same. The loader holds a reference to
    the objects it was given until fmi2FreeInstance (or fmi2Reset). */
 typedef int (*gil_ensure_t)(void);
 typedef void (*gil_release_t)(int);
@@ -986,8 +990,27 @@ FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference 
 FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer order[], fmi2Real value[]),
         (c, vr, n, order, value))
-FORWARD_UNLESS(shared_do_step(c, t, h, &status), fmi2DoStep,
-               (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
+/* A step pythonfmu makes for a shared instance (out of the stepping state, where the slave refuses it with
+   fmi2Discard) is recorded as pythonfmu's fmi2DoStep records it: the status queries answered here must give
+   pythonfmu's answers whichever made the step. */
+static fmi2Status forwarded_do_step(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+{
+    fmi2Status status = ((fmi2DoStepTYPE *)forwarded[SLOT_fmi2DoStep])(c, t, h, noSetPrior);
+    if (status == fmi2OK) note_step(c, t + h, 0);
+    else if (status == fmi2Discard) note_step(c, t, 1);
+    return status;
+}
+
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+{
+    fmi2Status status = fmi2OK;
+    if (!loaded) return not_loaded("fmi2DoStep");
+    if (c == NULL) return refuse(NULL, "fmi2DoStep", "the instance is NULL");
+    if (is_fatal(c)) return refused("fmi2DoStep");
+    if (!shared_do_step(c, t, h, &status)) status = forwarded_do_step(c, t, h, noSetPrior);
+    if (status == fmi2Fatal) mark_fatal(c);
+    return status;
+}
 FORWARD(fmi2CancelStep, (fmi2Component c), (c))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (c, s, v))
 static int shared_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *v, fmi2Status *status)
