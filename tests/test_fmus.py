@@ -684,3 +684,43 @@ def test_the_step_status_after_a_refused_step_is_pythonfmus(fmus, unzipped):
     assert ours == pythonfmus == (True, 2 * STEP)
     after.slave.freeInstance()
 
+
+@pytest.mark.parametrize("arguments, named", [
+    ((False, 0.0, math.nan, False, 0.0), "startTime = nan"),
+    ((False, 0.0, math.inf, False, 0.0), "startTime = inf"),
+    ((False, 0.0, 0.0, True, math.nan), "stopTime = nan"),
+    ((False, 0.0, 0.0, True, -math.inf), "stopTime = -inf"),
+    ((True, math.nan, 0.0, False, 0.0), "tolerance = nan"),
+    ((True, math.inf, 0.0, False, 0.0), "tolerance = inf"),
+])
+def test_a_non_finite_experiment_is_an_error_and_the_instance_stays_usable(fmus, unzipped, arguments, named):
+    instance = Instance(fmus, unzipped, "EvVehicle", "experiment")
+    tolerance_defined, tolerance, start, stop_defined, stop = arguments
+    status = instance.slave.dll.fmi2SetupExperiment(instance.slave.component, tolerance_defined, tolerance, start,
+                                                    stop_defined, stop)
+    assert status == 3
+    assert f"{named} is not finite" in instance.log_text()
+    # A value that is not defined is not looked at; then a good experiment runs.
+    assert instance.slave.dll.fmi2SetupExperiment(instance.slave.component, False, math.nan, 0.0, False,
+                                                  math.nan) == 0
+    instance.slave.enterInitializationMode()
+    instance.slave.exitInitializationMode()
+    instance.run(2, 0.0, ["vx"])
+    instance.free()
+
+
+
+def test_a_slave_without_its_loader_refuses_a_non_finite_experiment_and_a_negative_value_reference():
+    """Where the binary is pythonfmu's wrapper alone, the slave's own checks are what stands (pythonfmu makes
+    them fmi2Fatal): no NaN start time is taken, and -1 (0xFFFFFFFF as pythonfmu passes it) reads no Real."""
+    from evesc.fmi.build import _load_slave_class, slave_script
+    from evesc.fmi.slave import SlaveError
+    slave = _load_slave_class(slave_script("EvVehicle"), "EvVehicle")(instance_name="alone", resources=None)
+    with pytest.raises(SlaveError, match="startTime = nan is not finite"):
+        slave.setup_experiment(math.nan)
+    with pytest.raises(SlaveError, match="stopTime = inf is not finite"):
+        slave.setup_experiment(0.0, math.inf)
+    with pytest.raises(SlaveError, match="value reference 4294967295 is not a Real variable"):
+        slave.get_real([0, -1])
+    slave.setup_experiment(0.0, 10.0, 1e-6)
+    assert slave.get_real([0]) == [slave._real[0]]

@@ -43,6 +43,7 @@ from __future__ import annotations
 import _ctypes
 import ctypes
 import functools
+import math
 import os
 import sys
 import weakref
@@ -428,7 +429,11 @@ class EvescSlave(Fmi2Slave):
     # -- life cycle
     @_fmi_call
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        # The tolerance is not used: the vehicle's rtol/atol parameters govern its solver.
+        # The tolerance is not used: the vehicle's rtol/atol parameters govern its solver. The FMU's loader
+        # refuses these with fmi2Error before they get here; this is for a binary without it.
+        for name, value in (("startTime", start_time), ("stopTime", stop_time), ("tolerance", tolerance)):
+            if value is not None and not math.isfinite(value):
+                raise SlaveError(f"{name} = {value!r} is not finite")
         self._start_time = self._stepping.time = float(start_time)
         self._dirty = True
 

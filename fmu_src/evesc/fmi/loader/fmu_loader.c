@@ -928,9 +928,26 @@ FORWARD_UNLESS(null_argument(c, "fmi2SetDebugLogging", n > 0 && categories == NU
                              &status),
                fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[]),
                (c, on, n, categories))
-FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start,
-                              fmi2Boolean stopDefined, fmi2Real stop),
-        (c, tolDefined, tol, start, stopDefined, stop))
+/* 1 if a time or tolerance the experiment defines is not finite (refused: *status): pythonfmu passes it on. */
+static int refused_experiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start,
+                              fmi2Boolean stopDefined, fmi2Real stop, fmi2Status *status)
+{
+    const char *name;
+    double value;
+    shared_t s;
+    if (!isfinite(start)) name = "startTime", value = start;
+    else if (stopDefined && !isfinite(stop)) name = "stopTime", value = stop;
+    else if (tolDefined && !isfinite(tol)) name = "tolerance", value = tol;
+    else return 0;
+    *status = refuse(find_shared(c, &s) ? &s : NULL, "fmi2SetupExperiment", "%s = %s is not finite", name,
+                     isnan(value) ? "nan" : value > 0 ? "inf" : "-inf");
+    return 1;
+}
+
+FORWARD_UNLESS(refused_experiment(c, tolDefined, tol, start, stopDefined, stop, &status), fmi2SetupExperiment,
+               (fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start, fmi2Boolean stopDefined,
+                fmi2Real stop),
+               (c, tolDefined, tol, start, stopDefined, stop))
 FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
 FORWARD(fmi2Terminate, (fmi2Component c), (c))
