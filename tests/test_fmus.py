@@ -724,3 +724,33 @@ def test_a_slave_without_its_loader_refuses_a_non_finite_experiment_and_a_negati
         slave.get_real([0, -1])
     slave.setup_experiment(0.0, 10.0, 1e-6)
     assert slave.get_real([0]) == [slave._real[0]]
+
+
+def test_an_fmu_state_with_an_integer_beyond_double_range_is_refused(fmus, unzipped):
+    import json
+    from evesc.fmi import fmu_state
+    kinds = [(float, 2), (bool, 1), (str, 1)]
+    good = {"mode": "stepping", "start_time": 0, "time": 0.5, "dirty": False,
+            "buffers": [[1, 2.5], [True], ["x"]], "model": None}
+    fmu_state.check(good, kinds, "EvVehicle", {"stepping"})   # integers in double range stand for Reals
+    for huge in (10 ** 400, -(10 ** 309), 2 ** 1024):
+        for damaged in ({**good, "buffers": [[huge, 2.5], [True], ["x"]]}, {**good, "time": huge},
+                        {**good, "start_time": huge}):
+            with pytest.raises(fmu_state.FmuStateError):
+                fmu_state.check(damaged, kinds, "EvVehicle", {"stepping"})
+    # Through the FMU: bytes whose Real is such an integer are refused naming why; one a double holds is a Real.
+    for value, refused in ((10 ** 400, True), (3, False)):
+        instance = Instance(fmus, unzipped, "EvVehicle", f"state-{refused}")
+        instance.initialize()
+        instance.run(2, 0.0, ["vx"])
+        state = json.loads(instance.slave.serializeFMUstate(instance.slave.getFMUstate()))
+        state["buffers"][0][instance.vr["vx"]] = value
+        restored = instance.slave.deSerializeFMUstate(json.dumps(state).encode())
+        if refused:
+            assert "a Real beyond the range of a double" in _refused(instance, instance.slave.setFMUstate, restored)
+            instance.slave.freeInstance()
+        else:
+            instance.slave.setFMUstate(restored)
+            assert instance.get(["vx"]) == [3.0]
+            instance.run(2, 2 * STEP, ["vx"])
+            instance.free()

@@ -40,10 +40,25 @@ def check(state: Any, kinds: Collection[tuple[type, int]], model: str, modes: Co
                     and all(type(v) is kind or (kind is float and type(v) is int) for v in values)
                     for (kind, length), values in zip(kinds, buffers))):
         raise FmuStateError(f"the FMU state belongs to another model than {model}")
-    times_finite = all(type(state[key]) in (int, float) and math.isfinite(state[key]) for key in ("start_time", "time"))
+    if not all(_double(v) for (kind, _), values in zip(kinds, buffers) if kind is float for v in values):
+        raise FmuStateError("the FMU state is damaged (a Real beyond the range of a double)")
+    times_finite = all(type(state[key]) in (int, float) and _double(state[key]) and math.isfinite(state[key])
+                       for key in ("start_time", "time"))
     if not (isinstance(state["mode"], str) and state["mode"] in modes and type(state["dirty"]) is bool
             and times_finite):
         raise FmuStateError("the FMU state is damaged (mode, times)")
+
+
+def _double(value: int | float) -> bool:
+    """Whether a double holds the number: an integer may stand for a Real (JSON of a state made elsewhere may say
+    1 for 1.0), but one beyond the range of a double cannot become the double the FMU's exchange reads."""
+    if type(value) is float:
+        return True
+    try:
+        float(value)
+    except OverflowError:
+        return False
+    return True
 
 
 def to_bytes(state: dict) -> bytes:

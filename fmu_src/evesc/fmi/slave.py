@@ -528,7 +528,8 @@ class EvescSlave(Fmi2Slave):
         model = self._check_state(state)
         parameters_before = self.parameter_values()
         for kind, values in zip(TYPES, state["buffers"]):
-            self._buffers[kind][:] = values   # in place: self._real aliases the Real buffer
+            # in place: self._real aliases the Real buffer, which holds floats only (the compiled step's type)
+            self._buffers[kind][:] = [float(v) for v in values] if kind is float else values
         self._become(Mode(state["mode"]))
         self._start_time, self._dirty = state["start_time"], state["dirty"]
         self._stepping.time, self._stepping.model = float(state["time"]), model
