@@ -515,11 +515,16 @@ typedef struct {
     void *log_queue;              /* the slave's list of log messages, which pythonfmu flushes */
     double last_successful_time;  /* as pythonfmu's fmi2DoStep keeps them: NaN before the first step */
     int wants_to_terminate;
+    struct shared_info *info;     /* what the checks and refusals need (owned; NULL: not offered) */
+} shared_t;
+
+/* Apart, so that the copy of shared_t each call makes stays small. */
+typedef struct shared_info {
     size_t refs[4][2];            /* the value references of each type (TYPE_REAL...): [lo, hi) */
     fmi2CallbackLogger logger;    /* the host's, for the loader's own refusals (NULL: stderr) */
     fmi2ComponentEnvironment environment;
-    char *instance;               /* the instance's name (owned) */
-} shared_t;
+    char instance[];              /* the instance's name */
+} shared_info_t;
 
 enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN, TYPE_STRING };
 static const char *const type_names[] = { "a Real", "an Integer", "a Boolean", "a String" };
@@ -558,15 +563,17 @@ __attribute__((visibility("default"))) int evesc_share_buffers(void *reals, void
                                                                void *log_queue, const size_t refs[8])
 {
     int i;
-    if (offered == NULL || offered->reals != NULL || reals == NULL || flag_owner == NULL || stepping == NULL ||
-        do_step == NULL || log_queue == NULL || inputs_lo > inputs_hi || refs == NULL || find_python_api() != 0)
+    if (offered == NULL || offered->reals != NULL || offered->info == NULL || reals == NULL || flag_owner == NULL ||
+        stepping == NULL || do_step == NULL || log_queue == NULL || inputs_lo > inputs_hi || refs == NULL ||
+        find_python_api() != 0)
         return 0;
     for (i = 0; i < 4; i++)
         if (refs[2 * i] > refs[2 * i + 1]) return 0;
-    if (inputs_lo < refs[0] || inputs_hi > refs[1]) return 0;
+    /* the Real list is indexed by value reference: the Reals' start at 0 */
+    if (refs[0] != 0 || inputs_lo < refs[0] || inputs_hi > refs[1]) return 0;
     for (i = 0; i < 4; i++) {
-        offered->refs[i][0] = refs[2 * i];
-        offered->refs[i][1] = refs[2 * i + 1];
+        offered->info->refs[i][0] = refs[2 * i];
+        offered->info->refs[i][1] = refs[2 * i + 1];
     }
     py.incref(reals);
     py.incref(flag_owner);
@@ -594,8 +601,8 @@ static shared_t *entry_of(fmi2Component c)
 static void release_shared(shared_t *s)
 {
     int gil;
-    free(s->instance);
-    s->instance = NULL;
+    free(s->info);
+    s->info = NULL;
     if (s->reals == NULL) return;
     gil = py.gil_ensure();
     py.decref(s->reals);
@@ -615,8 +622,8 @@ static void keep_shared(fmi2Component c, shared_t *s)
         shared_list = grown;
         s->component = c;
         shared_list[shared_count++] = *s;
-        s->reals = NULL;   /* the list holds the references and the name now */
-        s->instance = NULL;
+        s->reals = NULL;   /* the list holds the references and the information now */
+        s->info = NULL;
     }
     pthread_mutex_unlock(&shared_lock);
     release_shared(s);     /* not kept (no memory): pythonfmu answers every call */
@@ -628,11 +635,16 @@ static void keep_shared(fmi2Component c, shared_t *s)
 static void open_offer(shared_t *offer, const fmi2CallbackFunctions *functions, fmi2String instance)
 {
     offer->last_successful_time = NAN;   /* pythonfmu's, before the first step */
-    if (functions != NULL) {
-        offer->logger = functions->logger;
-        offer->environment = functions->componentEnvironment;
+    if (instance != NULL) {   /* not kept if there is no memory for it: nothing is then shared */
+        size_t n = strlen(instance) + 1;
+        if ((offer->info = calloc(1, sizeof *offer->info + n)) != NULL) {
+            memcpy(offer->info->instance, instance, n);
+            if (functions != NULL) {
+                offer->info->logger = functions->logger;
+                offer->info->environment = functions->componentEnvironment;
+            }
+        }
     }
-    if (instance != NULL) offer->instance = strdup(instance);
     offered = offer;
 }
 
@@ -656,10 +668,8 @@ static void forget_shared(fmi2Component c, shared_t *kept)
     if (kept != NULL && s.reals != NULL) {
         kept->last_successful_time = s.last_successful_time;
         kept->wants_to_terminate = s.wants_to_terminate;
-        kept->logger = s.logger;
-        kept->environment = s.environment;
-        kept->instance = s.instance;   /* moved */
-        s.instance = NULL;
+        kept->info = s.info;   /* moved */
+        s.info = NULL;
     }
     release_shared(&s);
 }
@@ -682,9 +692,9 @@ static fmi2Status refuse(const shared_t *s, const char *function, const char *fo
     vsnprintf(why, sizeof why, format, args);
     va_end(args);
     model_name(model, sizeof model);
-    if (s != NULL && s->logger != NULL)
-        log_to(s->logger, s->environment, s->instance, fmi2Error, "logStatusError", "%s %s: %s refused: %s", model,
-               s->instance ? s->instance : "", function, why);
+    if (s != NULL && s->info != NULL && s->info->logger != NULL)
+        log_to(s->info->logger, s->info->environment, s->info->instance, fmi2Error, "logStatusError",
+               "%s %s: %s refused: %s", model, s->info->instance, function, why);
     else
         fprintf(stderr, "evesc FMU loader: %s: %s refused: %s\n", model, function, why);
     return fmi2Error;
@@ -694,7 +704,7 @@ static fmi2Status refuse(const shared_t *s, const char *function, const char *fo
 static fmi2Status check_references(const shared_t *s, const char *function, int type,
                                    const fmi2ValueReference vr[], size_t n)
 {
-    size_t i, lo = s->refs[type][0], hi = s->refs[type][1];
+    size_t i, lo = s->info->refs[type][0], hi = s->info->refs[type][1];
     for (i = 0; i < n; i++) {
         if (vr[i] >= lo && vr[i] < hi) continue;
         if (lo == hi)
@@ -739,25 +749,26 @@ static int refused_references(fmi2Component c, const char *function, int type, c
 }
 
 /* 1 if the call was answered here: every value read from the shared list, or refused (*status); 0: ask
-   pythonfmu (v may be partly written). */
+   pythonfmu (every value reference is then a Real's; v may be partly written). */
 static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[], fmi2Status *status)
 {
     shared_t s;
     int gil, ok = 1;
     long size;
-    size_t i;
+    size_t i, limit;
     int found = find_shared(c, &s);
     if (null_arrays(found ? &s : NULL, "fmi2GetReal", vr, n, v, status)) return 1;
     if (!found) return 0;
-    if ((*status = check_references(&s, "fmi2GetReal", TYPE_REAL, vr, n)) != fmi2OK) return 1;
     gil = py.gil_ensure();
     if (!*s.stepping) {
         ok = 0;
     } else {
+        /* The value references' check, on the way: one compare each (the Reals start at 0 and are in the list). */
         size = py.list_size(s.reals);
+        limit = size < 0 ? 0 : (size_t)size < s.info->refs[TYPE_REAL][1] ? (size_t)size : s.info->refs[TYPE_REAL][1];
         for (i = 0; i < n && ok; i++) {
             double x;
-            if ((long)vr[i] >= size) {
+            if (vr[i] >= limit) {
                 ok = 0;
                 break;
             }
@@ -770,7 +781,10 @@ static int shared_get(fmi2Component c, const fmi2ValueReference vr[], size_t n, 
         }
     }
     py.gil_release(gil);
-    return ok;
+    if (ok) return 1;
+    /* Not answered here: refused if a value reference is no Real, else pythonfmu's. */
+    *status = check_references(&s, "fmi2GetReal", TYPE_REAL, vr, n);
+    return *status != fmi2OK;
 }
 
 /* The DoStep status of a shared instance, as pythonfmu's fmi2DoStep records it. */
@@ -823,7 +837,7 @@ static int shared_do_step(fmi2Component c, double t, double h, fmi2Status *statu
 }
 
 /* 1 if every value was an input and was set, or the call was refused (*status, nothing set); 0 (nothing
-   set): ask pythonfmu. */
+   set): ask pythonfmu (every value reference is then a Real's). */
 static int shared_set(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[],
                       fmi2Status *status)
 {
@@ -833,9 +847,12 @@ static int shared_set(fmi2Component c, const fmi2ValueReference vr[], size_t n, 
     int found = find_shared(c, &s);
     if (null_arrays(found ? &s : NULL, "fmi2SetReal", vr, n, v, status)) return 1;
     if (!found) return 0;
-    if ((*status = check_references(&s, "fmi2SetReal", TYPE_REAL, vr, n)) != fmi2OK) return 1;
     for (i = 0; i < n; i++)
-        if (vr[i] < s.inputs_lo || vr[i] >= s.inputs_hi) return 0;
+        if (vr[i] < s.inputs_lo || vr[i] >= s.inputs_hi) {
+            /* not only inputs: refused if one is no Real, else pythonfmu's (nothing is set here) */
+            *status = check_references(&s, "fmi2SetReal", TYPE_REAL, vr, n);
+            return *status != fmi2OK;
+        }
     gil = py.gil_ensure();
     if (!*s.stepping || py.list_size(s.reals) < (long)s.inputs_hi) {
         ok = 0;
@@ -885,7 +902,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         shared_t offer = { 0 };
         fmi2Component c;
-        open_offer(&offer, functions, instanceName);
+        open_offer(&offer, functions, instanceName ? instanceName : "");
         c = ((fmi2InstantiateTYPE *)forwarded[SLOT_fmi2Instantiate])(instanceName, fmuType, fmuGUID,
                                                                      fmuResourceLocation, functions, visible,
                                                                      loggingOn);
