@@ -450,9 +450,9 @@ static fmi2Status refused(const char *function)
 
    The slave offers its list during fmi2Instantiate, from its constructor: it opens this library by its path
    (dlopen RTLD_NOLOAD: the host has loaded it) and calls evesc_share_buffers with the list, a ctypes int that
-   is nonzero while it is in the stepping state, the value references of its inputs and those of each type. The offer is taken only
-   while this thread is inside this library's fmi2Instantiate (or fmi2Reset, where pythonfmu makes a new
-   slave), and kept only if the instance is created.
+   is nonzero while it is in the stepping state, the value references of its inputs and those of each type.
+   The offer is taken only while this thread is inside this library's fmi2Instantiate (or fmi2Reset, where
+   pythonfmu makes a new slave), and kept only if the instance is created.
    Getting Reals, and setting inputs, are then answered here while the flag is set; anything else (another
    state, a parameter, a value reference out of range, an item that is not a number) goes to pythonfmu as
    before.
@@ -473,8 +473,8 @@ static fmi2Status refused(const char *function)
    two itself. Those values: after fmi2OK the step's end; after fmi2Discard (a step the slave refused, the
    instance unchanged and usable) the step's start, and fmi2Terminated true from then on. FMI 2.0 lets
    fmi2Terminated be asked after a discard; true tells the master that the slave goes no further by itself,
-   and a binary without this loader (pythonfmu's wrapper alone) answers the same. The loader holds a reference to
-   the objects it was given until fmi2FreeInstance (or fmi2Reset). */
+   and a binary without this loader (pythonfmu's wrapper alone) answers the same. The loader holds a
+   reference to the objects it was given until fmi2FreeInstance (or fmi2Reset). */
 typedef int (*gil_ensure_t)(void);
 typedef void (*gil_release_t)(int);
 typedef void (*ref_t)(void *);
@@ -569,7 +569,7 @@ __attribute__((visibility("default"))) int evesc_share_buffers(void *reals, void
         return 0;
     for (i = 0; i < 4; i++)
         if (refs[2 * i] > refs[2 * i + 1]) return 0;
-    /* the Real list is indexed by value reference: the Reals' start at 0 */
+    /* the Real list is indexed by value reference: the Reals' value references start at 0 */
     if (refs[0] != 0 || inputs_lo < refs[0] || inputs_hi > refs[1]) return 0;
     for (i = 0; i < 4; i++) {
         offered->info->refs[i][0] = refs[2 * i];
@@ -1065,8 +1065,8 @@ static int shared_boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boole
     return 1;
 }
 
-FORWARD_UNLESS(shared_real_status(c, s, v, &status), fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v),
-               (c, s, v))
+FORWARD_UNLESS(shared_real_status(c, s, v, &status), fmi2GetRealStatus,
+               (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (c, s, v))
 FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (c, s, v))
 FORWARD_UNLESS(shared_boolean_status(c, s, v, &status), fmi2GetBooleanStatus,
                (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (c, s, v))
