@@ -3,6 +3,7 @@ never predictable or followed, a failure leaves nothing behind, an output direct
 Run as root in CI: no real device node is touched (a FIFO stands for one, ENOSPC is injected)."""
 
 import errno
+import json
 import os
 import stat
 import subprocess
@@ -227,3 +228,46 @@ def test_a_killed_plot_helper_keeps_the_summary_and_leaves_no_part_plot(fmu_dir,
     assert set(summary["missing_outputs"]) == {"path.png", "speed_radius.png", "yaw_rate.png"}
     assert sorted(p.name for p in out.iterdir()) == [".evesc.lock", "report.md", "summary.json", "timeseries.csv"]
     assert "## Plots" in (out / "report.md").read_text() and ".png" not in (out / "report.md").read_text()
+
+
+def _in_a_small_tmpfs(folder, command, size="64k"):
+    """`command` run with `folder` a tmpfs of `size`, in a private user and mount namespace (unshare -rm);
+    None where the namespace or the mount is refused."""
+    import shlex
+    import shutil
+    if shutil.which("unshare") is None:
+        return None
+    folder.mkdir(parents=True, exist_ok=True)
+    script = f"mount -t tmpfs -o size={size} tmpfs {shlex.quote(str(folder))} || exit 99; exec {shlex.join(command)}"
+    proc = subprocess.run(["unshare", "-rm", "sh", "-c", script], capture_output=True, text=True)
+    return None if proc.returncode == 99 or "unshare:" in proc.stderr else proc
+
+
+def test_a_full_tmpdir_costs_the_plots_not_the_summary_and_is_named(tmp_path):
+    """A full TMPDIR ended evesc run with an unnamed "OSError: [Errno 28]", exit 1, and no summary.json:
+    the results go to the plot process through a temporary file."""
+    small, out = tmp_path / "small-tmp", tmp_path / "out"
+    proc = _in_a_small_tmpfs(small, ["env", f"TMPDIR={small}", sys.executable, "-m", "evesc.cli", "run",
+                                     SCENARIO, "--mode", "mono", "--out", str(out)])
+    if proc is None:
+        pytest.skip("no private mount namespace here (unshare -rm refused)")
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("evesc: error: path.png, speed_radius.png, yaw_rate.png: the results could not be "
+                           f"handed to the plot process through {small} (No space left on device"), last
+    assert json.loads((out / "summary.json").read_text())["missing_outputs"]["path.png"]
+    assert (out / "timeseries.csv").is_file() and not list(out.glob("*.png")) and not list(out.glob(".*part"))
+
+
+def test_a_full_tmpdir_in_a_build_is_one_line_naming_the_file(tmp_path):
+    """evesc build copies the package through TMPDIR: shutil's copy error listed every file it could not
+    copy, on one line of thousands of characters, exit 1."""
+    small = tmp_path / "small-tmp"
+    proc = _in_a_small_tmpfs(small, ["env", f"TMPDIR={small}", sys.executable, "-m", "evesc.cli", "build",
+                                     "--dest", str(tmp_path / "fmus")])
+    if proc is None:
+        pytest.skip("no private mount namespace here (unshare -rm refused)")
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"evesc: error: {small}/") and len(last) < 300, last
+    assert last.endswith(": No space left on device (in the temporary folder: TMPDIR)"), last

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import difflib
+import errno
 import gc
+import os
 import sys
 
 from .support import interrupts
@@ -121,6 +123,32 @@ def _run(args, plotter) -> int:
         raise
     _print_summary(summary, out)
     return 0
+
+
+def _full_disk(exc: BaseException) -> OSError | None:
+    """The OSError of a full disk (or quota) behind `exc`: itself, or the first of a copy's (shutil.Error,
+    which lists every file it could not copy, each as a string), else None."""
+    import shutil
+    if isinstance(exc, shutil.Error) and exc.args and isinstance(exc.args[0], list) and exc.args[0]:
+        entry = exc.args[0][0]
+        if len(entry) == 3 and "[Errno 28]" in str(entry[2]):
+            return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), entry[1])
+        return None
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return exc
+    return None
+
+
+def _no_space(exc: OSError, args) -> str:
+    """A full disk named: the file when the error knows it, else the folders evesc writes to."""
+    import tempfile
+    if exc.filename:
+        temporary = str(exc.filename).startswith(tempfile.gettempdir() + os.sep)
+        return f"{exc.filename}: {exc.strerror}" + (" (in the temporary folder: TMPDIR)" if temporary else "")
+    folders = [f"the temporary folder {tempfile.gettempdir()} (TMPDIR)"]
+    if getattr(args, "out", None):
+        folders.append(f"the output folder {args.out}")
+    return f"no space left on the device ({exc.strerror}) writing to {' or '.join(folders)}"
 
 
 def _print_summary(summary: dict, out: Path) -> None:
@@ -430,6 +458,10 @@ def main(argv: list[str] | None = None) -> int:
                 return 130
             if args.debug:
                 raise
+            full = _full_disk(exc)
+            if full is not None:
+                print(f"evesc: error: {_no_space(full, args)}", file=sys.stderr)
+                return 2
             print(f"evesc: error: {exc.__class__.__name__}: {exc} (run with --debug for the traceback)",
                   file=sys.stderr)
             return 1

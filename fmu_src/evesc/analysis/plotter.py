@@ -47,9 +47,16 @@ class PlotProcess:
         Through a temporary file whose name goes down the pipe: the pickle of a run is megabytes, and a pipe
         that takes 64 kB would hold the caller until the helper is done importing matplotlib."""
         payload = (title, {label: (r.columns, r.data, r.mode) for label, r in runs.items()})
-        fd, self.handed_over = tempfile.mkstemp(prefix="evesc-plots-", suffix=".pickle")
-        with os.fdopen(fd, "wb") as handle:
-            pickle.dump(payload, handle, protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            fd, self.handed_over = tempfile.mkstemp(prefix="evesc-plots-", suffix=".pickle")
+            with os.fdopen(fd, "wb") as handle:
+                pickle.dump(payload, handle, protocol=pickle.HIGHEST_PROTOCOL)
+        except OSError as exc:   # a full or unwritable TMPDIR costs the plots, not the run's other results
+            self.abort()
+            self.missing = self._remove_plots()
+            self.failure = (f"the results could not be handed to the plot process through "
+                            f"{tempfile.gettempdir()} ({exc.strerror or exc}; TMPDIR names another folder)")
+            return
         try:
             self.proc.stdin.write(os.fsencode(self.handed_over) + b"\n")
             self.proc.stdin.close()
@@ -60,6 +67,8 @@ class PlotProcess:
         """Until the helper is done. If it failed (an error, a signal), `failure` says so in one line, its
         children are stopped and the run's plots removed, with any half-written one."""
         from ..cosim.observers import helper_failure
+        if self.failure is not None:   # draw() could not hand the results over; the helper is stopped
+            return
         error = self.proc.stderr.read().decode("utf-8", "replace").strip()
         self.proc.stderr.close()
         self._remove_handed_over()
