@@ -131,3 +131,108 @@ def test_a_resent_init_keeps_its_session(fmus):
         assert server.handle(init_request(7), A) == first    # the reply was lost: the same token again
     finally:
         server.close()
+
+
+# --------------------------------------------------------------------------- forged replies
+
+def _forged_step_reply(seq, token, outputs=None):
+    from evesc.cosim.remote_ecu import _N_OUT, _OUTPUTS
+    return _REPLY.pack(MAGIC, OP_STEP, seq, 0, token) + _OUTPUTS.pack(*(outputs or (0.0,) * _N_OUT))
+
+
+def test_replies_from_another_sender_are_never_taken_for_the_ecus(fmus, server, monkeypatch):
+    """A local process spraying well-formed STEP replies (right magic, sequence numbers and op, even the
+    session's token) at the master's port changes nothing: the run is the clean one, bit for bit."""
+    import socket
+    import threading
+
+    from evesc.cosim import remote_ecu
+
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 3.0})
+    clean = api.run(scn, mode="cosim", fmu_dir=fmus, ecu=server)
+    controllers = []
+    made = remote_ecu.RemoteController.__init__
+
+    def recording(self, *args, **kwargs):
+        made(self, *args, **kwargs)
+        controllers.append(self)
+    monkeypatch.setattr(remote_ecu.RemoteController, "__init__", recording)
+    done, sent = threading.Event(), [0]
+
+    def forge():
+        forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        while not done.is_set():
+            if not controllers or controllers[0].sock is None:
+                continue
+            target, ctrl = controllers[0].sock.getsockname(), controllers[0]
+            for seq in range(ctrl._seq, ctrl._seq + 3):   # the one awaited and the next ones
+                try:
+                    forger.sendto(_forged_step_reply(seq, ctrl.token), target)
+                    sent[0] += 1
+                except OSError:
+                    pass
+        forger.close()
+    thread = threading.Thread(target=forge, daemon=True)
+    thread.start()
+    try:
+        forged = api.run(scn, mode="cosim", fmu_dir=fmus, ecu=server)
+    except RemoteEcuError as exc:   # failing with a named error is allowed, a wrong result never
+        forged = exc
+    finally:
+        done.set()
+        thread.join(timeout=10)
+    assert sent[0] > 100, "the forger sent nothing during the run"
+    assert not isinstance(forged, RemoteEcuError), forged
+    assert np.array_equal(clean.data, forged.data)
+
+
+class FakeServer:
+    """A UDP socket standing in for the ECU: the test decides what each request gets back."""
+
+    def __init__(self):
+        import socket
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(5.0)
+        self.url = "udp://127.0.0.1:%d" % self.sock.getsockname()[1]
+
+    def receive(self):
+        data, client = self.sock.recvfrom(65536)
+        return _REQUEST.unpack_from(data), client
+
+    def close(self):
+        self.sock.close()
+
+
+def test_a_reply_without_the_sessions_token_is_dropped_and_counted():
+    """From the ECU's own address, a STEP reply carrying another token than the session's is junk: it is
+    dropped and counted, costs no try, and the session's reply is the one taken."""
+    import threading
+
+    from evesc.cosim.remote_ecu import _N_OUT, _OUTPUTS
+    fake = FakeServer()
+    session = bytes(range(1, 17))
+    good = tuple(float(i) for i in range(_N_OUT))
+
+    def serve():
+        (_, op, seq, _, _, _), client = fake.receive()
+        fake.sock.sendto(_REPLY.pack(MAGIC, OP_INIT, seq, 0, session) + _OUTPUTS.pack(*good), client)
+        (_, op, seq, token, _, _), client = fake.receive()
+        assert token == session
+        for wrong in (NO_TOKEN, bytes(16 * [7])):
+            fake.sock.sendto(_forged_step_reply(seq, wrong), client)
+        fake.sock.sendto(b"EVE", client)                                   # cut short
+        fake.sock.sendto(_REPLY.pack(MAGIC, OP_STEP, seq, 1, NO_TOKEN) + b"forged error", client)
+        fake.sock.sendto(_forged_step_reply(seq, session, good), client)
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    remote = RemoteController(fake.url, timeout_s=2.0, retries=0)
+    try:
+        remote.initialise()
+        remote.step(0.0, 0.01)
+        assert tuple(remote.out_buf) == good
+        assert remote.dropped == 4
+    finally:
+        thread.join(timeout=10)
+        remote.sock.close()
+        fake.close()

@@ -67,7 +67,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                                   fixed_loop.available() if in_c else None)
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
-                         connections=len(CONNECTIONS), **({"realtime": pacer.report()} if pacer else {}))
+                         connections=len(CONNECTIONS), **({"realtime": pacer.report()} if pacer else {}),
+                         **({"remote_ecu": comps["EscController"].report()} if ecu else {}))
             missing = stream.finish() if stream is not None else {}
             return recorder.result(wall, extra, missing)
         finally:

@@ -9,12 +9,24 @@ step (f64)`` and a payload: for INIT a JSON object ``{"parameters": {...}, "inpu
 "start_time": t}``, for STEP the controller's inputs as f64, for FREE nothing. The reply is ``MAGIC, op,
 seq, status (u8), token`` and the outputs as f64 (status 0) or a UTF-8 error message (status 1).
 
-One master at a time: INIT opens a session and its reply carries the session's random token, which every
-later STEP and FREE must carry; a datagram without it changes nothing and gets an error. A second INIT is
-refused while a session is open (the same master may re-INIT with its token), until its FREE or
-`idle_timeout_s` without a datagram of that session. The reply cache is keyed by (token, seq, the whole
-datagram): the session's last request resent gets the same reply again, without stepping twice, whatever
-came between; its sequence number reused with other content is refused.
+One master at a time: INIT opens a session and its reply carries the session's random token (from
+`secrets`), which every later STEP and FREE must carry; a datagram without it changes nothing and gets an
+error. Every other reply carries the token of the request it answers, so that the master tells its
+session's replies from any other datagram. A second INIT is refused while a session is open (the same
+master may re-INIT with its token), until its FREE or `idle_timeout_s` without a datagram of that session.
+The reply cache is keyed by (token, seq, the whole datagram): the session's last request resent gets the
+same reply again, without stepping twice, whatever came between; its sequence number reused with other
+content is refused.
+
+What the master takes for the ECU's reply (RemoteController._accepted): a datagram from the server's
+address (the socket is connected to it, so the kernel hands it nothing from another sender; the sender is
+checked again), with this protocol's magic, the request's op and sequence number, and the session's token
+(for an INIT, the new token; for an error, the request's). Anything else is junk: dropped, counted
+(`dropped`, in the run's summary `run.remote_ecu.dropped_datagrams`) and costing no try: a try ends only
+when `timeout_s` has passed without the reply. After `retries` resends without one the run fails with
+RemoteEcuError naming the address, the tries and the junk dropped; a forged datagram never becomes the
+controller's output. Whatever replaces this transport (a CAN bus, say) must keep that property: no frame
+from another sender is taken for the ECU's.
 """
 
 from __future__ import annotations
@@ -33,7 +45,7 @@ from ..support import interrupts
 from .component import Component
 from .system import BY_NAME
 
-MAGIC = b"EVE2"
+MAGIC = b"EVE3"   # EVE2 answered errors without the request's token
 OP_INIT, OP_STEP, OP_FREE = 1, 2, 3
 _REQUEST = struct.Struct("<4sBI16sdd")
 _REPLY = struct.Struct("<4sBIB16s")
@@ -101,7 +113,7 @@ class EcuServer:
     def handle(self, data: bytes, client=None) -> bytes:
         """One request from `client` -> its reply (the server loop's work, testable without a socket)."""
         if len(data) < _REQUEST.size or data[:4] != MAGIC:
-            return _error(0, 0, "malformed request")
+            return _error(0, 0, NO_TOKEN, "malformed request")
         magic, op, seq, token, t, h = _REQUEST.unpack_from(data)
         payload = data[_REQUEST.size:]
         digest = hashlib.sha256(data).digest()
@@ -112,29 +124,29 @@ class EcuServer:
             if self._init is not None and self._init[:3] == (client, seq, digest) and self.token is not None:
                 return self._init[3]   # a resent INIT: the same session, the same token
             if self.token is not None and token != self.token:
-                return _error(op, seq, f"busy: another master's session is open (it ends with its FREE, or "
+                return _error(op, seq, token, f"busy: another master's session is open (it ends with its FREE, or "
                                        f"{self.idle_timeout_s:g} s after its last datagram)")
             try:
                 request = json.loads(payload.decode("utf-8"))
                 outputs = self._fresh(request["parameters"], request["inputs"], float(request["start_time"]))
             except Exception as exc:
                 self._end_session()
-                return _error(op, seq, str(exc))
+                return _error(op, seq, token, str(exc))
             self.token, self.last_seen, self._last = secrets.token_bytes(16), now, None
             reply = _REPLY.pack(MAGIC, op, seq, 0, self.token) + _OUTPUTS.pack(*outputs)
             self._init = (client, seq, digest, reply)
             return reply
         if op not in (OP_STEP, OP_FREE):
-            return _error(op, seq, f"unknown operation {op}")
+            return _error(op, seq, token, f"unknown operation {op}")
         if self.token is None:
-            return _error(op, seq, "STEP before INIT" if op == OP_STEP else "no session is open")
+            return _error(op, seq, token, "STEP before INIT" if op == OP_STEP else "no session is open")
         if token != self.token:
-            return _error(op, seq, "not this session's token: another master's session is open")
+            return _error(op, seq, token, "not this session's token: another master's session is open")
         self.last_seen = now
         if self._last is not None and self._last[0] == seq:
             if self._last[1] == digest:
                 return self._last[2]   # the last request resent: its reply again, no second step
-            return _error(op, seq, f"sequence number {seq} reused with other content")
+            return _error(op, seq, token, f"sequence number {seq} reused with other content")
         try:
             if op == OP_STEP:
                 comp = self.component
@@ -147,7 +159,7 @@ class EcuServer:
                 self._end_session()
                 outputs = (0.0,) * _N_OUT
         except Exception as exc:  # the reply carries the error; the server keeps serving
-            reply = _error(op, seq, str(exc))
+            reply = _error(op, seq, token, str(exc))
         else:
             reply = _REPLY.pack(MAGIC, op, seq, 0, token) + _OUTPUTS.pack(*outputs)
         self._init = None
@@ -173,8 +185,9 @@ class EcuServer:
         self.sock.close()
 
 
-def _error(op: int, seq: int, message: str) -> bytes:
-    return _REPLY.pack(MAGIC, op, seq, 1, NO_TOKEN) + message.encode("utf-8")[:MAX_DATAGRAM - 64]
+def _error(op: int, seq: int, token: bytes, message: str) -> bytes:
+    """An error reply; it carries the request's own token, which tells its sender nothing new."""
+    return _REPLY.pack(MAGIC, op, seq, 1, token) + message.encode("utf-8")[:MAX_DATAGRAM - 64]
 
 
 # --------------------------------------------------------------------------- client (for the master)
@@ -222,8 +235,17 @@ class RemoteController:
         self._seq = 0
         self.token = NO_TOKEN   # the session's, from the INIT reply
         self.timeout_s, self.retries = timeout_s, retries
+        self.dropped = 0        # datagrams that were not the awaited reply (junk, stale or forged)
+        self.timed_out = 0      # tries that ended without the reply
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.settimeout(timeout_s)
+        # Connected: the kernel delivers to this socket only datagrams from the server's address, so that a
+        # flood from any other sender neither reaches the master nor fills its receive buffer.
+        try:
+            self.sock.connect((self.host, self.port))
+        except OSError as exc:
+            self.sock.close()
+            raise RemoteEcuError(f"{url}: {exc.strerror or exc}") from None
+        self.server = self.sock.getpeername()
 
     # The Component interface the master uses.
     def instantiate(self) -> None:
@@ -260,31 +282,66 @@ class RemoteController:
         if self.sock is not None:
             try:
                 self._request(OP_FREE, 0.0, 0.0, b"", retries=0)
-            except RemoteEcuError:
+            except (RemoteEcuError, OSError):
                 pass
             self.sock.close()
             self.sock = None
 
+    def report(self) -> dict:
+        """For the run's summary: where the ECU was, the junk dropped and the tries that timed out."""
+        return {"url": self.url, "dropped_datagrams": self.dropped, "timed_out_tries": self.timed_out}
+
     def _request(self, op: int, t: float, h: float, payload: bytes, retries: int | None = None):
         self._seq = (self._seq + 1) % 2 ** 32
         datagram = _REQUEST.pack(MAGIC, op, self._seq, self.token, t, h) + payload
-        for _ in range(1 + (self.retries if retries is None else retries)):
-            self.sock.sendto(datagram, (self.host, self.port))
+        tries = 1 + (self.retries if retries is None else retries)
+        refused = False
+        for _ in range(tries):
             try:
-                while True:
-                    reply, _ = self.sock.recvfrom(MAX_DATAGRAM)
-                    if len(reply) < _REPLY.size:
-                        continue
-                    magic, r_op, r_seq, status, token = _REPLY.unpack_from(reply)
-                    if magic == MAGIC and r_seq == self._seq and r_op == op:
-                        break                 # a stale reply to an earlier resend is skipped
-            except socket.timeout:
+                self.sock.send(datagram)
+                reply = self._await(op, time.monotonic() + self.timeout_s)
+            except ConnectionRefusedError:   # ICMP port unreachable: nothing listens there (yet)
+                refused, reply = True, None
+            if reply is None:
+                self.timed_out += 1
                 continue
-            body = reply[_REPLY.size:]
+            status, token, body = reply
             if status != 0:
                 raise RemoteEcuError(body.decode("utf-8", "replace"))
             if op == OP_INIT:
                 self.token = token
             return _OUTPUTS.unpack(body)
-        raise RemoteEcuError(f"no answer from {self.url} after {1 + (self.retries if retries is None else retries)} "
-                             f"tries of {self.timeout_s} s")
+        each = "refused: nothing listens at that port" if refused else f"of {self.timeout_s:g} s each"
+        junk = f"; {self.dropped} other datagrams dropped" if self.dropped else ""
+        raise RemoteEcuError(f"no answer from {self.url} after {tries} tries ({each}){junk}")
+
+    def _await(self, op: int, deadline: float):
+        """The reply to request (op, self._seq) before `deadline`, as (status, token, body); None if none came.
+        Whatever else arrives meanwhile is dropped and counted, and does not extend the wait."""
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self.sock.settimeout(left)
+            try:
+                reply, sender = self.sock.recvfrom(MAX_DATAGRAM)
+            except socket.timeout:
+                return None
+            accepted = self._accepted(reply, sender, op)
+            if accepted is not None:
+                return accepted
+            self.dropped += 1
+
+    def _accepted(self, reply: bytes, sender, op: int):
+        """(status, token, body) if `reply` is the server's answer to request (op, self._seq), else None: from
+        the server's address, with the session's token (an INIT's success reply brings the new one)."""
+        if sender[:2] != self.server[:2] or len(reply) < _REPLY.size:
+            return None
+        magic, r_op, r_seq, status, token = _REPLY.unpack_from(reply)
+        if magic != MAGIC or r_op != op or r_seq != self._seq:
+            return None   # also a stale reply to an earlier resend
+        if token != self.token and not (op == OP_INIT and status == 0):
+            return None
+        if status == 0 and len(reply) != _REPLY.size + _OUTPUTS.size:
+            return None
+        return status, token, reply[_REPLY.size:]
