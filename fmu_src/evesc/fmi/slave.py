@@ -47,6 +47,7 @@ import math
 import os
 import sys
 import weakref
+from abc import ABCMeta
 from enum import Enum
 from typing import Any
 
@@ -213,7 +214,38 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-class EvescSlave(Fmi2Slave):
+class _SlaveClass(ABCMeta):
+    """The slaves' metaclass: a slave script run again by pythonfmu defines no new class.
+
+    pythonfmu 0.7's wrapper, at every fmi2Instantiate, imports the slave script's module and then runs the
+    script once more, in the module's namespace with fresh local variables, to find the class (PySlaveInstance:
+    findClass). It then takes the class from the module, and the new one would be garbage with its table of
+    ports, were it not kept alive by a list of its MRO the wrapper never releases. On that run the class
+    statement therefore gives the module's class again. The wrapper also releases a reference to the
+    module's namespace it never took; the same run gives one back, or the namespace would be freed under the
+    module after as many instances as it had references.
+    """
+
+    def __new__(mcls, name, bases, namespace, **kwargs):
+        frame = sys._getframe(1)   # the statement `class ...:` (the metaclass is called from C)
+        rerun = frame.f_code.co_name == "<module>" and frame.f_locals is not frame.f_globals
+        existing = frame.f_globals.get(name) if rerun else None
+        if (isinstance(existing, _SlaveClass) and existing.__module__ == namespace.get("__module__")
+                and existing.__qualname__ == namespace.get("__qualname__")):
+            if not frame.f_locals.get(_GIVEN_BACK):
+                frame.f_locals[_GIVEN_BACK] = True   # once per run, however many classes it defines
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(frame.f_globals))
+            cell = namespace.get("__classcell__")
+            if cell is not None:   # a body using super(): its cell must hold the class the statement gives
+                cell.cell_contents = existing
+            return existing
+        return super().__new__(mcls, name, bases, namespace, **kwargs)
+
+
+_GIVEN_BACK = "__evesc_namespace_reference_given_back__"
+
+
+class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
     """Base of the evesc slaves: flat buffers, the FMI life cycle, status and log, the FMU state."""
 
     PORTS: tuple[Port, ...] = ()
@@ -249,6 +281,11 @@ class EvescSlave(Fmi2Slave):
         super().__init__(**kwargs)
         # Instantiated by the pythonfmu binary (it passes its logger), not by the builder or a test.
         self._hosted = "logger" in kwargs
+        if self._hosted and sys.path and sys.path[0] == self.resources:
+            # pythonfmu put the FMU's resources first on sys.path to import the slave script, and never takes
+            # them away: one entry more per instance. The imports are done (the package's own modules come
+            # from its __path__), so the entry goes. fmi2Reset makes a new slave without a new entry.
+            del sys.path[0]
         # Nonzero while stepping: the FMU's loader then answers fmi2GetReal and fmi2SetReal (share_reals).
         self._stepping_flag = ctypes.c_int(0)
         self._become(INSTANTIATED)

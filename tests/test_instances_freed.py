@@ -1,0 +1,61 @@
+"""An FMU instance, once freed, leaves nothing behind in the host: not a sys.path entry, not its ports, not
+its slave object or class. Counts of objects, no timings."""
+
+import gc
+import sys
+
+import pytest
+
+from evesc.cosim.component import Component
+from evesc.cosim.system import BY_NAME
+from evesc.fmi.build import build_fmus
+from evesc.fmi.model_description import Port
+from evesc.fmi.slave import EvescSlave
+
+MODELS = ("EvVehicle", "EscController", "Driver")
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    return build_fmus(tmp_path_factory.mktemp("fmus"))
+
+
+def counts():
+    """What a freed instance must not leave: sys.path entries, ports, slave instances and slave classes."""
+    gc.collect()
+    objects = gc.get_objects()
+    return {"sys.path": len(sys.path),
+            "ports": sum(isinstance(o, Port) for o in objects),
+            "slave instances": sum(isinstance(o, EvescSlave) for o in objects),
+            "slave classes": sum(isinstance(o, type) and issubclass(o, EvescSlave) for o in objects)}
+
+
+def one_instance(fmus, model):
+    fmu = BY_NAME[model]
+    comp = Component(model, fmus[model], fmu.inputs, fmu.outputs)
+    comp.call("fmi2Instantiate", comp.instantiate)
+    comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
+    comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
+    comp.call("fmi2ExitInitializationMode", comp.slave.exitInitializationMode)
+    comp.step(0.0, 0.001)
+    comp.pull()
+    comp.free()
+
+
+def module_dict_references():
+    """References to each slave module's namespace: pythonfmu's wrapper drops one it does not own at every
+    instantiation, which the slave gives back; a drift either way would end in a leak or a crash."""
+    return {name: sys.getrefcount(vars(module)) for name, module in sys.modules.items()
+            if name.startswith("evesc_") and name.endswith("_slave")}
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_instances_freed_leave_nothing(fmus, model):
+    for _ in range(2):   # the first instance imports the slave's modules
+        one_instance(fmus, model)
+    before, refs = counts(), module_dict_references()
+    for _ in range(30):
+        one_instance(fmus, model)
+    after = counts()
+    assert after == before
+    assert module_dict_references() == refs
