@@ -145,6 +145,7 @@ def test_replies_from_another_sender_are_never_taken_for_the_ecus(fmus, server, 
     session's token) at the master's port changes nothing: the run is the clean one, bit for bit."""
     import socket
     import threading
+    import time
 
     from evesc.cosim import remote_ecu
 
@@ -162,15 +163,14 @@ def test_replies_from_another_sender_are_never_taken_for_the_ecus(fmus, server, 
     def forge():
         forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         while not done.is_set():
-            if not controllers or controllers[0].sock is None:
-                continue
-            target, ctrl = controllers[0].sock.getsockname(), controllers[0]
-            for seq in range(ctrl._seq, ctrl._seq + 3):   # the one awaited and the next ones
-                try:
+            try:   # the master's socket may close at any moment
+                ctrl = controllers[0]
+                target = ctrl.sock.getsockname()
+                for seq in range(ctrl._seq, ctrl._seq + 3):   # the one awaited and the next ones
                     forger.sendto(_forged_step_reply(seq, ctrl.token), target)
                     sent[0] += 1
-                except OSError:
-                    pass
+            except (IndexError, AttributeError, OSError):
+                time.sleep(0.001)
         forger.close()
     thread = threading.Thread(target=forge, daemon=True)
     thread.start()
