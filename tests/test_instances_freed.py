@@ -1,13 +1,16 @@
 """An FMU instance, once freed, leaves nothing behind in the host: not a sys.path entry, not its ports, not
-its slave object or class. Counts of objects, no timings."""
+its slave object or class; nor does a remote ECU's INIT that fails. Counts of objects, no timings."""
 
 import gc
+import json
 import sys
 
 import pytest
 
 from evesc.cosim.component import Component
-from evesc.cosim.system import BY_NAME
+from evesc.cosim.remote_ecu import MAGIC, NO_TOKEN, OP_INIT, _N_IN, _REPLY, _REQUEST, EcuServer
+from evesc.cosim.scenario import Scenario
+from evesc.cosim.system import BY_NAME, parameter_values
 from evesc.fmi.build import build_fmus
 from evesc.fmi.model_description import Port
 from evesc.fmi.slave import EvescSlave
@@ -59,3 +62,20 @@ def test_instances_freed_leave_nothing(fmus, model):
     after = counts()
     assert after == before
     assert module_dict_references() == refs
+
+
+def test_an_instance_freed_before_its_initialisation_is_freed(fmus):
+    """fmi2Terminate is not allowed before initialisation, and pythonfmu makes its refusal fmi2Fatal, after
+    which the instance cannot be freed: a component freed early (another FMU failed) only frees it."""
+    fmu = BY_NAME["Driver"]
+
+    def early():
+        comp = Component("Driver", fmus["Driver"], fmu.inputs, fmu.outputs)
+        comp.call("fmi2Instantiate", comp.instantiate)
+        comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
+        comp.free()
+    early()
+    before = counts()
+    for _ in range(20):
+        early()
+    assert counts() == before

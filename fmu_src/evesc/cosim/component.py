@@ -224,6 +224,7 @@ class Component:
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self._set_real = self._do_step = self._get_real = None
         self._component = None   # the fmi2Component, once instantiated
+        self._initialized = False   # fmi2ExitInitializationMode succeeded: fmi2Terminate is allowed
         self.steps = 0
         self._pushed = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
 
@@ -265,9 +266,12 @@ class Component:
     def call(self, what: str, function, *args):
         """A wrapped fmpy call; an FMI error becomes a CosimError with this FMU's log."""
         try:
-            return function(*args)
+            result = function(*args)
         except Exception as exc:
             raise self.error(f"{what} failed ({exc})") from None
+        if function == self.slave.exitInitializationMode:
+            self._initialized = True
+        return result
 
     def error(self, what: str) -> CosimError:
         log = "\n    ".join(self.log[-20:]) or "(the FMU logged nothing)"
@@ -316,10 +320,13 @@ class Component:
         if self._component is None:
             return
         self._component = None
-        try:
-            self.slave.terminate()
-        except Exception:
-            pass
+        if self._initialized:
+            # Only then: fmi2Terminate in another state fails, and pythonfmu makes any failure fmi2Fatal,
+            # after which the instance is never freed (the loader leaves it).
+            try:
+                self.slave.terminate()
+            except Exception:
+                pass
         try:
             self.slave.freeInstance()
         except Exception:
