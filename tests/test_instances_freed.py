@@ -79,3 +79,33 @@ def test_an_instance_freed_before_its_initialisation_is_freed(fmus):
     for _ in range(20):
         early()
     assert counts() == before
+
+
+def test_an_instance_whose_initialisation_failed_keeps_only_a_shell(fmus):
+    """pythonfmu answers a failed call with fmi2Fatal, and such an instance's free is not forwarded (the
+    loader), so it stays for the process's life: it keeps no buffers, variables or stepping state."""
+    fmu = BY_NAME["EscController"]
+
+    def failing():
+        comp = Component("EscController", fmus["EscController"], fmu.inputs, fmu.outputs)
+        comp.call("fmi2Instantiate", comp.instantiate)
+        comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
+        comp.set_parameters({"mass": -1.0})
+        comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
+        with pytest.raises(Exception, match="mass"):
+            comp.call("fmi2ExitInitializationMode", comp.slave.exitInitializationMode)
+        comp.free()
+
+    for _ in range(2):
+        failing()
+    before = counts()
+    objects_before = len(gc.get_objects())
+    for _ in range(30):
+        failing()
+    after = counts()
+    assert (after["ports"], after["slave classes"], after["sys.path"]) == \
+        (before["ports"], before["slave classes"], before["sys.path"])
+    assert (len(gc.get_objects()) - objects_before) / 30 < 15    # a shell: a few objects, not hundreds
+    shells = [o for o in gc.get_objects() if isinstance(o, EvescSlave) and getattr(o, "_mode", 0) is None]
+    assert len(shells) >= 30
+    assert all(set(vars(shell)) <= EvescSlave._KEPT_WHEN_FAILED for shell in shells)

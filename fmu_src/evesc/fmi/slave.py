@@ -531,6 +531,9 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
 
     def _enter(self, call: str) -> None:
         """Refuse `call` unless the FMI state machine allows it in this instance's state (ALLOWED)."""
+        if self._mode is None:
+            raise SlaveError(f"{call} is not allowed: this instance failed before (fmi2Fatal), after which "
+                             f"FMI 2.0 allows only fmi2FreeInstance")
         if self._mode not in ALLOWED[call]:
             allowed = " or ".join(sorted(mode.value for mode in ALLOWED[call]))
             raise SlaveError(f"{call} is not allowed in the {self._mode.value} state (only {allowed})")
@@ -544,7 +547,27 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
         except BaseException:
             pass
         self._compensate()
+        self._shed()
         return SlaveError(f"{call} failed: {reason}")
+
+    # What an instance that failed keeps: what pythonfmu, the loader and the log of a later call need.
+    _KEPT_WHEN_FAILED = frozenset(("instance_name", "resources", "visible", "log_queue", "_hosted", "_mode",
+                                   "_stepping_flag"))
+
+    def _shed(self) -> None:
+        """Drop everything but a shell from a hosted instance whose call failed. pythonfmu reports the failure
+        as fmi2Fatal, after which FMI 2.0 allows nothing but fmi2FreeInstance, and the evesc loader never
+        forwards that free (pythonfmu would release objects a second time): the instance stays in memory for
+        the process's life, so it keeps only what a refused later call needs to say so."""
+        if not self._hosted:
+            return
+        try:
+            self._stepping_flag.value = 0
+            # A new, small namespace: a dict emptied key by key keeps its size.
+            self.__dict__ = {name: value for name, value in vars(self).items() if name in self._KEPT_WHEN_FAILED}
+            self._mode = None
+        except BaseException:
+            pass
 
     def _compensate(self) -> None:
         if self._hosted:
