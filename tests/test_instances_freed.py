@@ -109,3 +109,38 @@ def test_an_instance_whose_initialisation_failed_keeps_only_a_shell(fmus):
     shells = [o for o in gc.get_objects() if isinstance(o, EvescSlave) and getattr(o, "_mode", 0) is None]
     assert len(shells) >= 30
     assert all(set(vars(shell)) <= EvescSlave._KEPT_WHEN_FAILED for shell in shells)
+
+
+def bad_init(seq, parameters=None, inputs=None, raw=None):
+    payload = raw if raw is not None else json.dumps(
+        {"parameters": parameters, "inputs": inputs if inputs is not None else [0.0] * _N_IN,
+         "start_time": 0.0}).encode()
+    return _REQUEST.pack(MAGIC, OP_INIT, seq, NO_TOKEN, 0.0, 0.0) + payload
+
+
+def test_failing_inits_of_the_ecu_server_retain_nothing(fmus):
+    """Any local process can send an INIT; one that fails (a bad value, an unknown parameter, a wrong input
+    count, broken JSON) leaves the server as it was: no instance, no session, no growth."""
+    server = EcuServer(fmu_dir=fmus["EscController"].parent)
+    good = parameter_values(Scenario())["EscController"]
+    kinds = [bad_init(0, {**good, "mass": -1.0}),             # the FMU would refuse it at initialisation
+             bad_init(0, {**good, "mass": float("nan")}),
+             bad_init(0, {**good, "no_such_parameter": 1.0}),
+             bad_init(0, good, inputs=[0.0]),
+             bad_init(0, raw=b"{not json")]
+    try:
+        def send_all(rounds):
+            for i in range(rounds):
+                for request in kinds:
+                    reply = server.handle(request[:5] + (i + 1).to_bytes(4, "little") + request[9:],
+                                          ("127.0.0.1", 40000 + i % 7))
+                    assert _REPLY.unpack_from(reply)[3] == 1
+        send_all(3)
+        before = counts()
+        objects_before = len(gc.get_objects())
+        send_all(40)   # 200 bad INITs
+        assert counts() == before
+        assert len(gc.get_objects()) - objects_before < 40   # not one object per failed INIT
+        assert server.component is None and server.token is None
+    finally:
+        server.close()

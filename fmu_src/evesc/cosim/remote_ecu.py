@@ -32,8 +32,10 @@ from another sender is taken for the ECU's.
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import hashlib
 import json
+import math
 import secrets
 import socket
 import struct
@@ -92,6 +94,7 @@ class EcuServer:
         self._init: tuple[object, int, bytes, bytes] | None = None  # (client, seq, digest, reply) of its INIT
 
     def _fresh(self, parameters: dict, inputs: list[float], start_time: float) -> tuple[float, ...]:
+        parameters, inputs, start_time = checked_init(parameters, inputs, start_time)
         self._free()
         comp = Component("EscController", self.fmu_path, _INPUT_NAMES, _OUTPUT_NAMES)
         comp.call("fmi2Instantiate", comp.instantiate)
@@ -128,7 +131,9 @@ class EcuServer:
                                        f"{self.idle_timeout_s:g} s after its last datagram)")
             try:
                 request = json.loads(payload.decode("utf-8"))
-                outputs = self._fresh(request["parameters"], request["inputs"], float(request["start_time"]))
+                if not isinstance(request, dict):
+                    raise ValueError("INIT: expected a JSON object")
+                outputs = self._fresh(request.get("parameters"), request.get("inputs"), request.get("start_time"))
             except Exception as exc:
                 self._end_session()
                 return _error(op, seq, token, str(exc))
@@ -183,6 +188,48 @@ class EcuServer:
     def close(self) -> None:
         self._free()
         self.sock.close()
+
+
+def checked_init(parameters, inputs, start_time) -> tuple[dict, list[float], float]:
+    """An INIT's parameters, inputs and start time, refused (ValueError naming what is wrong) before an FMU
+    instance is made for them. An instance whose initialisation fails is never freed (pythonfmu answers
+    fmi2Fatal, and its free is not forwarded), and any local process can send an INIT: so the server checks
+    here what the controller's initialisation would refuse, with the same records."""
+    from ..physics.parameters import EscParams, VehicleParams
+    from .scenario import Scenario
+    from .system import parameter_values
+    if not isinstance(parameters, dict):
+        raise ValueError("INIT: parameters must be a JSON object")
+    defaults = parameter_values(Scenario())["EscController"]
+    unknown = sorted(name for name in parameters if name not in defaults)
+    if unknown:
+        raise ValueError(f"INIT: EscController has no parameter {unknown[0]!r}")
+    values = {}
+    for name, value in parameters.items():
+        kind = type(defaults[name])
+        if kind is bool:
+            ok = isinstance(value, bool)
+        elif kind is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        else:
+            ok = isinstance(value, kind) and not isinstance(value, bool)
+        try:
+            converted = kind(value) if ok else None
+        except OverflowError:
+            converted = None
+        if converted is None or (kind is float and not math.isfinite(converted)):
+            raise ValueError(f"INIT: parameter {name} must be a finite {kind.__name__}, not {value!r:.40}")
+        values[name] = converted
+    merged = {**defaults, **values}
+    VehicleParams.from_flat({name: merged[name] for name in VehicleParams.flat_fields()})
+    EscParams(**{field.name: merged[field.name] for field in dataclasses.fields(EscParams)})
+    if not isinstance(inputs, list) or len(inputs) != _N_IN:
+        raise ValueError(f"INIT: inputs must be a list of the controller's {_N_IN} inputs")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in inputs):
+        raise ValueError("INIT: every input must be a finite number")
+    if not isinstance(start_time, (int, float)) or isinstance(start_time, bool) or not math.isfinite(start_time):
+        raise ValueError("INIT: start_time must be a finite number")
+    return values, [float(v) for v in inputs], float(start_time)
 
 
 def _error(op: int, seq: int, token: bytes, message: str) -> bytes:
