@@ -57,11 +57,14 @@ def test_instances_freed_leave_nothing(fmus, model):
     for _ in range(2):   # the first instance imports the slave's modules
         one_instance(fmus, model)
     before, refs = counts(), module_dict_references()
+    objects = len(gc.get_objects())
     for _ in range(30):
         one_instance(fmus, model)
     after = counts()
     assert after == before
     assert module_dict_references() == refs
+    # What pythonfmu's wrapper itself keeps of each instance: one list (the slave class's MRO, never released).
+    assert len(gc.get_objects()) - objects <= 30 + 5
 
 
 def test_an_instance_freed_before_its_initialisation_is_freed(fmus):

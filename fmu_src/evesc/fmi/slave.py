@@ -233,8 +233,11 @@ class _SlaveClass(ABCMeta):
         if (isinstance(existing, _SlaveClass) and existing.__module__ == namespace.get("__module__")
                 and existing.__qualname__ == namespace.get("__qualname__")):
             if not frame.f_locals.get(_GIVEN_BACK):
-                frame.f_locals[_GIVEN_BACK] = True   # once per run, however many classes it defines
                 ctypes.pythonapi.Py_IncRef(ctypes.py_object(frame.f_globals))
+            # The wrapper also keeps a list and strings for every class among the run's local names (the
+            # imported ones too). Without them the rest of the run finds the same objects in the module.
+            frame.f_locals.clear()
+            frame.f_locals[_GIVEN_BACK] = True   # once per run, however many classes it defines
             cell = namespace.get("__classcell__")
             if cell is not None:   # a body using super(): its cell must hold the class the statement gives
                 cell.cell_contents = existing
