@@ -151,7 +151,7 @@ def _unknown(source: str, text: str, section: str | None, key: str, valid) -> Sc
 def _table_for_value(source: str, text: str, section: str | None, key: str) -> ScenarioError:
     # Caught before anything formats the value: a dotted key of 1000 parts nests as deep, beyond repr's reach.
     return ScenarioError(f"{_where(source, text, section, key)}: expected a value, got a table (a dotted key "
-                         f"such as {key}.x = 1 makes one)")
+                         f"such as {_printable(key, 40)}.x = 1 makes one)")
 
 
 def _convert_suffix(section: str, key: str, value: Any, fields: dict, source: str, text: str):
