@@ -30,7 +30,14 @@ def counts():
     return {"sys.path": len(sys.path),
             "ports": sum(isinstance(o, Port) for o in objects),
             "slave instances": sum(isinstance(o, EvescSlave) for o in objects),
-            "slave classes": sum(isinstance(o, type) and issubclass(o, EvescSlave) for o in objects)}
+            "slave classes": sum(_is_slave_class(o) for o in objects)}
+
+
+def _is_slave_class(o) -> bool:
+    try:
+        return isinstance(o, type) and issubclass(o, EvescSlave)
+    except TypeError:   # a generic alias such as list[int] passes isinstance(o, type) but is no class
+        return False
 
 
 def one_instance(fmus, model):
