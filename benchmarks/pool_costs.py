@@ -1,4 +1,4 @@
-"""What running on local workers costs beside the runs themselves (procedures/local_workers.py; the figures
+"""What running on local workers costs beside the runs themselves (execution/local_workers.py; the figures
 of benchmarks/NOTES.md's sixth round).
 
     .venv/bin/python benchmarks/pool_costs.py [--rounds 2]
@@ -35,7 +35,7 @@ def timed_point(scn, point, mode, fmu_dir):
 
 
 def per_item(rounds: int) -> None:
-    from evesc.procedures.run_pool import RunPool
+    from evesc.execution.run_pool import RunPool
     with RunPool(2, mode="mono") as pool:
         for count in (200, 2000):
             figures = []

@@ -37,7 +37,8 @@ def timeline(command: list[str], workers: int, plots_in_turn: bool) -> list[tupl
     """The command in this process with its steps stamped."""
     from evesc import cli
     from evesc.analysis import plotter
-    from evesc.procedures import fmvss126, run_pool, sweep
+    from evesc.execution import run_pool
+    from evesc.procedures import fmvss126, sweep
     marks: list[tuple[float, str]] = []
     start = time.perf_counter()
 

@@ -29,6 +29,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("cosim", frozenset({"cosim"})),
     ("analysis", frozenset({"analysis"})),
     ("api", frozenset({"api"})),
+    ("execution", frozenset({"execution"})),
     ("procedures", frozenset({"procedures"})),
     ("cli", frozenset({"cli"})),
 )

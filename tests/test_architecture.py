@@ -2,7 +2,8 @@
 diagram is the one the imports give (docs/architecture.py holds the walk, the layers and the diagram).
 
 Each module belongs to one layer (lowest first: base, physics, control, fmi, cosim, analysis, api,
-procedures, cli); a module may import from its own layer and from the layers below, never from one above.
+execution, procedures, cli); a module may import from its own layer and from the layers below, never from one
+above.
 The FMUs carry the lower layers, so an upward import would drag the analysis (numpy, scipy, matplotlib)
 into every host.
 """

@@ -10,7 +10,7 @@ import pytest
 
 from evesc import cli
 from evesc.procedures import fmvss126
-from evesc.procedures.run_pool import MAX_BATCH, RunPool, batch_sizes
+from evesc.execution.run_pool import MAX_BATCH, RunPool, batch_sizes
 
 
 def without_timings(value):

@@ -1,4 +1,4 @@
-"""Local worker processes (procedures/local_workers.py): every item once, fed one at a time so that a slow
+"""Local worker processes (execution/local_workers.py): every item once, fed one at a time so that a slow
 item holds up no other; an item whose worker dies runs again on a replacement, and after RETRIES is
 WorkerLost; a caller that leaves kills the workers that are running instead of waiting; nothing that cannot
 travel hangs the pool; workers do not outlive the command, even one killed outright; and a terminal's Ctrl-C
@@ -17,9 +17,9 @@ from pathlib import Path
 import cloudpickle
 import pytest
 
-from evesc.procedures import local_workers
-from evesc.procedures.local_workers import RETRIES, LocalWorkers, WorkerLost
-from evesc.procedures.run_pool import RunPool, _warm_worker
+from evesc.execution import local_workers
+from evesc.execution.local_workers import RETRIES, LocalWorkers, WorkerLost
+from evesc.execution.run_pool import RunPool, _warm_worker
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])   # as the sweep's tests: pickled whole
 ROOT = Path(__file__).resolve().parents[1]
@@ -185,8 +185,8 @@ def test_workers_end_with_a_command_that_is_killed_outright():
     worker closes its copies of the other workers' pipes, or they would keep one another waiting)."""
     script = textwrap.dedent("""
         import sys, time
-        from evesc.procedures.local_workers import LocalWorkers
-        from evesc.procedures.run_pool import _warm_worker
+        from evesc.execution.local_workers import LocalWorkers
+        from evesc.execution.run_pool import _warm_worker
         import functools
         workers = LocalWorkers(3, functools.partial(_warm_worker, None, None, "mono"))
         print(" ".join(str(w.process.pid) for w in workers._workers), flush=True)
@@ -208,8 +208,8 @@ def test_workers_whose_command_is_killed_mid_item_exit_without_a_traceback(tmp_p
     exits quietly (it printed a BrokenPipeError traceback each)."""
     script = textwrap.dedent("""
         import functools, os, sys, time
-        from evesc.procedures.local_workers import LocalWorkers
-        from evesc.procedures.run_pool import _warm_worker
+        from evesc.execution.local_workers import LocalWorkers
+        from evesc.execution.run_pool import _warm_worker
         folder = sys.argv[1]
         def held(item):
             open(os.path.join(folder, f"started-{item}"), "w").close()
@@ -289,7 +289,7 @@ def test_a_ctrl_c_ends_the_sweep_cleanly_with_the_rows_done(tmp_path):
 def test_by_default_as_many_workers_as_cores_this_process_may_run_on():
     script = textwrap.dedent("""
         import os
-        from evesc.procedures.run_pool import RunPool
+        from evesc.execution.run_pool import RunPool
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})   # as `taskset -c 0` or a container's cpuset
         pool = RunPool()
         print(pool.workers, pool.in_process)

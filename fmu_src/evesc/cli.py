@@ -307,7 +307,7 @@ def _check_workers(workers: int | None) -> None:
 
 
 def _add_pool_options(p) -> None:
-    """Where the runs of sweep and fmvss126 go (procedures/run_pool.py)."""
+    """Where the runs of sweep and fmvss126 go (execution/run_pool.py)."""
     p.add_argument("--workers", type=int, help="local worker processes (default: the cores this process may "
                                                "run on; 1 runs in this process)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://HOST:8786")

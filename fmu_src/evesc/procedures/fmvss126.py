@@ -38,7 +38,7 @@ from ..control.driver import completion_of_steer
 from ..control.esc import steady_yaw_rate
 from ..cosim.results import Result, write_json
 from ..cosim.scenario import Scenario
-from .run_pool import ProgressBar, RunPool
+from ..execution.run_pool import ProgressBar, RunPool
 
 SIS_RAMP_RATE = math.radians(13.5)        # rad/s steering-wheel rate of the slowly increasing steer
 REFERENCE_LATERAL_ACCELERATION = 0.3      # g: A gives this lateral acceleration

@@ -26,8 +26,8 @@ from typing import Any
 
 from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
-from .local_workers import ItemTimeout
-from .run_pool import ProgressBar, RunPool, WorkerLost
+from ..execution.local_workers import ItemTimeout
+from ..execution.run_pool import ProgressBar, RunPool, WorkerLost
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
 MAP_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg")   # robustness_map's
