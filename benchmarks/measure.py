@@ -207,16 +207,16 @@ def first_step(step: float = 0.001) -> dict:
     in the same process."""
     import os
     from evesc import api
-    from evesc.cosim import component
+    from evesc.support import extracted_fmus
     scn = scenario(step, step)
     figures = {}
     with tempfile.TemporaryDirectory() as cache:
-        os.environ[component.EXTRACTED_VARIABLE] = cache   # an empty cache of extracted FMUs
+        os.environ[extracted_fmus.EXTRACTED_VARIABLE] = cache   # an empty cache of extracted FMUs
         for label in ("cold", "warm"):
             start = time.perf_counter()
             api.run(scn, mode="cosim")
             figures[f"{label}_s"] = time.perf_counter() - start
-        del os.environ[component.EXTRACTED_VARIABLE]
+        del os.environ[extracted_fmus.EXTRACTED_VARIABLE]
     return {"wall_s": figures["cold_s"], **figures}
 
 

@@ -38,7 +38,7 @@ import numpy; mark("import numpy")
 import fmpy.fmi2; mark("import fmpy")
 from evesc import api; from evesc.cosim import component, master; mark("import evesc (api, master)")
 from evesc.fmi.build import fmu_paths
-for p in fmu_paths({fmu_dir!r}).values(): component.unzipped(p)
+for p in fmu_paths({fmu_dir!r}).values(): extracted_fmus.unzipped(p)
 mark("extract the three FMUs")
 scn = api.load_scenario({str(SCENARIO)!r})
 r = api.run(scn, mode="cosim", fmu_dir={fmu_dir!r}); mark("co-simulation (set-up and loop)")

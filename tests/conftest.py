@@ -12,15 +12,15 @@ def extracted_fmus_in_a_temporary_folder(tmp_path_factory):
     """The suite builds the FMUs some hundred times, each build another FMU: their extracted copies go to a
     folder of this session (its subprocesses too), not into the user's cache."""
     import os
-    from evesc.cosim import component
+    from evesc.support import extracted_fmus
     folder = tmp_path_factory.mktemp("extracted-fmus")
-    before = os.environ.get(component.EXTRACTED_VARIABLE)
-    os.environ[component.EXTRACTED_VARIABLE] = str(folder)
+    before = os.environ.get(extracted_fmus.EXTRACTED_VARIABLE)
+    os.environ[extracted_fmus.EXTRACTED_VARIABLE] = str(folder)
     yield folder
     if before is None:
-        del os.environ[component.EXTRACTED_VARIABLE]
+        del os.environ[extracted_fmus.EXTRACTED_VARIABLE]
     else:
-        os.environ[component.EXTRACTED_VARIABLE] = before
+        os.environ[extracted_fmus.EXTRACTED_VARIABLE] = before
 
 
 @pytest.fixture(scope="session")

@@ -258,31 +258,31 @@ def test_a_damaged_c_loop_in_the_cache_is_compiled_anew(tmp_path, damage):
     assert _loop_in_a_new_process(tmp_path) == ("c", "")
 
 
-# --------------------------------------------------------------------------- extracted FMUs (component.unzipped)
+# --------------------------------------------------------------------------- extracted FMUs (support/extracted_fmus.py)
 
 def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, monkeypatch):
     """The user cache keeps an FMU's files by their content: the next command (here: the next call, with the
     process's own memo cleared) uses the same folder, and an FMU with other content gets its own."""
-    from evesc.cosim import component
-    monkeypatch.delenv(component.EXTRACTED_VARIABLE, raising=False)   # the user cache, here a temporary one
+    from evesc.support import extracted_fmus
+    monkeypatch.delenv(extracted_fmus.EXTRACTED_VARIABLE, raising=False)   # the user cache, a temporary one
     monkeypatch.setenv("EVESC_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(component, "_UNZIPPED", {})
+    monkeypatch.setattr(extracted_fmus, "_UNZIPPED", {})
     fmu = fmu_dir / "Driver.fmu"
-    folder, md = component.unzipped(fmu)
+    folder, md = extracted_fmus.unzipped(fmu)
     assert Path(folder).parent == tmp_path / "cache" / "fmus" and md.modelName == "Driver"
     (Path(folder) / "marker").write_text("the same folder")
-    component._UNZIPPED.clear()
+    extracted_fmus._UNZIPPED.clear()
     copy = tmp_path / "copy" / "Driver.fmu"    # the same content elsewhere: the same files
     copy.parent.mkdir()
     shutil.copy(fmu, copy)
-    assert component.unzipped(copy)[0] == folder
+    assert extracted_fmus.unzipped(copy)[0] == folder
     other = tmp_path / "other" / "Driver.fmu"   # one member changed: another folder, extracted whole
     other.parent.mkdir()
     with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(other, "w") as target:
         for item in source.infolist():
             data = source.read(item)
             target.writestr(item, data + b"\n" if item.filename == "modelDescription.xml" else data)
-    changed = component.unzipped(other)[0]
+    changed = extracted_fmus.unzipped(other)[0]
     assert changed != folder and (Path(changed) / "modelDescription.xml").read_bytes().endswith(b"\n")
     assert not (Path(changed) / "marker").exists()
     staging = [p for p in (tmp_path / "cache" / "fmus").iterdir() if p.name.startswith(".") and p.name != ".locks"]
@@ -292,30 +292,30 @@ def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, mon
 def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, monkeypatch):
     import os
     import time
-    from evesc.cosim import component
+    from evesc.support import extracted_fmus
     root = tmp_path / "fmus"
-    monkeypatch.setenv(component.EXTRACTED_VARIABLE, str(root))
-    monkeypatch.setattr(component, "_UNZIPPED", {})
+    monkeypatch.setenv(extracted_fmus.EXTRACTED_VARIABLE, str(root))
+    monkeypatch.setattr(extracted_fmus, "_UNZIPPED", {})
     day = time.time() - 86400
     for i in range(30):
         (root / f"old-{i:02d}").mkdir(parents=True)
         os.utime(root / f"old-{i:02d}", (day + i, day + i))
     for i in range(5):
         (root / f"recent-{i}").mkdir()
-    folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
-    left = sorted(p.name for p in root.iterdir() if p.name != component._LOCKS)
+    folder = Path(extracted_fmus.unzipped(fmu_dir / "Driver.fmu")[0])
+    left = sorted(p.name for p in root.iterdir() if p.name != extracted_fmus._LOCKS)
     # The new one, the five used within the hour, and the newest old ones up to 16 in all.
     assert folder.name in left and all(f"recent-{i}" in left for i in range(5))
-    assert len(left) == component.EXTRACTED_KEPT and "old-29" in left and "old-00" not in left
+    assert len(left) == extracted_fmus.EXTRACTED_KEPT and "old-29" in left and "old-00" not in left
     # Used within the hour or not, never more than EXTRACTED_MAX: every build of the FMUs is another.
-    for i in range(2 * component.EXTRACTED_MAX):
+    for i in range(2 * extracted_fmus.EXTRACTED_MAX):
         (root / f"built-{i:03d}").mkdir()
         os.utime(root / f"built-{i:03d}", (time.time() - i, time.time() - i))
-    component._UNZIPPED.clear()
+    extracted_fmus._UNZIPPED.clear()
     shutil.rmtree(folder)
-    folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
-    left = sorted(p.name for p in root.iterdir() if p.name != component._LOCKS)
-    assert len(left) == component.EXTRACTED_MAX and folder.name in left and "built-000" in left
+    folder = Path(extracted_fmus.unzipped(fmu_dir / "Driver.fmu")[0])
+    left = sorted(p.name for p in root.iterdir() if p.name != extracted_fmus._LOCKS)
+    assert len(left) == extracted_fmus.EXTRACTED_MAX and folder.name in left and "built-000" in left
 
 
 @pytest.mark.parametrize("damage", ["wrapper cut short", "slave script removed", "model description flipped"])
@@ -325,8 +325,8 @@ def test_a_damaged_extracted_fmu_is_extracted_anew_and_the_run_goes_on(fmu_dir, 
     import os
     import subprocess
     import sys
-    from evesc.cosim import component
-    env = {**os.environ, component.EXTRACTED_VARIABLE: str(tmp_path / "fmus")}
+    from evesc.support import extracted_fmus
+    env = {**os.environ, extracted_fmus.EXTRACTED_VARIABLE: str(tmp_path / "fmus")}
     command = [sys.executable, "-m", "evesc.cli", "run", str(ROOT / "scenarios" / "sine_with_dwell.toml"),
                "--no-plots", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "out")]
     first = subprocess.run(command, env=env, capture_output=True, text=True)
@@ -347,7 +347,7 @@ def test_a_damaged_extracted_fmu_is_extracted_anew_and_the_run_goes_on(fmu_dir, 
     notes = [line for line in again.stderr.splitlines() if "damaged" in line]
     assert len(notes) == 1 and "extracting it anew" in notes[0] and "EvVehicle" in notes[0], again.stderr
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["passed"]
-    assert component._damage(vehicle, _members(fmu_dir / "EvVehicle.fmu")) is None
+    assert extracted_fmus._damage(vehicle, _members(fmu_dir / "EvVehicle.fmu")) is None
 
 
 def _members(fmu: Path):
@@ -362,35 +362,35 @@ def test_an_extracted_fmu_in_use_by_a_running_command_is_never_pruned(fmu_dir, t
     import subprocess
     import sys
     import time
-    from evesc.cosim import component
+    from evesc.support import extracted_fmus
     root = tmp_path / "fmus"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from pathlib import Path; from evesc.cosim import component; "
-         f"print(component.extracted(Path({str(fmu_dir / 'Driver.fmu')!r})), flush=True); sys.stdin.read()"],
-        env={**os.environ, component.EXTRACTED_VARIABLE: str(root)}, stdin=subprocess.PIPE,
+        [sys.executable, "-c", "import sys; from pathlib import Path; from evesc.support import extracted_fmus; "
+         f"print(extracted_fmus.extracted(Path({str(fmu_dir / 'Driver.fmu')!r})), flush=True); sys.stdin.read()"],
+        env={**os.environ, extracted_fmus.EXTRACTED_VARIABLE: str(root)}, stdin=subprocess.PIPE,
         stdout=subprocess.PIPE, text=True)
     try:
         used = Path(holder.stdout.readline().strip())
         assert used.is_dir()
         hours_ago = time.time() - 2 * 3600
         os.utime(used, (hours_ago, hours_ago))
-        for i in range(component.EXTRACTED_MAX + 4):   # newer builds, enough to prune by rank
+        for i in range(extracted_fmus.EXTRACTED_MAX + 4):   # newer builds, enough to prune by rank
             (root / f"newer-{i:02d}").mkdir()
-        component._prune(root, keep=root / "newer-00")
+        extracted_fmus._prune(root, keep=root / "newer-00")
         assert used.is_dir() and (used / "modelDescription.xml").is_file()
-        assert len([p for p in root.iterdir() if not p.name.startswith(".")]) == component.EXTRACTED_MAX + 1
+        assert len([p for p in root.iterdir() if not p.name.startswith(".")]) == extracted_fmus.EXTRACTED_MAX + 1
     finally:
         holder.stdin.close()
         holder.wait(timeout=30)
-    component._prune(root, keep=root / "newer-00")   # once the command has ended, it may go
+    extracted_fmus._prune(root, keep=root / "newer-00")   # once the command has ended, it may go
     assert not used.exists()
 
 
 def test_an_fmu_runs_from_a_temporary_folder_where_the_cache_cannot_be_written(fmu_dir, tmp_path, monkeypatch):
-    from evesc.cosim import component
+    from evesc.support import extracted_fmus
     blocked = tmp_path / "not-a-folder"
     blocked.write_text("")
-    monkeypatch.setenv(component.EXTRACTED_VARIABLE, str(blocked / "fmus"))
-    monkeypatch.setattr(component, "_UNZIPPED", {})
-    folder = Path(component.unzipped(fmu_dir / "Driver.fmu")[0])
+    monkeypatch.setenv(extracted_fmus.EXTRACTED_VARIABLE, str(blocked / "fmus"))
+    monkeypatch.setattr(extracted_fmus, "_UNZIPPED", {})
+    folder = Path(extracted_fmus.unzipped(fmu_dir / "Driver.fmu")[0])
     assert (folder / "modelDescription.xml").is_file() and blocked not in folder.parents

@@ -50,9 +50,9 @@ def warm_imports(mode: str) -> None:
 
 
 def extract_fmus(fmu_dir: str | None) -> None:
-    """Each FMU unzipped once in this process (component.unzipped keeps it); missing ones are left to the
+    """Each FMU unzipped once in this process (support.extracted_fmus.unzipped keeps it); missing ones are left to the
     run, which says what is missing."""
-    from ..cosim.component import unzipped
+    from ..support.extracted_fmus import unzipped
     from ..fmi.build import fmu_paths
     for path in fmu_paths(fmu_dir).values():
         if path.exists():
