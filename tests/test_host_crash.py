@@ -1,7 +1,7 @@
 """The host process survives whatever reaches the FMUs (issue 12, items 1-3).
 
 pythonfmu 0.7 turns an exception leaving a slave call into fmi2Fatal and, on the way, drops its references to
-the instance, its class and its log queue; fmi2FreeInstance drops them again (fmi_slave.py's docstring).
+the instance, its class and its log queue; fmi2FreeInstance drops them again (evesc.fmi.pythonfmu_compat).
 Each case runs in a fresh interpreter with PYTHONMALLOC=debug and gc.collect() between calls, so freed
 objects are overwritten and reused at once: on the code before the fix every case here ended by SIGSEGV.
 """

@@ -12,6 +12,7 @@ from evesc.cosim.remote_ecu import MAGIC, NO_TOKEN, OP_INIT, _N_IN, _REPLY, _REQ
 from evesc.cosim.scenario import Scenario
 from evesc.cosim.system import BY_NAME, parameter_values
 from evesc.fmi.build import build_fmus
+from evesc.fmi import pythonfmu_compat
 from evesc.fmi.model_description import Port
 from evesc.fmi.slave import EvescSlave
 
@@ -118,7 +119,7 @@ def test_an_instance_whose_initialisation_failed_keeps_only_a_shell(fmus):
     assert (len(gc.get_objects()) - objects_before) / 30 < 15    # a shell: a few objects, not hundreds
     shells = [o for o in gc.get_objects() if isinstance(o, EvescSlave) and getattr(o, "_mode", 0) is None]
     assert len(shells) >= 30
-    assert all(set(vars(shell)) <= EvescSlave._KEPT_WHEN_FAILED for shell in shells)
+    assert all(set(vars(shell)) <= pythonfmu_compat.KEPT_WHEN_FAILED for shell in shells)
 
 
 def bad_init(seq, parameters=None, inputs=None, raw=None):

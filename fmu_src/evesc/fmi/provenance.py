@@ -28,8 +28,8 @@ LOADER_PLATFORM = "linux64"             # binaries/<this>/<model>.so is evesc's 
 
 # The modules an FMU runs (its slave script imports exactly these; tests/test_provenance.py checks it):
 # editing any other module (command line, master, analysis) does not make an FMU stale.
-FMU_MODULES = ("__init__", "native/__init__", "fmi/__init__", "fmi/slave", "fmi/model_description",
-               "fmi/fmu_state", "fmi/provenance", "fmi/signals",
+FMU_MODULES = ("__init__", "native/__init__", "fmi/__init__", "fmi/slave", "fmi/pythonfmu_compat",
+               "fmi/model_description", "fmi/fmu_state", "fmi/provenance", "fmi/signals",
                *(f"{package}/__init__" for package in native.COMPILED_PACKAGES),
                *(name.replace(".", "/") for name in native.COMPILED_MODULES))
 

@@ -16,24 +16,9 @@ table, statuses and log messages, getting and setting the complete FMU state (it
 evesc.fmi.fmu_state) and the build-time physics hash. What the model description says of the variables
 (ports, units, the XML) is evesc.fmi.model_description.
 
-How pythonfmu 0.7 maps Python to FMI statuses (read from its C++ wrapper,
-src/pythonfmu/PySlaveInstance.cpp): ``do_step`` returning False is fmi2Discard; any
-exception leaving a call is fmi2Fatal (there is no way to return fmi2Error). So
-run-time failures (bad inputs, solver failure) make ``do_step`` return False with
-an error-level log message, and the instance stays usable; failures in the other
-calls (invalid parameters at exitInitializationMode, a call the state table
-refuses) raise after logging.
-
-Raising into pythonfmu 0.7 is only safe as this module does it: on an exception its
-``handle_py_exception`` calls ``cleanPyObject``, which drops its references to the
-instance, its class and its log queue without clearing the pointers, and the
-instance's destructor (fmi2FreeInstance) drops them again: a use-after-free.
-Every entry point pythonfmu calls therefore catches every exception (BaseException:
-KeyboardInterrupt and SystemExit too), logs it and, before raising a SlaveError in
-its place, gives pythonfmu the extra references it will drop (``_fail``). A
-KeyboardInterrupt that Python's default SIGINT handler raises at the very first
-instruction of a call, before its ``try``, cannot be caught in Python: the evesc
-master replaces that handler by a flag while FMUs run (master.interrupts_deferred).
+What the slaves do only because of how pythonfmu's C++ wrapper treats them (its FMI statuses, the
+references it drops, its rerun of the slave script) is evesc.fmi.pythonfmu_compat, each workaround naming the
+wrapper code it answers.
 
 Only the slaves import this module: the physics never imports pythonfmu.
 """
@@ -47,7 +32,6 @@ import math
 import os
 import sys
 import weakref
-from abc import ABCMeta
 from enum import Enum
 from typing import Any
 
@@ -55,7 +39,7 @@ from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
 from .. import __version__
-from . import fmu_state, provenance
+from . import fmu_state, provenance, pythonfmu_compat
 # The compiled part of a step (stepping.py); SlaveError, first_non_finite and MAX_STEP_SIZE live there, for the
 # slave scripts and the compiled step hooks alike.
 from .stepping import MAX_STEP_SIZE, SlaveError, Stepping, first_non_finite  # noqa: F401
@@ -173,7 +157,7 @@ _FMI_FUNCTIONS = {
 
 def _fmi_call(method):
     """An FMI entry point other than doStep: checked against ALLOWED; any failure (any BaseException) is
-    logged, then raised as a SlaveError with pythonfmu's references compensated (pythonfmu: fmi2Fatal)."""
+    logged, then raised as a SlaveError pythonfmu can take (pythonfmu_compat.failed: fmi2Fatal)."""
     function = _FMI_FUNCTIONS[method.__name__]
 
     @functools.wraps(method)
@@ -182,73 +166,11 @@ def _fmi_call(method):
             self._enter(function)
             return method(self, *args)
         except BaseException as exc:
-            raise self._fail(function, exc) from None
+            raise pythonfmu_compat.failed(self, function, exc) from None
     return call
 
 
-def _class_fmi_call(function: str):
-    """A class-level entry point pythonfmu calls on the class (FMU-state serialization): any failure raises a
-    SlaveError after compensating the references pythonfmu drops from the calling instance. pythonfmu passes
-    no instance, so every live hosted instance of the class is compensated: the caller exactly, any other by
-    one leaked reference (a bounded leak on a failure path, where an uncompensated caller would crash)."""
-    def wrap(method):
-        @functools.wraps(method)
-        def call(cls, *args):
-            try:
-                return method(cls, *args)
-            except BaseException as exc:
-                reason = _reason(exc)
-                for slave in list(cls._hosted_instances):
-                    if type(slave) is cls:
-                        slave._compensate()
-                raise SlaveError(f"{function} failed: {reason}") from None
-        return classmethod(call)
-    return wrap
-
-
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, (SlaveError, fmu_state.FmuStateError)):
-        return str(exc)
-    if isinstance(exc, KeyboardInterrupt):
-        return "interrupted (KeyboardInterrupt)"
-    return f"{type(exc).__name__}: {exc}"
-
-
-class _SlaveClass(ABCMeta):
-    """The slaves' metaclass: a slave script run again by pythonfmu defines no new class.
-
-    pythonfmu 0.7's wrapper, at every fmi2Instantiate, imports the slave script's module and then runs the
-    script once more, in the module's namespace with fresh local variables, to find the class (PySlaveInstance:
-    findClass). It then takes the class from the module, and the new one would be garbage with its table of
-    ports, were it not kept alive by a list of its MRO the wrapper never releases. On that run the class
-    statement therefore gives the module's class again. The wrapper also releases a reference to the
-    module's namespace it never took; the same run gives one back, or the namespace would be freed under the
-    module after as many instances as it had references.
-    """
-
-    def __new__(mcls, name, bases, namespace, **kwargs):
-        frame = sys._getframe(1)   # the statement `class ...:` (the metaclass is called from C)
-        rerun = frame.f_code.co_name == "<module>" and frame.f_locals is not frame.f_globals
-        existing = frame.f_globals.get(name) if rerun else None
-        if (isinstance(existing, _SlaveClass) and existing.__module__ == namespace.get("__module__")
-                and existing.__qualname__ == namespace.get("__qualname__")):
-            if not frame.f_locals.get(_GIVEN_BACK):
-                ctypes.pythonapi.Py_IncRef(ctypes.py_object(frame.f_globals))
-            # The wrapper also keeps a list and strings for every class among the run's local names (the
-            # imported ones too). Without them the rest of the run finds the same objects in the module.
-            frame.f_locals.clear()
-            frame.f_locals[_GIVEN_BACK] = True   # once per run, however many classes it defines
-            cell = namespace.get("__classcell__")
-            if cell is not None:   # a body using super(): its cell must hold the class the statement gives
-                cell.cell_contents = existing
-            return existing
-        return super().__new__(mcls, name, bases, namespace, **kwargs)
-
-
-_GIVEN_BACK = "__evesc_namespace_reference_given_back__"
-
-
-class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
+class EvescSlave(Fmi2Slave, metaclass=pythonfmu_compat.SlaveClass):
     """Base of the evesc slaves: flat buffers, the FMI life cycle, status and log, the FMU state."""
 
     PORTS: tuple[Port, ...] = ()
@@ -258,8 +180,8 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
     license = "MIT"
     version = __version__
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
-    # The instances pythonfmu hosts in this process (for the class-level entry points' compensation).
-    _hosted_instances: "weakref.WeakSet[EvescSlave]" = weakref.WeakSet()
+    # The instances pythonfmu hosts in this process (the class-level entry points give back their references).
+    _hosted_instances: "weakref.WeakSet[EvescSlave]" = pythonfmu_compat.HOSTED
 
     # -- the hooks a slave implements
     def configure(self, values: dict[str, Any]) -> Any:
@@ -284,11 +206,8 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
         super().__init__(**kwargs)
         # Instantiated by the pythonfmu binary (it passes its logger), not by the builder or a test.
         self._hosted = "logger" in kwargs
-        if self._hosted and sys.path and sys.path[0] == self.resources:
-            # pythonfmu put the FMU's resources first on sys.path to import the slave script, and never takes
-            # them away: one entry more per instance. The imports are done (the package's own modules come
-            # from its __path__), so the entry goes. fmi2Reset makes a new slave without a new entry.
-            del sys.path[0]
+        if self._hosted:
+            pythonfmu_compat.forget_resources_path(self.resources)
         # Nonzero while stepping: the FMU's loader then answers fmi2GetReal and fmi2SetReal (share_reals).
         self._stepping_flag = ctypes.c_int(0)
         self._become(INSTANTIATED)
@@ -368,10 +287,11 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
             # pythonfmu passes a value reference as a C int: 0xFFFFFFFF arrives as -1, an index from the end.
             if vrs and not (min(vrs) >= 0 and max(vrs) < len(buffer)):
                 bad = next(vr for vr in vrs if not 0 <= vr < len(buffer))
-                raise SlaveError(f"value reference {bad % 2 ** 32} is not a Real variable")
+                raise SlaveError(f"value reference {pythonfmu_compat.value_reference(bad)} is not a Real "
+                                 f"variable")
             return [buffer[vr] for vr in vrs]
         except BaseException as exc:
-            raise self._fail("fmi2GetReal", exc) from None
+            raise pythonfmu_compat.failed(self, "fmi2GetReal", exc) from None
 
     def set_real(self, vrs, values):
         try:
@@ -384,7 +304,7 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
             # Parameters before exitInitializationMode, then the tunable ones; inputs always.
             self._set(float, vrs, values)
         except BaseException as exc:
-            raise self._fail("fmi2SetReal", exc) from None
+            raise pythonfmu_compat.failed(self, "fmi2SetReal", exc) from None
 
     def _get(self, kind, vrs):
         if self._dirty and self._mode is INITIALIZATION:
@@ -393,7 +313,8 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
         values = []
         for vr in vrs:
             if not 0 <= vr - offset < len(buffer):
-                raise SlaveError(f"value reference {vr % 2 ** 32} is not a {TYPE_NAME[kind]} variable")
+                raise SlaveError(f"value reference {pythonfmu_compat.value_reference(vr)} is not a "
+                                 f"{TYPE_NAME[kind]} variable")
             values.append(buffer[vr - offset])
         return values
 
@@ -523,7 +444,8 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
     def _step_failed(self, current_time, step_size, exc: BaseException) -> None:
         """Why a doStep was refused, logged (never raises)."""
         try:
-            self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: {_reason(exc)}")
+            self._log_error(f"fmi2DoStep from t = {current_time!r} s over {step_size!r} s failed: "
+                            f"{pythonfmu_compat.reason(exc)}")
         except BaseException:
             pass
 
@@ -540,45 +462,6 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
         if self._mode not in ALLOWED[call]:
             allowed = " or ".join(sorted(mode.value for mode in ALLOWED[call]))
             raise SlaveError(f"{call} is not allowed in the {self._mode.value} state (only {allowed})")
-
-    def _fail(self, call: str, exc: BaseException) -> SlaveError:
-        """Log the failure of an entry point and return the SlaveError to raise into pythonfmu in its place,
-        with pythonfmu's references compensated. Never raises itself."""
-        reason = _reason(exc)
-        try:
-            self._log_error(f"{call} failed: {reason}")
-        except BaseException:
-            pass
-        self._compensate()
-        self._shed()
-        return SlaveError(f"{call} failed: {reason}")
-
-    # What an instance that failed keeps: what pythonfmu, the loader and the log of a later call need.
-    _KEPT_WHEN_FAILED = frozenset(("instance_name", "resources", "visible", "log_queue", "_hosted", "_mode",
-                                   "_stepping_flag"))
-
-    def _shed(self) -> None:
-        """Drop everything but a shell from a hosted instance whose call failed. pythonfmu reports the failure
-        as fmi2Fatal, after which FMI 2.0 allows nothing but fmi2FreeInstance, and the evesc loader never
-        forwards that free (pythonfmu would release objects a second time): the instance stays in memory for
-        the process's life, so it keeps only what a refused later call needs to say so."""
-        if not self._hosted:
-            return
-        try:
-            self._stepping_flag.value = 0
-            # A new, small namespace: a dict emptied key by key keeps its size.
-            self.__dict__ = {name: value for name, value in vars(self).items() if name in self._KEPT_WHEN_FAILED}
-            self._mode = None
-        except BaseException:
-            pass
-
-    def _compensate(self) -> None:
-        if self._hosted:
-            # pythonfmu 0.7 releases its references to the instance, its class and its log queue once when an
-            # exception reaches it and once more at fmi2FreeInstance. Give it the extra references it will drop,
-            # so the host survives freeing the instance (it would otherwise free live objects).
-            for obj in (self, type(self), self.log_queue):
-                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
     # -- FMU state: everything that determines the future, JSON-ready (evesc.fmi.fmu_state)
     @_fmi_call
@@ -612,10 +495,10 @@ class EvescSlave(Fmi2Slave, metaclass=_SlaveClass):
         except Exception as exc:
             raise SlaveError(f"the FMU state's model state is damaged ({type(exc).__name__}: {exc})") from None
 
-    @_class_fmi_call("fmi2SerializeFMUstate")
+    @pythonfmu_compat.class_entry_point("fmi2SerializeFMUstate")
     def _fmu_state_to_bytes(cls, state) -> bytes:
         return fmu_state.to_bytes(state)
 
-    @_class_fmi_call("fmi2DeSerializeFMUstate")
+    @pythonfmu_compat.class_entry_point("fmi2DeSerializeFMUstate")
     def _fmu_state_from_bytes(cls, data) -> dict:
         return fmu_state.from_bytes(data)
