@@ -49,7 +49,7 @@ def one_instance(fmus, model):
     comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
     comp.call("fmi2ExitInitializationMode", comp.slave.exitInitializationMode)
     comp.step(0.0, 0.001)
-    comp.pull()
+    comp.get_outputs()
     comp.free()
 
 

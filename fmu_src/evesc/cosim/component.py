@@ -68,7 +68,7 @@ class Component:
         self._component = None   # the fmi2Component, once instantiated
         self._initialized = False   # fmi2ExitInitializationMode succeeded: fmi2Terminate is allowed
         self.steps = 0
-        self._pushed = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
+        self._inputs_set = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
 
     def instantiate(self) -> None:
         def logger(env, instance, status, category, message):
@@ -120,40 +120,40 @@ class Component:
         return CosimError(f"{self.name}: {what}\n  FMU log:\n    {log}")
 
     # The lean path: raw calls on preallocated arrays.
-    def push(self) -> None:
+    def set_inputs(self) -> None:
         values = bytes(self.in_buf)
-        if values == self._pushed:
+        if values == self._inputs_set:
             return   # an FMU keeps its inputs until they are set again (FMI 2.0)
         if self._set_real(self._component_arg, self.in_vr, self._in_count, self.in_buf) > _FMI_WARNING:
             raise self.error("fmi2SetReal returned an error")
-        self._pushed = values
+        self._inputs_set = values
 
     def raw_calls(self) -> tuple[int, int, int, int]:
         """The fmi2Component and the addresses of its fmi2SetReal, fmi2GetReal and fmi2DoStep, for the master's
-        loop in C (fixed_loop.py), which calls them as push, pull and step do."""
+        loop in C (fixed_loop.py), which calls them as set_inputs, get_outputs and step do."""
         def address(function) -> int:
             return ctypes.cast(function, ctypes.c_void_p).value
         return self._component, address(self._set_real), address(self._get_real), address(self._do_step)
 
     @property
-    def pushed(self) -> bytes | None:
+    def inputs_set(self) -> bytes | None:
         """The input values last set (None: unknown, set them next time); the C loop reads and hands it back."""
-        return self._pushed
+        return self._inputs_set
 
-    @pushed.setter
-    def pushed(self, values: bytes | None) -> None:
-        self._pushed = values
+    @inputs_set.setter
+    def inputs_set(self, values: bytes | None) -> None:
+        self._inputs_set = values
 
     def forget_inputs(self) -> None:
         """The FMU's inputs may differ from the last ones set (its state was restored): set them next time."""
-        self._pushed = None
+        self._inputs_set = None
 
     def step(self, t: float, h: float) -> None:
         self.steps += 1
         if self._do_step(self._component, t, h, 1) > _FMI_WARNING:
             raise self.error(f"fmi2DoStep at t = {t:.6g} s returned an error")
 
-    def pull(self) -> None:
+    def get_outputs(self) -> None:
         if self._get_real(self._component_arg, self.out_vr, self._out_count, self.out_buf) > _FMI_WARNING:
             raise self.error("fmi2GetReal returned an error")
 

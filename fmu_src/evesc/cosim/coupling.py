@@ -5,7 +5,7 @@ Every coupling has the same three calls:
   controller, each leaving initialisation once its inputs are set);
 - ``communicate(t, h)``: the exchange at communication point t, after which every output buffer describes t
   (what an observer records);
-- ``do_step(t, h)``: advance the system from t to t + h.
+- ``advance(t, h)``: the system from t to t + h.
 
 The sampled blocks (the steering robot, the ECU) step once per period (multirate: ``decimation`` steps of
 the plant), sampling their inputs at its start. The plant's inputs are extrapolated to the middle of the
@@ -38,14 +38,14 @@ class _Coupling:
 
     def initialize(self) -> None:
         self.plant.call("fmi2ExitInitializationMode", self.plant.slave.exitInitializationMode)
-        self.plant.pull()
+        self.plant.get_outputs()
         for block in (self.driver, self.ecu):
             self.route(block)
-            block.push()
+            block.set_inputs()
             block.call("fmi2ExitInitializationMode", block.slave.exitInitializationMode)
-            block.pull()
+            block.get_outputs()
         # Samples of the plant's inputs, time-stamped with the instant they were computed for.
-        self.plant_inputs.push(0.0, self.sampled_plant_inputs())
+        self.plant_inputs.add_sample(0.0, self.sampled_plant_inputs())
 
     def route(self, target: Component) -> None:
         buf = target.in_buf
@@ -73,20 +73,20 @@ class GaussSeidel(_Coupling):
                 buf = block.in_buf
                 for source, j, i in wiring:
                     buf[i] = source[j]
-                block.push()
+                block.set_inputs()
                 block.step(t, h * every)
-                block.pull()
+                block.get_outputs()
 
-    def do_step(self, t: float, h: float) -> None:
+    def advance(self, t: float, h: float) -> None:
         if self.hold:
             self.route(self.plant)
         else:
             if t != 0.0:   # at t = 0 the samples were taken at initialisation
-                self.plant_inputs.push(t, self.sampled_plant_inputs())
+                self.plant_inputs.add_sample(t, self.sampled_plant_inputs())
             self.set_plant_inputs(self.plant_inputs.at(t + 0.5 * h))
-        self.plant.push()
+        self.plant.set_inputs()
         self.plant.step(t, h)
-        self.plant.pull()
+        self.plant.get_outputs()
 
 
 class Jacobi(_Coupling):
@@ -95,25 +95,25 @@ class Jacobi(_Coupling):
     def communicate(self, t: float, h: float) -> None:
         pass   # the blocks' outputs of the last step stand for t
 
-    def do_step(self, t: float, h: float) -> None:
+    def advance(self, t: float, h: float) -> None:
         held = None if self.hold else self.plant_inputs.at(t + 0.5 * h)
         if self.hold:
             self.route(self.plant)   # the driver's and the controller's outputs at t, not yet stepped
         due = [(block, every) for block, every, _ in self.sampled if every == 1 or self.due(every, t)]
         for block, _ in due:
             self.route(block)
-            block.push()
+            block.set_inputs()
         if held is not None:
             self.set_plant_inputs(held)
-        self.plant.push()
+        self.plant.set_inputs()
         for block, every in due:
             block.step(t, h * every)
         self.plant.step(t, h)
         for block, _ in due:
-            block.pull()
-        self.plant.pull()
+            block.get_outputs()
+        self.plant.get_outputs()
         if t != 0.0 and not self.hold:   # sampled at t from the outputs at t
-            self.plant_inputs.push(t, self.sampled_plant_inputs())
+            self.plant_inputs.add_sample(t, self.sampled_plant_inputs())
 
 
 # Plant outputs whose step-doubling difference the adaptive step controls.
@@ -131,7 +131,7 @@ class SavedStates:
     def restore(self) -> None:
         for name, comp in self.comps.items():
             comp.call("fmi2SetFMUstate", comp.slave.setFMUstate, self.states[name])
-            comp.pull()  # the master's copy of the outputs goes back with the FMU
+            comp.get_outputs()  # the master's copy of the outputs goes back with the FMU
             comp.forget_inputs()
         self.coupling.plant_inputs.restore(self.history)
 
@@ -161,7 +161,7 @@ class AdaptiveStep:
         self.rejected = 0
         self.steps_taken: list[float] = []   # the accepted steps
 
-    def do_step(self, t: float, end: float) -> float:
+    def attempt(self, t: float, end: float) -> float:
         """One attempt from t: the step kept (its rows recorded), or 0.0 when it was rejected."""
         step = min(self.h, self.cfg.max_step, end - t)
         for period in self.periods:
@@ -193,7 +193,7 @@ class AdaptiveStep:
         for step in steps:
             self.coupling.communicate(t, step)
             rows.append(self.recorder.snapshot(t))
-            self.coupling.do_step(t, step)
+            self.coupling.advance(t, step)
             t += step
         v_out = self.coupling.plant.out_buf
         return [v_out[i] for i in self.watched]

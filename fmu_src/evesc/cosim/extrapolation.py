@@ -24,7 +24,7 @@ class Extrapolator:
         times, values = saved
         self.times, self.values = list(times), [list(v) for v in values]
 
-    def push(self, t: float, values) -> None:
+    def add_sample(self, t: float, values) -> None:
         self.times.append(t)
         self.values.append(list(values))
         if len(self.times) > self.order + 1:

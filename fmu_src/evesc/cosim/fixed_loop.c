@@ -33,8 +33,8 @@ typedef struct {
     size_t n_out;
     double *out_buf;
     const double **sources;   /* n_in: the output each input is routed from */
-    double *pushed;           /* n_in: the inputs last set, valid if has_pushed */
-    int has_pushed;
+    double *inputs_set;       /* n_in: the inputs last set, valid if has_inputs_set */
+    int has_inputs_set;
     long every;               /* a sampled block steps when its period of `every` steps begins */
     long steps;               /* doSteps made */
 } evesc_block;
@@ -57,19 +57,19 @@ static void route(evesc_block *b)
 }
 
 /* fmi2SetReal of the inputs unless they are the bytes set last (an FMU keeps its inputs: FMI 2.0). */
-static int push(evesc_block *b)
+static int set_inputs(evesc_block *b)
 {
     size_t bytes = b->n_in * sizeof(double);
     int status;
-    if (b->has_pushed && memcmp(b->pushed, b->in_buf, bytes) == 0) return 0;
+    if (b->has_inputs_set && memcmp(b->inputs_set, b->in_buf, bytes) == 0) return 0;
     status = b->set_real(b->component, b->in_vr, b->n_in, b->in_buf);
     if (status > FMI2_WARNING) return status;
-    memcpy(b->pushed, b->in_buf, bytes);
-    b->has_pushed = 1;
+    memcpy(b->inputs_set, b->in_buf, bytes);
+    b->has_inputs_set = 1;
     return 0;
 }
 
-static int get(evesc_block *b)
+static int get_outputs(evesc_block *b)
 {
     int status = b->get_real(b->component, b->out_vr, b->n_out, b->out_buf);
     return status > FMI2_WARNING ? status : 0;
@@ -127,16 +127,16 @@ int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], s
     for (k = k0; k < k1; k++) {
         double t = (double)k * h, t_next = (double)(k + 1) * h;
         route(plant);
-        TRY(CALL_SET, 0, t, push(plant));
+        TRY(CALL_SET, 0, t, set_inputs(plant));
         TRY(CALL_STEP, 0, t, step_block(plant, t, h));
-        TRY(CALL_GET, 0, t, get(plant));
+        TRY(CALL_GET, 0, t, get_outputs(plant));
         for (i = 0; i < n_sampled; i++) {   /* then each block due at t + h samples the plant's outputs there */
             evesc_block *b = sampled[i];
             if (!due(b->every, t_next, grid)) continue;
             route(b);
-            TRY(CALL_SET, 1 + i, t_next, push(b));
+            TRY(CALL_SET, 1 + i, t_next, set_inputs(b));
             TRY(CALL_STEP, 1 + i, t_next, step_block(b, t_next, h * (double)b->every));
-            TRY(CALL_GET, 1 + i, t_next, get(b));
+            TRY(CALL_GET, 1 + i, t_next, get_outputs(b));
         }
         write_row(&rows, t_next, recorded, n_recorded);
     }
@@ -159,16 +159,16 @@ int evesc_jacobi_steps(evesc_block *plant, evesc_block *const sampled[], size_t 
         for (i = 0; i < n_sampled; i++) {
             if (!due(sampled[i]->every, t, grid)) continue;
             route(sampled[i]);
-            TRY(CALL_SET, 1 + i, t, push(sampled[i]));
+            TRY(CALL_SET, 1 + i, t, set_inputs(sampled[i]));
         }
-        TRY(CALL_SET, 0, t, push(plant));
+        TRY(CALL_SET, 0, t, set_inputs(plant));
         for (i = 0; i < n_sampled; i++)
             if (due(sampled[i]->every, t, grid))
                 TRY(CALL_STEP, 1 + i, t, step_block(sampled[i], t, h * (double)sampled[i]->every));
         TRY(CALL_STEP, 0, t, step_block(plant, t, h));
         for (i = 0; i < n_sampled; i++)
-            if (due(sampled[i]->every, t, grid)) TRY(CALL_GET, 1 + i, t, get(sampled[i]));
-        TRY(CALL_GET, 0, t, get(plant));
+            if (due(sampled[i]->every, t, grid)) TRY(CALL_GET, 1 + i, t, get_outputs(sampled[i]));
+        TRY(CALL_GET, 0, t, get_outputs(plant));
         write_row(&rows, (double)(k + 1) * h, recorded, n_recorded);
     }
     return 0;

@@ -37,8 +37,8 @@ class Block(ctypes.Structure):
     _fields_ = [("component", ctypes.c_void_p), ("set_real", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
                 ("do_step", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
                 ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p), ("n_out", ctypes.c_size_t),
-                ("out_buf", ctypes.c_void_p), ("sources", ctypes.c_void_p), ("pushed", ctypes.c_void_p),
-                ("has_pushed", ctypes.c_int), ("every", ctypes.c_long), ("steps", ctypes.c_long)]
+                ("out_buf", ctypes.c_void_p), ("sources", ctypes.c_void_p), ("inputs_set", ctypes.c_void_p),
+                ("has_inputs_set", ctypes.c_int), ("every", ctypes.c_long), ("steps", ctypes.c_long)]
 
 
 class Failure(ctypes.Structure):
@@ -148,23 +148,23 @@ class _Blocks:
             sources = (ctypes.c_void_p * max(1, len(wiring)))()
             for source, j, i in wiring:
                 sources[i] = ctypes.addressof(source) + j * ctypes.sizeof(ctypes.c_double)
-            pushed = (ctypes.c_double * max(1, len(comp.in_buf)))()
-            if comp.pushed is not None:
-                ctypes.memmove(pushed, comp.pushed, len(comp.pushed))
+            inputs_set = (ctypes.c_double * max(1, len(comp.in_buf)))()
+            if comp.inputs_set is not None:
+                ctypes.memmove(inputs_set, comp.inputs_set, len(comp.inputs_set))
             record = Block(*comp.raw_calls(), ctypes.addressof(comp.in_vr), len(comp.in_buf),
                            ctypes.addressof(comp.in_buf), ctypes.addressof(comp.out_vr), len(comp.out_buf),
-                           ctypes.addressof(comp.out_buf), ctypes.addressof(sources), ctypes.addressof(pushed),
-                           int(comp.pushed is not None), every.get(comp.name, 1), 0)
+                           ctypes.addressof(comp.out_buf), ctypes.addressof(sources), ctypes.addressof(inputs_set),
+                           int(comp.inputs_set is not None), every.get(comp.name, 1), 0)
             self.records.append(record)
-            self._keep += [sources, pushed]
+            self._keep += [sources, inputs_set]
 
     def hand_back(self) -> None:
         """What the loop changed, back to the components: their doStep counts and the inputs last set."""
         for comp, record in zip(self.components, self.records):
             comp.steps += record.steps
             record.steps = 0
-            if record.has_pushed:
-                comp.pushed = ctypes.string_at(record.pushed, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
+            if record.has_inputs_set:
+                comp.inputs_set = ctypes.string_at(record.inputs_set, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
 
 
 def usable(coupling, comps) -> bool:
@@ -176,11 +176,11 @@ def usable(coupling, comps) -> bool:
             and all(type(comp) is Component for comp in comps.values()))
 
 
-def run(loops, coupling, recorder, others, n_steps: int, h: float, pending) -> None:
+def run(c_loops, coupling, recorder, others, n_steps: int, h: float, pending) -> None:
     """run_fixed's loop from the first step on (after the exchange and the row at 0): n_steps steps of h,
     their rows into `recorder`; `others` (observers such as the CSV stream) see each block of steps.
-    loops: available()'s."""
-    steps_function = loops[type(coupling).__name__]
+    c_loops: available()'s."""
+    c_loop = c_loops[type(coupling).__name__]
     blocks = _Blocks(coupling)
     plant, sampled = blocks.records[0], blocks.records[1:]
     sampled_array = (ctypes.POINTER(Block) * max(1, len(sampled)))(*(ctypes.pointer(b) for b in sampled))
@@ -195,7 +195,7 @@ def run(loops, coupling, recorder, others, n_steps: int, h: float, pending) -> N
         for k0 in range(0, n_steps, BLOCK_STEPS):
             pending.check()
             k1 = min(n_steps, k0 + BLOCK_STEPS)
-            status = steps_function(ctypes.byref(plant), ctypes.addressof(sampled_array), len(sampled),
+            status = c_loop(ctypes.byref(plant), ctypes.addressof(sampled_array), len(sampled),
                                     ctypes.addressof(recorded_array), len(recorded), k0, k1, h, coupling.step,
                                     ctypes.addressof(rows), ctypes.byref(failure))
             done = (failure.k if status else k1) - k0

@@ -87,18 +87,18 @@ def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, obj
         comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
 
 
-def run_fixed(coupling, observers, n_steps: int, h: float, pending, c_steps=None) -> dict:
+def run_fixed(coupling, observers, n_steps: int, h: float, pending, c_loops=None) -> dict:
     """The fixed step H: the exchange at every point k H, the observers, then the step to the next point.
-    c_steps: fixed_loop.available(), to make the steps in C (observers[0] is then the recorder)."""
+    c_loops: fixed_loop.available(), to make the steps in C (observers[0] is then the recorder)."""
     coupling.communicate(0.0, h)
     for observer in observers:
         observer.observe(0, 0.0)
-    if c_steps is not None:
-        fixed_loop.run(c_steps, coupling, observers[0], observers[1:], n_steps, h, pending)
+    if c_loops is not None:
+        fixed_loop.run(c_loops, coupling, observers[0], observers[1:], n_steps, h, pending)
     else:
         for k in range(n_steps):
             pending.check()
-            coupling.do_step(k * h, h)
+            coupling.advance(k * h, h)
             coupling.communicate((k + 1) * h, h)   # the last point only samples, for the last row
             for observer in observers:
                 observer.observe(k + 1, (k + 1) * h)
@@ -112,7 +112,7 @@ def run_adaptive(stepper: AdaptiveStep, recorder: Recorder, end: float, pending)
     t = 0.0
     while end - t > 1e-12 * max(1.0, end):
         pending.check()
-        t += stepper.do_step(t, end)
+        t += stepper.attempt(t, end)
     stepper.coupling.communicate(t, stepper.h)
     recorder.observe(0, t)
     # doSteps made (fmu_steps): three trial steps of every FMU per attempt (the full step, then the two half

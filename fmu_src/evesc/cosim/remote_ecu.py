@@ -103,9 +103,9 @@ class EcuServer:
         comp.set_parameters(parameters)
         comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
         comp.in_buf[:] = inputs
-        comp.push()
+        comp.set_inputs()
         comp.call("fmi2ExitInitializationMode", comp.slave.exitInitializationMode)
-        comp.pull()
+        comp.get_outputs()
         return tuple(comp.out_buf)
 
     def _free(self) -> None:
@@ -156,9 +156,9 @@ class EcuServer:
             if op == OP_STEP:
                 comp = self.component
                 comp.in_buf[:] = _INPUTS.unpack(payload)
-                comp.push()
+                comp.set_inputs()
                 comp.step(t, h)
-                comp.pull()
+                comp.get_outputs()
                 outputs = tuple(comp.out_buf)
             else:
                 self._end_session()
@@ -262,7 +262,7 @@ class _RemoteSlave:
 
 
 class RemoteController:
-    """Stands in for the EscController Component in the master: same buffers, same push/step/pull/free,
+    """Stands in for the EscController Component in the master: same buffers, same set_inputs/step/get_outputs/free,
     the same count of doSteps made (`steps`)."""
 
     name = "EscController"
@@ -307,10 +307,10 @@ class RemoteController:
         except RemoteEcuError as exc:
             raise RemoteEcuError(f"EscController at {self.url}: {what} failed: {exc}") from None
 
-    def push(self) -> None:
+    def set_inputs(self) -> None:
         pass                                  # the inputs travel with the STEP request
 
-    def pull(self) -> None:
+    def get_outputs(self) -> None:
         pass                                  # the outputs came back with the reply
 
     def step(self, t: float, h: float) -> None:
