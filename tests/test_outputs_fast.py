@@ -135,8 +135,8 @@ def test_a_csv_helper_that_dies_leaves_nothing_and_says_why(tmp_path, monkeypatc
     when the writer stops (a stop it once missed, and waited for ever)."""
     import signal
     import struct
-    from types import SimpleNamespace
-    from evesc.cosim.observers import CsvStream
+    import ctypes
+    from evesc.cosim.observers import CsvStream, Recorder
     monkeypatch.setattr(CsvStream, "QUEUED", 1)
 
     def waited_for_ever(signum, frame):
@@ -147,12 +147,12 @@ def test_a_csv_helper_that_dies_leaves_nothing_and_says_why(tmp_path, monkeypatc
         for attempt in range(5):
             folder = tmp_path / str(attempt)
             folder.mkdir()
-            recorder = SimpleNamespace(rows=[], width=3)
+            recorder = Recorder([(ctypes.c_double * 2)()])   # rows of 3: the time and two outputs
             stream = CsvStream(folder / "timeseries.csv", recorder)
             stream.proc.kill()
             stream.proc.wait()
             for k in range(CsvStream.BLOCK * 8):   # more blocks than may wait
-                recorder.rows.append(struct.pack("3d", k, 1.0, 2.0))
+                recorder.add_rows([struct.pack("3d", k, 1.0, 2.0)])
                 stream.observe(k, float(k))
             assert stream.finish() == {"timeseries.csv": "the CSV writer process died (SIGKILL, signal 9)"}
             assert stream.failure == "the CSV writer process died (SIGKILL, signal 9)"

@@ -1,13 +1,13 @@
-"""Co-simulation algorithms: how the three FMUs exchange values and advance, as strategies of the master.
+"""Co-simulation algorithms: how the system's FMUs exchange values and advance, as strategies of the master.
 
 Every coupling has the same three calls:
-- ``initialize()``: the consistent initial exchange, in Gauss-Seidel order (the plant, the driver, the
-  controller, each leaving initialisation once its inputs are set);
+- ``initialize()``: the consistent initial exchange, in Gauss-Seidel order (the plant, then each sampled
+  block in the system table's order, each leaving initialisation once its inputs are set);
 - ``communicate(t, h)``: the exchange at communication point t, after which every output buffer describes t
   (what an observer records);
 - ``advance(t, h)``: the system from t to t + h.
 
-The sampled blocks (the steering robot, the ECU) step once per period (multirate: ``decimation`` steps of
+The sampled blocks (here the steering robot and the ECU) step once per period (multirate: ``decimation`` steps of
 the plant), sampling their inputs at its start. The plant's inputs are extrapolated to the middle of the
 step they are held over (extrapolation.py); order 0 copies the latest samples straight across.
 """
@@ -17,29 +17,43 @@ from __future__ import annotations
 from .component import Component, CosimError
 from .extrapolation import Extrapolator
 from ..control.schedule import next_sample_time
-from .system import PLANT, feeding
+from .system import CONNECTIONS, FMUS, Connection, Fmu
 
 
 class _Coupling:
-    """The wiring and the initial exchange both couplings share."""
+    """The wiring and the initial exchange both couplings share.
 
-    def __init__(self, comps: dict[str, Component], extrapolation: int, every: dict[str, int], step: float):
-        self.plant, self.driver, self.ecu = comps[PLANT], comps["Driver"], comps["EscController"]
+    The roles come from the system table, not from names: its one continuous FMU (no sample period) is the
+    plant, and every other FMU is a sampled block, in the table's (Gauss-Seidel) order.
+    """
+
+    def __init__(self, comps: dict[str, Component], extrapolation: int, every: dict[str, int], step: float,
+                 fmus: tuple[Fmu, ...] = FMUS, connections: tuple[Connection, ...] = CONNECTIONS):
+        continuous = [fmu.name for fmu in fmus if fmu.sample_period_key is None]
+        if len(continuous) != 1:
+            raise CosimError(f"a coupling needs exactly one continuous FMU, the system has {continuous}")
+        self.plant = comps[continuous[0]]
         outputs = {name: comp.out_buf for name, comp in comps.items()}
         # (source output buffer, its index, the target's input index) of every input of each FMU
-        self.wiring = {name: [(outputs[c.source], c.source_index, c.target_index) for c in feeding(name)]
-                       for name in comps}
+        self.wiring = {name: [(outputs[c.source], c.source_index, c.target_index)
+                              for c in connections if c.target == name] for name in comps}
         self.plant_inputs = Extrapolator(extrapolation)
         self.hold = extrapolation == 0
-        self.driver_every, self.ecu_every, self.step = every["Driver"], every["EscController"], step
+        self.step = step
         # The sampled blocks in Gauss-Seidel order with their periods in steps and their wiring: looked up
         # once here, not at every communication point.
-        self.sampled = tuple((block, every[block.name], self.wiring[block.name]) for block in (self.driver, self.ecu))
+        self.sampled = tuple((comps[fmu.name], every[fmu.name], self.wiring[fmu.name])
+                             for fmu in fmus if fmu.name != self.plant.name)
+
+    @property
+    def decimation(self) -> dict[str, int]:
+        """Communication steps per doStep of each sampled block."""
+        return {block.name: every for block, every, _ in self.sampled}
 
     def initialize(self) -> None:
         self.plant.call("fmi2ExitInitializationMode", self.plant.slave.exitInitializationMode)
         self.plant.get_outputs()
-        for block in (self.driver, self.ecu):
+        for block, _, _ in self.sampled:
             self.route(block)
             block.set_inputs()
             block.call("fmi2ExitInitializationMode", block.slave.exitInitializationMode)
@@ -56,11 +70,11 @@ class _Coupling:
         return every == 1 or round(t / self.step) % every == 0
 
     def sampled_plant_inputs(self) -> list[float]:
-        return [source[j] for source, j, _ in self.wiring[PLANT]]
+        return [source[j] for source, j, _ in self.wiring[self.plant.name]]
 
     def set_plant_inputs(self, values: list[float]) -> None:
         buf = self.plant.in_buf
-        for (_, _, i), value in zip(self.wiring[PLANT], values):
+        for (_, _, i), value in zip(self.wiring[self.plant.name], values):
             buf[i] = value
 
 
@@ -184,7 +198,7 @@ class AdaptiveStep:
                 raise CosimError(f"the adaptive step fell below min_step = {self.cfg.min_step} s at t = {t:.6g} s "
                                  f"(error {error:.3g} times the tolerance)")
             return 0.0
-        self.recorder.rows.extend(rows)
+        self.recorder.add_rows(rows)
         self.steps_taken.append(step)
         return step
 

@@ -200,7 +200,7 @@ def run(c_loops, coupling, recorder, others, n_steps: int, h: float, pending) ->
                                     ctypes.addressof(rows), ctypes.byref(failure))
             done = (failure.k if status else k1) - k0
             raw = ctypes.string_at(rows, done * row_bytes)
-            recorder.rows.extend(raw[i:i + row_bytes] for i in range(0, len(raw), row_bytes))
+            recorder.add_rows(raw[i:i + row_bytes] for i in range(0, len(raw), row_bytes))
             if status:
                 comp = blocks.components[failure.block]
                 what = (f"fmi2DoStep at t = {failure.time:.6g} s returned an error" if failure.call == 2

@@ -104,7 +104,7 @@ def run_fixed(coupling, observers, n_steps: int, h: float, pending, c_loops=None
                 observer.observe(k + 1, (k + 1) * h)
     # doSteps made (fmu_steps): the plant at every step, each sampled block at its instants, the final
     # point's sampling included.
-    return {"steps": n_steps, "decimation": {"Driver": coupling.driver_every, "EscController": coupling.ecu_every}}
+    return {"steps": n_steps, "decimation": coupling.decimation}
 
 
 def run_adaptive(stepper: AdaptiveStep, recorder: Recorder, end: float, pending) -> dict:

@@ -25,23 +25,34 @@ _SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each
 
 
 class Recorder:
-    """Rows of (time, plant outputs, driver outputs, controller outputs), the columns of the monolithic run.
+    """Rows of (time, the outputs of every FMU in the system's order), the columns of the monolithic run.
 
     A row is kept as the raw bytes of the exchange buffers (one copy, no float objects, nothing for the
-    garbage collector to traverse) and decoded once, at the end.
+    garbage collector to traverse) and decoded once, at the end. Loops that make rows themselves (the C
+    loop, the adaptive step's accepted half steps) hand them over with add_rows.
     """
 
     def __init__(self, output_buffers):
-        self.buffers = list(output_buffers)   # in the order of the columns: plant, driver, controller
+        self.buffers = list(output_buffers)   # in the order of the columns
         self.width = 1 + sum(len(b) for b in self.buffers)
         self.rows: list[bytes] = []
 
     def snapshot(self, t: float) -> bytes:
-        v, d, c = self.buffers
-        return b"".join((_TIME.pack(t), v, d, c))
+        return b"".join((_TIME.pack(t), *self.buffers))
 
     def observe(self, k: int, t: float) -> None:
         self.rows.append(self.snapshot(t))
+
+    def add_rows(self, rows) -> None:
+        """Rows made elsewhere, each the bytes of one row (snapshot's layout)."""
+        self.rows.extend(rows)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def on_grid(self, start: int, every: int) -> bytes:
+        """The rows from `start` on whose index is a multiple of `every`, joined (an output interval)."""
+        return b"".join(self.rows[start + (-start % every)::every])
 
     def result(self, wall_time_s: float, extra: dict, missing: dict[str, str] | None = None) -> Result:
         data = np.frombuffer(bytearray(b"".join(self.rows)), dtype=float).reshape(len(self.rows), self.width)
@@ -151,14 +162,12 @@ class CsvStream:
         self.writer.start()
 
     def observe(self, k: int, t: float) -> None:
-        if len(self.recorder.rows) - self.sent >= self.BLOCK:
+        if len(self.recorder) - self.sent >= self.BLOCK:
             self._send()
 
     def _send(self) -> None:
-        rows, start = self.recorder.rows, self.sent
-        first = -start % self.every   # the first row in the block that lies on the output grid
-        block = b"".join(rows[start + first::self.every])
-        self.sent = len(rows)
+        block = self.recorder.on_grid(self.sent, self.every)
+        self.sent = len(self.recorder)
         with self.changed:
             # A writer that stopped (the helper is gone) takes no more: finish() then says why.
             while not self.changed.wait_for(lambda: len(self.waiting) < self.QUEUED or self.stopped,
