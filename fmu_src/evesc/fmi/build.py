@@ -6,7 +6,7 @@ build-time physics hash as resources/evesc_build.json and a generated
 documentation/index.html. Units, descriptions and the default experiment are
 written into modelDescription.xml by the slave base class (evesc.fmi.slave).
 
-On Linux x86-64 with a C compiler, binaries/linux64/<model>.so is then evesc's own loader (loader/fmu_loader.c):
+On Linux x86-64 with a C compiler, binaries/linux64/<model>.so is then evesc's own loader (loader/*.c):
 it loads a Python runtime globally if the host has none, then pythonfmu's wrapper, which goes beside it as
 <model>_pythonfmu.so, so that C and C++ hosts need no LD_PRELOAD. Without a compiler the wrapper stays the
 FMU's binary, as pythonfmu builds it, and a non-Python host must preload libpython.
@@ -25,6 +25,7 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 
 from . import provenance
@@ -46,7 +47,9 @@ BUILD_OPTIONS = {
 }
 
 
-LOADER_DIR = PACKAGE_DIR / "fmi" / "loader"          # fmu_loader.c and the FMI 2.0 headers it includes
+LOADER_DIR = PACKAGE_DIR / "fmi" / "loader"          # the loader's sources and the FMI 2.0 headers they include
+# The loader's C files, one job each, compiled into the one library binaries/linux64/<model>.so.
+LOADER_SOURCES = ("runtime.c", "fmu_loader.c")
 WRAPPER_SUFFIX = "_pythonfmu"                 # binaries/linux64/<model>_pythonfmu.so: pythonfmu's wrapper
 
 
@@ -186,20 +189,22 @@ def build_libpython() -> str:
     return ""
 
 
-def compile_shared_library(source: Path, target: Path, flags: tuple[str, ...] = (),
+def compile_shared_library(source: Path | Sequence[Path], target: Path, flags: tuple[str, ...] = (),
                            libraries: tuple[str, ...] = ()) -> str | None:
-    """`source` compiled with c_compiler() into the shared library `target` (C99, warnings on, only what it
-    marks visible exported); None, or why it could not be."""
+    """`source` (one C file or several) compiled with c_compiler() into the shared library `target` (C99,
+    warnings on, only what it marks visible exported); None, or why it could not be."""
+    sources = [str(source)] if isinstance(source, (str, Path)) else [str(s) for s in source]
     compiler = c_compiler()
     if compiler is None:
         return f"no C compiler ({os.environ.get('CC') or sysconfig.get_config_var('CC') or 'cc'}) found"
     command = [*compiler, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wall", "-Wextra", *flags,
-               "-o", str(target), str(source), *libraries]
+               "-o", str(target), *sources, *libraries]
     proc = subprocess.run(command, capture_output=True, text=True)
     if proc.returncode == 0:
         return None
     lines = proc.stderr.strip().splitlines() or ["no output"]
-    return f"{compiler[0]} failed on {Path(source).name}: {next((l for l in lines if 'error' in l), lines[-1])}"
+    names = ", ".join(Path(s).name for s in sources)
+    return f"{compiler[0]} failed on {names}: {next((l for l in lines if 'error' in l), lines[-1])}"
 
 
 def compile_loader(target: Path, libpython: str | None = None, minor: int | None = None) -> Path | None:
@@ -211,7 +216,7 @@ def compile_loader(target: Path, libpython: str | None = None, minor: int | None
         why = f"the loader is built for Linux x86-64 only, this is {sys.platform} {platform.machine()}"
     else:
         why = compile_shared_library(
-            LOADER_DIR / "fmu_loader.c", target,
+            [LOADER_DIR / name for name in LOADER_SOURCES], target,
             (f"-I{LOADER_DIR}", f'-DEVESC_BUILD_LIBPYTHON="{build_libpython() if libpython is None else libpython}"',
              f"-DEVESC_BUILD_PYTHON_MINOR={sys.version_info.minor if minor is None else minor}"),
             ("-ldl", "-pthread"))
