@@ -1,4 +1,5 @@
-"""A stress check of the FMUs' value-reference and pointer checks (fmi/loader/fmu_loader.c), outside the suite.
+"""A stress check of the FMUs' value-reference and pointer checks (fmi/loader/shared_buffers.c, forward.c),
+outside the suite.
 
     .venv/bin/python benchmarks/stress_value_references.py [--calls 120000] [--seeds 4] [--null 0.05]
 

@@ -1,6 +1,6 @@
 """The FMUs in a C host with no Python in it: tests/c_host/fmi2_host.c, a small generic FMI 2.0 importer
 compiled here with the C compiler the FMU build uses, run in a clean environment (no LD_PRELOAD, no
-LD_LIBRARY_PATH, no PYTHON* variables). The FMUs' own loader (fmu_src/evesc/loader/fmu_loader.c) must find
+LD_LIBRARY_PATH, no PYTHON* variables). The FMUs' own loader (fmu_src/evesc/fmi/loader/runtime.c) must find
 and start a Python runtime; the results must be bit-identical to fmpy's, each FMU alone and the closed loop
 against evesc's master."""
 

@@ -461,8 +461,9 @@ def _hosted_slave(name: str):
 
 def test_the_loader_answers_the_stepping_exchange_from_the_slaves_own_buffer(fmus, unzipped):
     """While stepping, the FMU's loader answers fmi2GetReal and fmi2SetReal of the inputs from the slave's
-    Real list (fmu_loader.c: evesc_share_buffers): the values are the slave's, set inputs reach it, and whatever
-    the loader does not answer (a parameter, another state) still goes to the slave's checks."""
+    Real list (fmi/loader/shared_buffers.c: evesc_share_buffers): the values are the slave's, set inputs
+    reach it, and whatever the loader does not answer (a parameter, another state) still goes to the slave's
+    checks."""
     instance = Instance(fmus, unzipped, "EvVehicle", "shared-exchange")
     slave = _hosted_slave("shared-exchange")
     assert slave._reals_shared, "the loader did not take the slave's Reals"

@@ -49,7 +49,7 @@ BUILD_OPTIONS = {
 
 LOADER_DIR = PACKAGE_DIR / "fmi" / "loader"          # the loader's sources and the FMI 2.0 headers they include
 # The loader's C files, one job each, compiled into the one library binaries/linux64/<model>.so.
-LOADER_SOURCES = ("runtime.c", "fmu_loader.c", "shared_buffers.c")
+LOADER_SOURCES = ("runtime.c", "forward.c", "shared_buffers.c")
 WRAPPER_SUFFIX = "_pythonfmu"                 # binaries/linux64/<model>_pythonfmu.so: pythonfmu's wrapper
 
 

@@ -1,5 +1,5 @@
 /* What the loader's files share, and nothing more: binaries/linux64/<model>.so of every evesc FMU is
-   runtime.c (a Python runtime in the process), fmu_loader.c (the FMI functions, forwarded to pythonfmu's
+   runtime.c (a Python runtime in the process), forward.c (the FMI functions, forwarded to pythonfmu's
    wrapper) and shared_buffers.c (the Real exchange and steps answered from the slave's own buffers).
 
    Every declaration here is hidden: the library exports the FMI 2.0 functions and evesc_share_buffers
@@ -27,7 +27,7 @@ int find_python(message_t *m, message_t *tried);
 extern char python_from[];      /* the runtime in use: where it came from, its version */
 extern char python_version[];
 
-/* ---- fmu_loader.c ---- */
+/* ---- forward.c ---- */
 
 /* The functions forwarded to the wrapper, in one list: the enum of their slots and their names. */
 #define EVESC_FORWARDED(X) \

@@ -1,12 +1,25 @@
-/* evesc's FMU loader: binaries/linux64/<model>.so of every evesc FMU (built by `evesc build`).
+/* The forwarding: the FMI 2.0 functions this library exports, each forwarded to pythonfmu's wrapper (beside
+   this file in the FMU as binaries/linux64/<model>_pythonfmu.so), with the guards that keep pythonfmu from
+   crashing the host. At the first fmi2Instantiate (when the host's logger is known) runtime.c makes sure a
+   Python runtime is there, then the wrapper is loaded, RTLD_LOCAL (every copy has the same SONAME) by its
+   absolute path, found from this library's own. On a failure the host's logger and stderr get what was tried
+   and why, and fmi2Instantiate returns NULL. fmi2GetVersion and fmi2GetTypesPlatform answer without Python.
+   Some calls are answered from the slave's own buffers first (shared_buffers.c).
 
-   pythonfmu's wrapper (beside this file as <model>_pythonfmu.so) calls the Python C API but links no
-   libpython. This shim exports the FMI 2.0 co-simulation functions and, at the first fmi2Instantiate (when
-   the host's logger is known), makes sure a Python runtime is loaded globally (runtime.c), then loads the
-   wrapper and forwards every call to it. The wrapper is loaded RTLD_LOCAL (every copy has the same SONAME)
-   by its absolute path, found from this library's own. On a failure the host's logger and stderr get what
-   was tried and why (dlerror()), and fmi2Instantiate returns NULL. fmi2GetVersion and fmi2GetTypesPlatform
-   answer without Python. Some calls are answered from the slave's own buffers first (shared_buffers.c).
+   It answers three behaviours of pythonfmu 0.7.0's wrapper (NTNU-IHB/PythonFMU), each of which can go the
+   day pythonfmu fixes it:
+
+   - the exit order of its interpreter state (src/pythonfmu/PySlaveInstance.cpp: the static
+     std::shared_ptr pyState, finalizePythonInterpreter and the library destructor onLibraryUnload), which
+     frees the same block twice when the library is still loaded at exit(): see finalize_wrapper below;
+   - its fatal answer (PySlaveInstance::handle_py_exception calls cleanPyObject, which releases pClass_,
+     pInstance_ and pMessages_ but keeps pointing to them, and fmi2.cpp returns fmi2Fatal): any later call of
+     the instance, its fmi2FreeInstance too (~PySlaveInstance calls cleanPyObject again), reaches freed
+     Python objects. Such an instance is quarantined here: see the fatal list below;
+   - its missing argument checks (src/pythonfmu/fmi2.cpp casts the instance and calls through it,
+     fmi2SetDebugLogging reads categories[i], the FMU-state functions read or write through their
+     pointers, fmi2SetupExperiment passes a non-finite time on to Python): such calls are refused here with
+     fmi2Error, the instance left usable, as FMI 2.0 asks.
 */
 
 #define _GNU_SOURCE
