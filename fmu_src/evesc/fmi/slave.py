@@ -102,7 +102,7 @@ def running_build() -> str:
 
 
 def share_reals(slave: "EvescSlave") -> bool:
-    """Offer the slave's Real buffer to its FMU's loader (fmi/loader/fmu_loader.c: evesc_share_buffers), which
+    """Offer the slave's Real buffer to its FMU's loader (fmi/loader/shared_buffers.c: evesc_share_buffers), which
     then answers fmi2GetReal, and fmi2SetReal of the inputs, while the instance steps, without calling Python,
     and calls do_step itself at fmi2DoStep (pythonfmu flushes the log queue when do_step left messages in it).
     With it go the value references of each type, so that the loader refuses, in any state, a get or set of a
