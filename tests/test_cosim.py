@@ -394,3 +394,84 @@ def test_an_fmu_runs_from_a_temporary_folder_where_the_cache_cannot_be_written(f
     monkeypatch.setattr(extracted_fmus, "_UNZIPPED", {})
     folder = Path(extracted_fmus.unzipped(fmu_dir / "Driver.fmu")[0])
     assert (folder / "modelDescription.xml").is_file() and blocked not in folder.parents
+
+
+# --------------------------------------------------------------------------- the step plan (plan.py)
+
+def _stand_ins():
+    """Three FMUs as the couplings see them (buffers and calls), for the plans without instantiating any."""
+    import ctypes
+    from types import SimpleNamespace
+    comps = {}
+    for fmu in system.FMUS:
+        comps[fmu.name] = SimpleNamespace(name=fmu.name, in_buf=(ctypes.c_double * len(fmu.inputs))(),
+                                          out_buf=(ctypes.c_double * len(fmu.outputs))(),
+                                          set_inputs=lambda: None, get_outputs=lambda: None,
+                                          step=lambda t, h: None)
+    return comps
+
+
+@pytest.mark.parametrize("extrapolation", [0, 1])
+def test_each_coupling_builds_its_step_plan_once_with_the_fmus_by_index(extrapolation):
+    """Gauss-Seidel: the plant steps from k H, then at (k + 1) H each sampled block samples, steps over its
+    period and is read, then the row. Jacobi: everything from k H, the row at (k + 1) H. Extrapolation is
+    the only Python-only operation."""
+    from evesc.cosim import coupling, plan
+    from evesc.cosim.plan import EXTRAPOLATE, GET, RECORD, ROUTE, SAMPLE, SET, STEP, Op
+    every = {"EvVehicle": 1, "Driver": 1, "EscController": 10}
+    gs = coupling.GaussSeidel(_stand_ins(), extrapolation, every, 0.001)
+    inputs = [Op(ROUTE, 0)] if extrapolation == 0 else [Op(SAMPLE, 0), Op(EXTRAPOLATE, 0)]
+    assert gs.plan.start == (*inputs, Op(SET, 0), Op(STEP, 0), Op(GET, 0))
+    assert gs.plan.end == (*(Op(kind, 1, 1, True) for kind in (ROUTE, SET, STEP, GET)),
+                           *(Op(kind, 2, 10, True) for kind in (ROUTE, SET, STEP, GET)), Op(RECORD, -1, 1, True))
+    jacobi = coupling.Jacobi(_stand_ins(), extrapolation, every, 0.001)
+    assert jacobi.plan.start == (
+        *([Op(ROUTE, 0)] if extrapolation == 0 else []),
+        Op(ROUTE, 1, 1), Op(SET, 1, 1), Op(ROUTE, 2, 10), Op(SET, 2, 10),
+        *([] if extrapolation == 0 else [Op(EXTRAPOLATE, 0)]), Op(SET, 0),
+        Op(STEP, 1, 1), Op(STEP, 2, 10), Op(STEP, 0), Op(GET, 1, 1), Op(GET, 2, 10), Op(GET, 0),
+        *([] if extrapolation == 0 else [Op(SAMPLE, 0)]))
+    assert jacobi.plan.end == (Op(RECORD, -1, 1, True),)
+    assert [c.name for c in gs.plan.components] == ["EvVehicle", "Driver", "EscController"]
+    assert gs.plan.python_only == jacobi.plan.python_only == (extrapolation > 0)
+    assert gs.plan.python_only == (set(plan.PYTHON_ONLY) & {op.kind for op in gs.plan.ops} != set())
+
+
+def test_the_c_executor_knows_no_coupling():
+    """The order of Gauss-Seidel and Jacobi is written in the plan builders only: the C file has one
+    executor of plans, no loop per coupling."""
+    source = fixed_loop.SOURCE.read_text()
+    assert fixed_loop._ENTRY_POINTS == ("evesc_run_plan",)
+    assert "gauss" not in source.lower() and "jacobi" not in source.lower()
+
+
+@c_loop_only
+def test_both_executors_run_a_plan_no_coupling_was_written_for_bit_for_bit(fmu_dir, monkeypatch):
+    """A Gauss-Seidel plan with the sampled blocks in the other order (the controller samples before the
+    driver): the C executor and the Python one make the same rows, and they differ from the usual order's."""
+    from evesc.cosim import coupling
+    usual = coupling.GaussSeidel.operations
+
+    def controller_first(self):
+        ops = list(usual(self))
+        blocks = [op for op in ops if op.at_end and op.fmu > 0]
+        swapped = sorted(blocks, key=lambda op: -op.fmu)
+        return [op for op in ops if op not in blocks][:-1] + swapped + ops[-1:]
+    scn = sine(duration=2.0)
+    before = master.simulate(scn, fmu_dir=fmu_dir)
+    monkeypatch.setattr(coupling.GaussSeidel, "operations", controller_first)
+    ran = []
+    real_run = fixed_loop.run
+    monkeypatch.setattr(fixed_loop, "run", lambda *args: ran.append(True) or real_run(*args))
+    in_c = master.simulate(scn, fmu_dir=fmu_dir)
+    in_python = master.simulate(scn, fmu_dir=fmu_dir, c_loop=False)
+    assert ran == [True]
+    assert in_c.data.tobytes() == in_python.data.tobytes()
+    assert in_c.extra == in_python.extra
+    assert in_c.data.tobytes() != before.data.tobytes()
+
+
+def test_the_recorder_is_not_an_observer_its_rows_are_the_plans():
+    """Nothing watches the run to copy its rows: RECORD, an operation of the plan, makes them."""
+    from evesc.cosim.observers import Recorder
+    assert not hasattr(Recorder, "observe") and callable(Recorder.record)

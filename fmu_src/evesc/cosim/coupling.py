@@ -4,8 +4,11 @@ Every coupling has the same three calls:
 - ``initialize()``: the consistent initial exchange, in Gauss-Seidel order (the plant, then each sampled
   block in the system table's order, each leaving initialisation once its inputs are set);
 - ``communicate(t, h)``: the exchange at communication point t, after which every output buffer describes t
-  (what an observer records);
+  (what the plan's row records);
 - ``advance(t, h)``: the system from t to t + h.
+
+Both run the coupling's step plan (plan.py), which each coupling builds once from its order of operations:
+that order is written nowhere else (the C executor of fixed_loop.py runs the same plan).
 
 The sampled blocks (here the steering robot and the ECU) step once per period (multirate: ``decimation`` steps of
 the plant), sampling their inputs at its start. The plant's inputs are extrapolated to the middle of the
@@ -16,15 +19,18 @@ from __future__ import annotations
 
 from .component import Component, CosimError
 from .extrapolation import Extrapolator
+from .plan import EXTRAPOLATE, GET, RECORD, ROUTE, SAMPLE, SET, STEP, Op, Plan, PythonExecutor
 from ..control.schedule import next_sample_time
 from .system import CONNECTIONS, FMUS, Connection, Fmu
 
 
 class _Coupling:
-    """The wiring and the initial exchange both couplings share.
+    """The wiring, the initial exchange and the plan both couplings share.
 
     The roles come from the system table, not from names: its one continuous FMU (no sample period) is the
-    plant, and every other FMU is a sampled block, in the table's (Gauss-Seidel) order.
+    plant, and every other FMU is a sampled block, in the table's (Gauss-Seidel) order. What a coupling does
+    in a step is its plan (plan.py), built once by ``operations``; ``communicate`` and ``advance`` run the
+    plan's operations at the end and at the start point of a step.
     """
 
     def __init__(self, comps: dict[str, Component], extrapolation: int, every: dict[str, int], step: float,
@@ -44,6 +50,27 @@ class _Coupling:
         # once here, not at every communication point.
         self.sampled = tuple((comps[fmu.name], every[fmu.name], self.wiring[fmu.name])
                              for fmu in fmus if fmu.name != self.plant.name)
+        components = (self.plant, *(block for block, _, _ in self.sampled))
+        self.plan = Plan(components, tuple(tuple(self.wiring[comp.name]) for comp in components),
+                         tuple(self.operations()), step, self.plant_inputs)
+        self.steps = PythonExecutor(self.plan)   # without the rows: the master's run records them (RECORD)
+
+    def operations(self):
+        """The plan's operations, in order (FMU 0: the plant, 1 + i: sampled block i)."""
+        raise NotImplementedError
+
+    def communicate(self, t: float, h: float) -> None:
+        """The exchange at communication point t: every output buffer then describes t (the plan's end
+        operations, without its row)."""
+        self.steps.end(t, h)
+
+    def advance(self, t: float, h: float) -> None:
+        """The system from t to t + h (the plan's start operations)."""
+        self.steps.start(t, h)
+
+    def blocks(self):
+        """(plan index, decimation) of every sampled block."""
+        return [(1 + n, every) for n, (_, every, _) in enumerate(self.sampled)]
 
     @property
     def decimation(self) -> dict[str, int]:
@@ -66,68 +93,45 @@ class _Coupling:
         for source, j, i in self.wiring[target.name]:
             buf[i] = source[j]
 
-    def due(self, every: int, t: float) -> bool:
-        return every == 1 or round(t / self.step) % every == 0
-
     def sampled_plant_inputs(self) -> list[float]:
         return [source[j] for source, j, _ in self.wiring[self.plant.name]]
 
-    def set_plant_inputs(self, values: list[float]) -> None:
-        buf = self.plant.in_buf
-        for (_, _, i), value in zip(self.wiring[self.plant.name], values):
-            buf[i] = value
-
 
 class GaussSeidel(_Coupling):
-    """The driver, then the controller, sample the plant's outputs at t; the plant then steps with them."""
+    """The plant steps with its inputs held (or extrapolated) from k H; then at (k + 1) H the driver, then the
+    controller, each when its period begins there, sample the outputs just made and step over their period."""
 
-    def communicate(self, t: float, h: float) -> None:
-        for block, every, wiring in self.sampled:
-            if every == 1 or self.due(every, t):
-                buf = block.in_buf
-                for source, j, i in wiring:
-                    buf[i] = source[j]
-                block.set_inputs()
-                block.step(t, h * every)
-                block.get_outputs()
-
-    def advance(self, t: float, h: float) -> None:
+    def operations(self):
         if self.hold:
-            self.route(self.plant)
+            yield Op(ROUTE, 0)
         else:
-            if t != 0.0:   # at t = 0 the samples were taken at initialisation
-                self.plant_inputs.add_sample(t, self.sampled_plant_inputs())
-            self.set_plant_inputs(self.plant_inputs.at(t + 0.5 * h))
-        self.plant.set_inputs()
-        self.plant.step(t, h)
-        self.plant.get_outputs()
+            yield Op(SAMPLE, 0)
+            yield Op(EXTRAPOLATE, 0)
+        yield from (Op(SET, 0), Op(STEP, 0), Op(GET, 0))
+        for n, every in self.blocks():
+            yield from (Op(kind, n, every, at_end=True) for kind in (ROUTE, SET, STEP, GET))
+        yield Op(RECORD, -1, at_end=True)
 
 
 class Jacobi(_Coupling):
     """Every FMU steps from what the others said at the previous communication point."""
 
-    def communicate(self, t: float, h: float) -> None:
-        pass   # the blocks' outputs of the last step stand for t
-
-    def advance(self, t: float, h: float) -> None:
-        held = None if self.hold else self.plant_inputs.at(t + 0.5 * h)
+    def operations(self):
+        blocks = self.blocks()
         if self.hold:
-            self.route(self.plant)   # the driver's and the controller's outputs at t, not yet stepped
-        due = [(block, every) for block, every, _ in self.sampled if every == 1 or self.due(every, t)]
-        for block, _ in due:
-            self.route(block)
-            block.set_inputs()
-        if held is not None:
-            self.set_plant_inputs(held)
-        self.plant.set_inputs()
-        for block, every in due:
-            block.step(t, h * every)
-        self.plant.step(t, h)
-        for block, _ in due:
-            block.get_outputs()
-        self.plant.get_outputs()
-        if t != 0.0 and not self.hold:   # sampled at t from the outputs at t
-            self.plant_inputs.add_sample(t, self.sampled_plant_inputs())
+            yield Op(ROUTE, 0)   # the driver's and the controller's outputs at t, not yet stepped
+        for n, every in blocks:
+            yield from (Op(ROUTE, n, every), Op(SET, n, every))
+        if not self.hold:
+            yield Op(EXTRAPOLATE, 0)
+        yield Op(SET, 0)
+        yield from (Op(STEP, n, every) for n, every in blocks)
+        yield Op(STEP, 0)
+        yield from (Op(GET, n, every) for n, every in blocks)
+        yield Op(GET, 0)
+        if not self.hold:
+            yield Op(SAMPLE, 0)   # sampled at t from the outputs at t
+        yield Op(RECORD, -1, at_end=True)   # the blocks' outputs of the last step stand for t + h
 
 
 # Plant outputs whose step-doubling difference the adaptive step controls.

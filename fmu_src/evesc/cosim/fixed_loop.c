@@ -1,14 +1,12 @@
-/* The fixed-step loops of evesc's master in C (cosim/fixed_loop.py loads them with ctypes).
+/* The C executor of evesc's step plans (cosim/plan.py; cosim/fixed_loop.py loads it with ctypes).
 
-   The same calls, in the same order, on the same buffers as the Python loop (master.run_fixed over
-   coupling.GaussSeidel or coupling.Jacobi with zero-order hold, and the recorder). Gauss-Seidel: for each
-   step k, the plant's inputs routed from the other blocks' outputs, set if they changed, its doStep(k h, h)
-   and its outputs got; then at the communication point (k + 1) h each sampled block due there (its period
-   in steps divides round(t / H)) routed, set, stepped over its period and got. Jacobi: every input routed
-   and set from the outputs at k h (the plant's, then those of the blocks due at k h), every doStep from k h,
-   then every output got. Then the row [t, outputs of the recorded blocks]. The FMI
-   calls go through the function pointers of the libraries fmpy loaded, with the caller's GIL held, as the
-   Python loop's ctypes calls do: only the interpreter's work between them is gone.
+   A plan is an ordered list of operations on FMUs given by index, each at the step's start point k h or its
+   end point (k + 1) h, and only where round(t / H) is a multiple of its decimation: route an FMU's inputs
+   from the outputs that feed it, set them, doStep over its decimation, get its outputs, record the row.
+   The couplings (coupling.py) build the plans; this file knows no coupling, only the operations, and makes
+   the same calls in the same order on the same buffers as the Python executor (plan.py). The FMI calls go
+   through the function pointers of the libraries fmpy loaded, with the caller's GIL held, as the Python
+   executor's ctypes calls do: only the interpreter's work between them is gone.
 
    Standard C99; no Python headers. */
 
@@ -21,7 +19,7 @@
 typedef int (*real_access_t)(void *component, const unsigned int vr[], size_t n, double values[]);
 typedef int (*do_step_t)(void *component, double current_time, double step_size, int no_set_prior_state);
 
-/* One FMU instance as the loop sees it (cosim/fixed_loop.py: Block, field for field). */
+/* One FMU instance as the executor sees it (cosim/fixed_loop.py: Fmu, field for field). */
 typedef struct {
     void *component;
     real_access_t set_real, get_real;
@@ -35,29 +33,37 @@ typedef struct {
     const double **sources;   /* n_in: the output each input is routed from */
     double *inputs_set;       /* n_in: the inputs last set, valid if has_inputs_set */
     int has_inputs_set;
-    long every;               /* a sampled block steps when its period of `every` steps begins */
     long steps;               /* doSteps made */
-} evesc_block;
+} evesc_fmu;
 
-/* Where the loop stopped on a failed call. */
+/* One operation of a plan (cosim/fixed_loop.py: Op; the kinds are plan.py's). */
+typedef struct {
+    int kind;     /* OP_ROUTE ... OP_RECORD */
+    int fmu;      /* index into the FMUs (OP_RECORD: unused) */
+    long every;   /* at the points where round(t / H) % every == 0 */
+} evesc_op;
+
+enum { OP_ROUTE = 1, OP_SET = 2, OP_STEP = 3, OP_GET = 4, OP_RECORD = 5 };
+
+/* Where the executor stopped on a failed call. */
 typedef struct {
     long k;          /* the step */
-    int block;       /* 0: the plant, 1 + i: sampled[i] */
+    int fmu;         /* its index */
     int call;        /* 1: fmi2SetReal, 2: fmi2DoStep, 3: fmi2GetReal */
     int status;
-    double time;     /* the doStep's current communication point */
+    double time;     /* the point the operation was at */
 } evesc_failure;
 
 enum { CALL_SET = 1, CALL_STEP = 2, CALL_GET = 3 };
 
-static void route(evesc_block *b)
+static void route(evesc_fmu *b)
 {
     size_t i;
     for (i = 0; i < b->n_in; i++) b->in_buf[i] = *b->sources[i];
 }
 
 /* fmi2SetReal of the inputs unless they are the bytes set last (an FMU keeps its inputs: FMI 2.0). */
-static int set_inputs(evesc_block *b)
+static int set_inputs(evesc_fmu *b)
 {
     size_t bytes = b->n_in * sizeof(double);
     int status;
@@ -69,13 +75,13 @@ static int set_inputs(evesc_block *b)
     return 0;
 }
 
-static int get_outputs(evesc_block *b)
+static int get_outputs(evesc_fmu *b)
 {
     int status = b->get_real(b->component, b->out_vr, b->n_out, b->out_buf);
     return status > FMI2_WARNING ? status : 0;
 }
 
-static int step_block(evesc_block *b, double t, double h)
+static int step_fmu(evesc_fmu *b, double t, double h)
 {
     int status;
     b->steps++;
@@ -89,87 +95,68 @@ static int due(long every, double t, double grid)
     return every == 1 || (long long)nearbyint(t / grid) % every == 0;
 }
 
-static void write_row(double **rows, double t, evesc_block *const recorded[], size_t n_recorded)
+static void write_row(double **rows, double t, evesc_fmu *fmus, const size_t recorded[], size_t n_recorded)
 {
     size_t i, j;
     double *row = *rows;
     *row++ = t;
     for (i = 0; i < n_recorded; i++)
-        for (j = 0; j < recorded[i]->n_out; j++) *row++ = recorded[i]->out_buf[j];
+        for (j = 0; j < fmus[recorded[i]].n_out; j++) *row++ = fmus[recorded[i]].out_buf[j];
     *rows = row;
 }
 
-static int failed(evesc_failure *failure, long k, int block, int call, int status, double t)
+static int failed(evesc_failure *failure, long k, int fmu, int call, int status, double t)
 {
     failure->k = k;
-    failure->block = block;
+    failure->fmu = fmu;
     failure->call = call;
     failure->status = status;
     failure->time = t;
     return status;
 }
 
-/* A call of block `where` (0: the plant, 1 + i: sampled[i]) at time t; on failure, out of the loop with it. */
-#define TRY(call, where, t, expression) \
-    if ((status = (expression)) != 0) return failed(failure, k, (int)(where), (call), status, (t))
-
-/* Steps k0 <= k < k1 of size h from k h (grid: the coupling's H, for the sampled blocks' periods); the rows
-   of the points (k + 1) h, k0 <= k < k1, into rows (width = 1 + the recorded blocks' outputs). 0, or the
-   status of the call that failed (where: *failure; the rows before it are written). */
-__attribute__((visibility("default")))
-int evesc_gauss_seidel_steps(evesc_block *plant, evesc_block *const sampled[], size_t n_sampled,
-                             evesc_block *const recorded[], size_t n_recorded, long k0, long k1, double h,
-                             double grid, double *rows, evesc_failure *failure)
+/* The operations at the point t of step k (h: the communication step, grid: H, which the decimations
+   count); 0, or the status of the call that failed (where: *failure). */
+static int run_ops(evesc_fmu *fmus, const evesc_op *ops, size_t n_ops, const size_t recorded[],
+                   size_t n_recorded, long k, double t, double h, double grid, double **rows, long *n_rows,
+                   evesc_failure *failure)
 {
-    long k;
-    size_t i;
-    int status;
-    for (k = k0; k < k1; k++) {
-        double t = (double)k * h, t_next = (double)(k + 1) * h;
-        route(plant);
-        TRY(CALL_SET, 0, t, set_inputs(plant));
-        TRY(CALL_STEP, 0, t, step_block(plant, t, h));
-        TRY(CALL_GET, 0, t, get_outputs(plant));
-        for (i = 0; i < n_sampled; i++) {   /* then each block due at t + h samples the plant's outputs there */
-            evesc_block *b = sampled[i];
-            if (!due(b->every, t_next, grid)) continue;
-            route(b);
-            TRY(CALL_SET, 1 + i, t_next, set_inputs(b));
-            TRY(CALL_STEP, 1 + i, t_next, step_block(b, t_next, h * (double)b->every));
-            TRY(CALL_GET, 1 + i, t_next, get_outputs(b));
+    size_t n;
+    int status = 0, call = 0;
+    for (n = 0; n < n_ops; n++) {
+        const evesc_op *op = &ops[n];
+        evesc_fmu *b = op->kind == OP_RECORD ? NULL : &fmus[op->fmu];
+        if (!due(op->every, t, grid)) continue;
+        switch (op->kind) {
+        case OP_ROUTE: route(b); break;
+        case OP_SET: call = CALL_SET; status = set_inputs(b); break;
+        case OP_STEP: call = CALL_STEP; status = step_fmu(b, t, h * (double)op->every); break;
+        case OP_GET: call = CALL_GET; status = get_outputs(b); break;
+        case OP_RECORD: write_row(rows, t, fmus, recorded, n_recorded); ++*n_rows; break;
         }
-        write_row(&rows, t_next, recorded, n_recorded);
+        if (status != 0) return failed(failure, k, op->fmu, call, status, t);
     }
     return 0;
 }
 
-/* As evesc_gauss_seidel_steps, in Jacobi order (coupling.Jacobi.do_step with zero-order hold): every input
-   from the outputs at t, then every doStep from t, then every output. */
+/* Steps k0 <= k < k1 of size h: the start operations at k h, then the end operations at (k + 1) h; the rows
+   of the RECORD operations into rows (width = 1 + the recorded FMUs' outputs), their count into *n_rows.
+   0, or the status of the call that failed (where: *failure; the rows before it are written). */
 __attribute__((visibility("default")))
-int evesc_jacobi_steps(evesc_block *plant, evesc_block *const sampled[], size_t n_sampled,
-                       evesc_block *const recorded[], size_t n_recorded, long k0, long k1, double h,
-                       double grid, double *rows, evesc_failure *failure)
+int evesc_run_plan(evesc_fmu *fmus, const evesc_op *start, size_t n_start, const evesc_op *end, size_t n_end,
+                   const size_t recorded[], size_t n_recorded, long k0, long k1, double h, double grid,
+                   double *rows, long *n_rows, evesc_failure *failure)
 {
     long k;
-    size_t i;
     int status;
+    *n_rows = 0;
     for (k = k0; k < k1; k++) {
-        double t = (double)k * h;
-        route(plant);   /* the others' outputs at t, before any of them steps */
-        for (i = 0; i < n_sampled; i++) {
-            if (!due(sampled[i]->every, t, grid)) continue;
-            route(sampled[i]);
-            TRY(CALL_SET, 1 + i, t, set_inputs(sampled[i]));
-        }
-        TRY(CALL_SET, 0, t, set_inputs(plant));
-        for (i = 0; i < n_sampled; i++)
-            if (due(sampled[i]->every, t, grid))
-                TRY(CALL_STEP, 1 + i, t, step_block(sampled[i], t, h * (double)sampled[i]->every));
-        TRY(CALL_STEP, 0, t, step_block(plant, t, h));
-        for (i = 0; i < n_sampled; i++)
-            if (due(sampled[i]->every, t, grid)) TRY(CALL_GET, 1 + i, t, get_outputs(sampled[i]));
-        TRY(CALL_GET, 0, t, get_outputs(plant));
-        write_row(&rows, (double)(k + 1) * h, recorded, n_recorded);
+        status = run_ops(fmus, start, n_start, recorded, n_recorded, k, (double)k * h, h, grid, &rows, n_rows,
+                         failure);
+        if (status == 0)
+            status = run_ops(fmus, end, n_end, recorded, n_recorded, k, (double)(k + 1) * h, h, grid, &rows,
+                             n_rows, failure);
+        if (status != 0) return status;
     }
     return 0;
 }

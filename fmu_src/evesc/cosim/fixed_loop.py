@@ -1,12 +1,12 @@
-"""The fixed-step loops in C (fixed_loop.c): the master's own Python off the hot path.
+"""The C executor of the step plans (fixed_loop.c): the master's own Python off the hot path.
 
 At 1 ms a communication step of the three FMUs costs some 35 us, and about a third of it was the master's
 Python between the FMI calls: routing the outputs to the inputs, the calls through ctypes, the recorder.
-``run`` makes the same calls in the same order on the same buffers as ``master.run_fixed`` over
-``coupling.GaussSeidel`` or ``coupling.Jacobi`` with zero-order hold (tests/test_cosim.py holds the two to
-the same bits), in
-blocks of steps, between which it checks for a deferred Ctrl-C, hands the rows to the recorder and lets the
-other observers look (the CSV stream).
+``run`` executes a coupling's plan (plan.py) as the Python executor does, the same calls in the same order
+on the same buffers (tests/test_cosim.py holds the two to the same bits), in blocks of steps, between which
+it checks for a deferred Ctrl-C, hands the rows to the recorder and lets the observers look (the CSV
+stream). It runs the plans without a Python-only operation (the extrapolation) over FMUs whose calls are C
+functions (``raw_calls``; not the remote ECU's stand-in): ``runs``.
 
 The C file is compiled once per source, with the C compiler the FMUs' loader is built with, into the user
 cache (evesc.native.cache_root()/master); where that cannot be done, or with EVESC_NATIVE=0, ``available()``
@@ -31,28 +31,34 @@ BLOCK_STEPS = 256   # steps per call into C: a Ctrl-C waits at most this many (a
 _CALLS = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
 
 
-class Block(ctypes.Structure):
-    """One FMU instance as the C loop sees it (evesc_block in fixed_loop.c)."""
+class Fmu(ctypes.Structure):
+    """One FMU instance as the C executor sees it (evesc_fmu in fixed_loop.c)."""
 
     _fields_ = [("component", ctypes.c_void_p), ("set_real", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
                 ("do_step", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
                 ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p), ("n_out", ctypes.c_size_t),
                 ("out_buf", ctypes.c_void_p), ("sources", ctypes.c_void_p), ("inputs_set", ctypes.c_void_p),
-                ("has_inputs_set", ctypes.c_int), ("every", ctypes.c_long), ("steps", ctypes.c_long)]
+                ("has_inputs_set", ctypes.c_int), ("steps", ctypes.c_long)]
+
+
+class Op(ctypes.Structure):
+    """One operation of a plan (evesc_op in fixed_loop.c; the kinds are plan.py's)."""
+
+    _fields_ = [("kind", ctypes.c_int), ("fmu", ctypes.c_int), ("every", ctypes.c_long)]
 
 
 class Failure(ctypes.Structure):
-    _fields_ = [("k", ctypes.c_long), ("block", ctypes.c_int), ("call", ctypes.c_int), ("status", ctypes.c_int),
+    _fields_ = [("k", ctypes.c_long), ("fmu", ctypes.c_int), ("call", ctypes.c_int), ("status", ctypes.c_int),
                 ("time", ctypes.c_double)]
 
 
-_loaded: list = []   # [the library's loops by coupling class name, or None], once per process
-_ENTRY_POINTS = {"GaussSeidel": "evesc_gauss_seidel_steps", "Jacobi": "evesc_jacobi_steps"}
+_loaded: list = []   # [the library's executor, or None], once per process
+_ENTRY_POINTS = ("evesc_run_plan",)
 
 
 def available():
-    """The C loops ({coupling class name: entry point}), compiled first if needed; None where they cannot be
-    (then a note on stderr, once) or with EVESC_NATIVE=0."""
+    """The C executor (its entry point), compiled first if needed; None where it cannot be (then a note on
+    stderr, once) or with EVESC_NATIVE=0."""
     if not _loaded:
         _loaded.append(_load())
     return _loaded[0]
@@ -63,16 +69,15 @@ def _load():
         return None
     try:
         library = ctypes.PyDLL(str(_compiled()))   # PyDLL: called with the GIL held, as the FMUs' slaves want it
-        entries = {coupling: getattr(library, name) for coupling, name in _ENTRY_POINTS.items()}
+        run_plan = library.evesc_run_plan
     except (OSError, AttributeError, CosimError) as exc:
         print(f"note: the master runs its Python loop ({exc})", file=sys.stderr)
         return None
-    for steps in entries.values():
-        steps.restype = ctypes.c_int
-        steps.argtypes = (ctypes.POINTER(Block), ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p,
-                          ctypes.c_size_t, ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.c_double,
-                          ctypes.c_void_p, ctypes.POINTER(Failure))
-    return entries
+    run_plan.restype = ctypes.c_int
+    run_plan.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
+                         ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long, ctypes.c_long, ctypes.c_double,
+                         ctypes.c_double, ctypes.c_void_p, ctypes.POINTER(ctypes.c_long), ctypes.POINTER(Failure))
+    return run_plan
 
 
 # Run in a fresh interpreter before a compiled library enters the cache: one that cannot be loaded into a
@@ -118,7 +123,7 @@ def _compiled() -> Path:
         if why is not None:
             raise CosimError(why)
         import subprocess
-        check = subprocess.run([sys.executable, "-c", _LOAD_CHECK, tmp, *_ENTRY_POINTS.values()],
+        check = subprocess.run([sys.executable, "-c", _LOAD_CHECK, tmp, *_ENTRY_POINTS],
                                capture_output=True, text=True, env={**os.environ, native.DISABLE_VARIABLE: "0"})
         if check.returncode != 0:
             said = (check.stderr.strip().splitlines() or [f"exit status {check.returncode}"])[-1]
@@ -136,30 +141,28 @@ def _compiled() -> Path:
     return target
 
 
-class _Blocks:
-    """The Block records of the coupling's components, and the buffers they point into (kept alive here)."""
+class _Fmus:
+    """The Fmu records of a plan's components, and the buffers they point into (kept alive here)."""
 
-    def __init__(self, coupling):
-        self.components = [coupling.plant, *(block for block, _, _ in coupling.sampled)]
-        every = {block.name: n for block, n, _ in coupling.sampled}
-        self.records, self._keep = [], []
-        for comp in self.components:
-            wiring = coupling.wiring[comp.name]
+    def __init__(self, plan):
+        self.components = plan.components
+        self.records = (Fmu * len(plan.components))()
+        self._keep = []
+        for n, (comp, wiring) in enumerate(zip(plan.components, plan.wiring)):
             sources = (ctypes.c_void_p * max(1, len(wiring)))()
             for source, j, i in wiring:
                 sources[i] = ctypes.addressof(source) + j * ctypes.sizeof(ctypes.c_double)
             inputs_set = (ctypes.c_double * max(1, len(comp.in_buf)))()
             if comp.inputs_set is not None:
                 ctypes.memmove(inputs_set, comp.inputs_set, len(comp.inputs_set))
-            record = Block(*comp.raw_calls(), ctypes.addressof(comp.in_vr), len(comp.in_buf),
-                           ctypes.addressof(comp.in_buf), ctypes.addressof(comp.out_vr), len(comp.out_buf),
-                           ctypes.addressof(comp.out_buf), ctypes.addressof(sources), ctypes.addressof(inputs_set),
-                           int(comp.inputs_set is not None), every.get(comp.name, 1), 0)
-            self.records.append(record)
+            self.records[n] = Fmu(*comp.raw_calls(), ctypes.addressof(comp.in_vr), len(comp.in_buf),
+                                  ctypes.addressof(comp.in_buf), ctypes.addressof(comp.out_vr), len(comp.out_buf),
+                                  ctypes.addressof(comp.out_buf), ctypes.addressof(sources),
+                                  ctypes.addressof(inputs_set), int(comp.inputs_set is not None), 0)
             self._keep += [sources, inputs_set]
 
     def hand_back(self) -> None:
-        """What the loop changed, back to the components: their doStep counts and the inputs last set."""
+        """What the executor changed, back to the components: their doStep counts and the inputs last set."""
         for comp, record in zip(self.components, self.records):
             comp.steps += record.steps
             record.steps = 0
@@ -167,46 +170,47 @@ class _Blocks:
                 comp.inputs_set = ctypes.string_at(record.inputs_set, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
 
 
-def usable(coupling, comps) -> bool:
-    """Whether a C loop can run this coupling: Gauss-Seidel or Jacobi with zero-order hold over FMU instances
-    (not the remote ECU's stand-in, whose calls are Python)."""
-    from .component import Component
-    from .coupling import GaussSeidel, Jacobi
-    return (type(coupling) in (GaussSeidel, Jacobi) and coupling.hold
-            and all(type(comp) is Component for comp in comps.values()))
+def runs(plan) -> bool:
+    """Whether the C executor can run this plan: no Python-only operation, and every FMU's calls are C
+    functions (raw_calls; the remote ECU's stand-in has none)."""
+    return not plan.python_only and all(callable(getattr(comp, "raw_calls", None)) for comp in plan.components)
 
 
-def run(c_loops, coupling, recorder, others, n_steps: int, h: float, pending) -> None:
-    """run_fixed's loop from the first step on (after the exchange and the row at 0): n_steps steps of h,
-    their rows into `recorder`; `others` (observers such as the CSV stream) see each block of steps.
-    c_loops: available()'s."""
-    c_loop = c_loops[type(coupling).__name__]
-    blocks = _Blocks(coupling)
-    plant, sampled = blocks.records[0], blocks.records[1:]
-    sampled_array = (ctypes.POINTER(Block) * max(1, len(sampled)))(*(ctypes.pointer(b) for b in sampled))
-    by_buffer = {ctypes.addressof(comp.out_buf): record for comp, record in zip(blocks.components, blocks.records)}
+def _ops(ops):
+    from .plan import RECORD
+    return (Op * max(1, len(ops)))(*(Op(op.kind, 0 if op.kind == RECORD else op.fmu, op.every) for op in ops))
+
+
+def run(c_executor, plan, recorder, observers, n_steps: int, h: float, pending) -> None:
+    """run_fixed's steps from the first on (after the end operations at 0): n_steps steps of h, the plan's
+    rows into `recorder`; the observers (such as the CSV stream) see each block of steps.
+    c_executor: available()'s."""
+    from .plan import RECORD
+    fmus = _Fmus(plan)
+    start, end = _ops(plan.start), _ops(plan.end)
+    by_buffer = {ctypes.addressof(comp.out_buf): n for n, comp in enumerate(plan.components)}
     recorded = [by_buffer[ctypes.addressof(b)] for b in recorder.buffers]
-    recorded_array = (ctypes.POINTER(Block) * len(recorded))(*(ctypes.pointer(b) for b in recorded))
+    recorded_array = (ctypes.c_size_t * len(recorded))(*recorded)
     width = recorder.width
     row_bytes = width * ctypes.sizeof(ctypes.c_double)
-    rows = (ctypes.c_double * (BLOCK_STEPS * width))()
-    failure = Failure()
+    per_step = sum(op.kind == RECORD for op in plan.ops)
+    rows = (ctypes.c_double * max(1, BLOCK_STEPS * per_step * width))()
+    n_rows, failure = ctypes.c_long(), Failure()
     try:
         for k0 in range(0, n_steps, BLOCK_STEPS):
             pending.check()
             k1 = min(n_steps, k0 + BLOCK_STEPS)
-            status = c_loop(ctypes.byref(plant), ctypes.addressof(sampled_array), len(sampled),
-                                    ctypes.addressof(recorded_array), len(recorded), k0, k1, h, coupling.step,
-                                    ctypes.addressof(rows), ctypes.byref(failure))
-            done = (failure.k if status else k1) - k0
-            raw = ctypes.string_at(rows, done * row_bytes)
+            status = c_executor(fmus.records, start, len(plan.start), end, len(plan.end), recorded_array,
+                                len(recorded), k0, k1, h, plan.grid, rows, ctypes.byref(n_rows),
+                                ctypes.byref(failure))
+            raw = ctypes.string_at(rows, n_rows.value * row_bytes)
             recorder.add_rows(raw[i:i + row_bytes] for i in range(0, len(raw), row_bytes))
             if status:
-                comp = blocks.components[failure.block]
+                comp = plan.components[failure.fmu]
                 what = (f"fmi2DoStep at t = {failure.time:.6g} s returned an error" if failure.call == 2
                         else f"{_CALLS[failure.call]} returned an error")
                 raise comp.error(what)
-            for observer in others:
+            for observer in observers:
                 observer.observe(k1, k1 * h)
     finally:
-        blocks.hand_back()
+        fmus.hand_back()

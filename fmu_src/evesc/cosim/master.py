@@ -19,6 +19,7 @@ from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
 from ..fmi.build import fmu_paths
 from .observers import CsvStream, RealtimePacer, Recorder
+from .plan import PythonExecutor
 from .results import Result
 from .scenario import Scenario
 from .system import CONNECTIONS, FMUS, PLANT, decimations, parameter_values
@@ -32,8 +33,8 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
     csv: (path, every): timeseries.csv written during the run, every n-th row (CsvStream; the adaptive step
     hands its rows over at the end).
-    c_loop: the fixed-step loop runs in C where it can (fixed_loop.py: Gauss-Seidel or Jacobi with zero-order
-    hold; the same results); False: always in Python.
+    c_loop: the fixed-step plan runs in C where it can (fixed_loop.py: a plan without a Python-only operation,
+    over FMUs with C calls; the same results); False: always in Python.
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu);
     a CSV helper that stalls is waited for only until such a signal. A CSV helper that dies leaves the run's
@@ -60,10 +61,11 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 extra = run_adaptive(AdaptiveStep(coupling, comps, scn.cosim, sample_periods(scn), recorder),
                                      recorder, scn.duration, pending)
             else:
-                observers = [recorder, *(o for o in (stream, pacer) if o is not None)]
-                # The pacer waits at every step: the C loop, which comes back every few hundred, is not for it.
-                in_c = c_loop and pacer is None and fixed_loop.usable(coupling, comps)
-                extra = run_fixed(coupling, observers, n_steps, scn.cosim.step, pending,
+                observers = [o for o in (stream, pacer) if o is not None]
+                # The pacer waits at every step: the C executor, which comes back every few hundred, is not
+                # for it.
+                in_c = c_loop and pacer is None and fixed_loop.runs(coupling.plan)
+                extra = run_fixed(coupling, recorder, observers, n_steps, scn.cosim.step, pending,
                                   fixed_loop.available() if in_c else None)
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
@@ -87,19 +89,24 @@ def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, obj
         comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
 
 
-def run_fixed(coupling, observers, n_steps: int, h: float, pending, c_loops=None) -> dict:
-    """The fixed step H: the exchange at every point k H, the observers, then the step to the next point.
-    c_loops: fixed_loop.available(), to make the steps in C (observers[0] is then the recorder)."""
-    coupling.communicate(0.0, h)
+def run_fixed(coupling, recorder: Recorder, observers, n_steps: int, h: float, pending,
+              c_executor=None) -> dict:
+    """The fixed step H: the coupling's plan (plan.py), its end operations at 0 (the initial point and its
+    row), then for every step k its start operations at k H and its end operations at (k + 1) H (the last
+    point only samples, for the last row); the rows are the plan's, into `recorder`, and the observers
+    look after each point. c_executor: fixed_loop.available(), to run the steps in C."""
+    steps = PythonExecutor(coupling.plan, recorder.record)
+    steps.end(0.0, h)
     for observer in observers:
         observer.observe(0, 0.0)
-    if c_loops is not None:
-        fixed_loop.run(c_loops, coupling, observers[0], observers[1:], n_steps, h, pending)
+    if c_executor is not None:
+        fixed_loop.run(c_executor, coupling.plan, recorder, observers, n_steps, h, pending)
     else:
+        start, end = steps.start, steps.end
         for k in range(n_steps):
             pending.check()
-            coupling.advance(k * h, h)
-            coupling.communicate((k + 1) * h, h)   # the last point only samples, for the last row
+            start(k * h, h)
+            end((k + 1) * h, h)
             for observer in observers:
                 observer.observe(k + 1, (k + 1) * h)
     # doSteps made (fmu_steps): the plant at every step, each sampled block at its instants, the final
@@ -114,7 +121,7 @@ def run_adaptive(stepper: AdaptiveStep, recorder: Recorder, end: float, pending)
         pending.check()
         t += stepper.attempt(t, end)
     stepper.coupling.communicate(t, stepper.h)
-    recorder.observe(0, t)
+    recorder.record(t)
     # doSteps made (fmu_steps): three trial steps of every FMU per attempt (the full step, then the two half
     # steps), accepted or rejected, and the final point's sampling.
     taken = stepper.steps_taken

@@ -1,8 +1,9 @@
-"""Observers of a co-simulation: called at every communication point, after the FMUs have exchanged their
-values there (libcosim's observer: the stepping does not know what watches it).
+"""The recorder, and the observers of a co-simulation: called at every communication point, after the FMUs
+have exchanged their values there (libcosim's observer: the stepping does not know what watches it).
 
-``observe(k, t)``: point k at time t. The recorder keeps the row; the real-time pacer holds the step that
-ended at point k to the wall clock.
+``observe(k, t)``: point k at time t. The real-time pacer holds the step that ended at point k to the wall
+clock; the CSV stream sends the recorder's new rows on. The rows themselves are an operation of the step
+plan (plan.py: RECORD), which calls ``Recorder.record`` (or, in C, makes the rows for ``add_rows``).
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ class Recorder:
     """Rows of (time, the outputs of every FMU in the system's order), the columns of the monolithic run.
 
     A row is kept as the raw bytes of the exchange buffers (one copy, no float objects, nothing for the
-    garbage collector to traverse) and decoded once, at the end. Loops that make rows themselves (the C
-    loop, the adaptive step's accepted half steps) hand them over with add_rows.
+    garbage collector to traverse) and decoded once, at the end. Executors that make rows themselves (the C
+    executor, the adaptive step's accepted half steps) hand them over with add_rows.
     """
 
     def __init__(self, output_buffers):
@@ -40,7 +41,8 @@ class Recorder:
     def snapshot(self, t: float) -> bytes:
         return b"".join((_TIME.pack(t), *self.buffers))
 
-    def observe(self, k: int, t: float) -> None:
+    def record(self, t: float) -> None:
+        """The row of the point at t (the plan's RECORD)."""
         self.rows.append(self.snapshot(t))
 
     def add_rows(self, rows) -> None:
