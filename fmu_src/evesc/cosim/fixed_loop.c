@@ -89,10 +89,10 @@ static int step_fmu(evesc_fmu *b, double t, double h)
     return status > FMI2_WARNING ? status : 0;
 }
 
-/* Python's round(t / grid) % every == 0 for t >= 0: nearbyint rounds half to even, as round() does. */
-static int due(long every, double t, double grid)
+/* Python's round(t / grid) for t >= 0: nearbyint rounds half to even, as round() does. */
+static long long point_index(double t, double grid)
 {
-    return every == 1 || (long long)nearbyint(t / grid) % every == 0;
+    return (long long)nearbyint(t / grid);
 }
 
 static void write_row(double **rows, double t, evesc_fmu *fmus, const size_t recorded[], size_t n_recorded)
@@ -123,10 +123,14 @@ static int run_ops(evesc_fmu *fmus, const evesc_op *ops, size_t n_ops, const siz
 {
     size_t n;
     int status = 0, call = 0;
+    long long point = -1;   /* round(t / grid), once the first decimated operation needs it */
     for (n = 0; n < n_ops; n++) {
         const evesc_op *op = &ops[n];
         evesc_fmu *b = op->kind == OP_RECORD ? NULL : &fmus[op->fmu];
-        if (!due(op->every, t, grid)) continue;
+        if (op->every != 1) {   /* due where round(t / H) % every == 0, as the Python executor tests it */
+            if (point < 0) point = point_index(t, grid);
+            if (point % op->every != 0) continue;
+        }
         switch (op->kind) {
         case OP_ROUTE: route(b); break;
         case OP_SET: call = CALL_SET; status = set_inputs(b); break;
