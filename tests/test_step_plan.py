@@ -1,0 +1,117 @@
+"""The step plan with a system of four FMUs: the couplings, the recorder and both executors take it as it is.
+
+The FMUs here are small stand-ins whose three step calls (fmi2SetReal, fmi2DoStep, fmi2GetReal) are C
+function pointers made with ctypes, so that the C executor calls them as it calls an FMU's, and the Python
+executor calls the same functions: both log the same calls, in the same order, with the same values.
+"""
+
+import ctypes
+from types import SimpleNamespace
+
+import pytest
+
+from evesc.cosim import coupling, fixed_loop, master
+from evesc.cosim.observers import Recorder
+from evesc.cosim.system import Fmu, connect
+
+_REAL = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                         ctypes.POINTER(ctypes.c_double))
+_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+
+# A plant and three sampled blocks; the fourth FMU ("Observer") reads the plant and the second block.
+SYSTEM = (
+    Fmu("Plant", ("u1", "u2", "u3"), ("x", "v"), None),
+    Fmu("First", ("x",), ("u1",), "first"),
+    Fmu("Second", ("x", "u1"), ("u2",), "second"),
+    Fmu("Observer", ("v", "u2"), ("u3",), "observer"),
+)
+EVERY = {"Plant": 1, "First": 1, "Second": 2, "Observer": 3}
+
+
+class StandIn:
+    """An FMU-like instance: out = a linear map of (the inputs set, t, h) at each doStep."""
+
+    def __init__(self, fmu: Fmu, weight: float, log: list):
+        self.name, self.log, self.weight = fmu.name, log, weight
+        self.in_vr = (ctypes.c_uint * len(fmu.inputs))(*range(len(fmu.inputs)))
+        self.out_vr = (ctypes.c_uint * len(fmu.outputs))(*range(len(fmu.outputs)))
+        self.in_buf = (ctypes.c_double * len(fmu.inputs))()
+        self.out_buf = (ctypes.c_double * len(fmu.outputs))()
+        self.state = [0.0] * len(fmu.outputs)
+        self.held = [0.0] * len(fmu.inputs)
+        self.inputs_set, self.steps = None, 0
+        self._set, self._get, self._step = _REAL(self.c_set), _REAL(self.c_get), _STEP(self.c_step)
+
+    # The C functions (the executor in C calls them through their addresses).
+    def c_set(self, component, vr, n, values):
+        self.held = [values[i] for i in range(n)]
+        self.log.append((self.name, "set", *self.held))
+        return 0
+
+    def c_step(self, component, t, h, no_prior):
+        self.log.append((self.name, "step", t, h))
+        total = sum(self.held)
+        self.state = [self.weight * total + 0.25 * s + t * h + i for i, s in enumerate(self.state)]
+        return 0
+
+    def c_get(self, component, vr, n, values):
+        for i in range(n):
+            values[i] = self.state[i]
+        self.log.append((self.name, "get"))
+        return 0
+
+    def raw_calls(self):
+        def address(function):
+            return ctypes.cast(function, ctypes.c_void_p).value
+        return 0, address(self._set), address(self._get), address(self._step)
+
+    # The Python executor's calls, as Component makes them: the same functions.
+    def set_inputs(self):
+        values = bytes(self.in_buf)
+        if values != self.inputs_set:
+            self._set(None, self.in_vr, len(self.in_vr), self.in_buf)
+            self.inputs_set = values
+
+    def step(self, t, h):
+        self.steps += 1
+        self._step(None, t, h, 1)
+
+    def get_outputs(self):
+        self._get(None, self.out_vr, len(self.out_vr), self.out_buf)
+
+
+def run(kind, in_c: bool, n_steps: int = 12, h: float = 0.1):
+    log: list = []
+    comps = {fmu.name: StandIn(fmu, 0.5 + 0.1 * n, log) for n, fmu in enumerate(SYSTEM)}
+    the_coupling = kind(comps, 0, EVERY, h, fmus=SYSTEM, connections=connect(SYSTEM))
+    recorder = Recorder(comp.out_buf for comp in comps.values())
+    pending = SimpleNamespace(check=lambda: None)
+    master.run_fixed(the_coupling, recorder, [], n_steps, h, pending, fixed_loop.available() if in_c else None)
+    return bytes(b"".join(recorder.rows)), log, {name: comp.steps for name, comp in comps.items()}
+
+
+@pytest.mark.parametrize("kind", [coupling.GaussSeidel, coupling.Jacobi])
+def test_a_fourth_fmu_runs_through_the_couplings_and_the_recorder_unchanged(kind):
+    """Every FMU of the table takes its place in the plan by its index: the fourth one is routed, set,
+    stepped over its own period (3 steps) and recorded, in the coupling's order."""
+    rows, log, steps = run(kind, in_c=False)
+    width = 1 + sum(len(fmu.outputs) for fmu in SYSTEM)
+    assert len(rows) == 13 * width * 8   # the rows of 0 and of the 12 steps: time and five outputs
+    # Stepped at its instants 0, 3 H, ..., over its period; Gauss-Seidel also at the last point (12 H).
+    observer_steps = [entry[2:] for entry in log if entry[:2] == ("Observer", "step")]
+    instants = range(0, 13, 3) if kind is coupling.GaussSeidel else range(0, 12, 3)
+    assert observer_steps == [pytest.approx((k * 0.1, 0.3)) for k in instants]
+    assert steps == {"Plant": 12, "First": 13 if kind is coupling.GaussSeidel else 12,
+                     "Second": 7 if kind is coupling.GaussSeidel else 6, "Observer": len(instants)}
+    # The fourth FMU reads the plant's second output and the second block's output (its wiring).
+    first_set = next(entry for entry in log if entry[:2] == ("Observer", "set"))
+    assert len(first_set) == 4
+
+
+@pytest.mark.skipif(fixed_loop.available() is None, reason="no C executor here: the Python one runs")
+@pytest.mark.parametrize("kind", [coupling.GaussSeidel, coupling.Jacobi])
+def test_the_c_executor_runs_the_four_fmu_plan_as_the_python_one(kind):
+    in_python, in_c = run(kind, in_c=False), run(kind, in_c=True)
+    assert in_c[1] == in_python[1]   # the same calls, in the same order, with the same values
+    assert in_c[0] == in_python[0]   # the same rows, to the bit
+    assert in_c[2] == in_python[2]
