@@ -115,3 +115,58 @@ def test_the_c_executor_runs_the_four_fmu_plan_as_the_python_one(kind):
     assert in_c[1] == in_python[1]   # the same calls, in the same order, with the same values
     assert in_c[0] == in_python[0]   # the same rows, to the bit
     assert in_c[2] == in_python[2]
+
+
+# --------------------------------------------------------------------------- a fourth FMU, built
+
+@pytest.fixture(scope="module")
+def yaw_peak_fmu(tmp_path_factory):
+    """tests/fmus/yaw_peak_slave.py built into an FMU with pythonfmu, as evesc builds its slaves."""
+    import sys
+    from pathlib import Path
+    from pythonfmu import FmuBuilder
+    from evesc.fmi.build import BUILD_OPTIONS
+    script = Path(__file__).with_name("fmus") / "yaw_peak_slave.py"
+    dest = tmp_path_factory.mktemp("yaw_peak")
+    saved = list(sys.path)
+    try:
+        path = Path(FmuBuilder.build_FMU(script, dest=dest, **BUILD_OPTIONS))
+    finally:
+        sys.path[:] = saved
+        sys.modules.pop(script.stem, None)
+    return path
+
+
+@pytest.mark.parametrize("coupling_name", ["gauss-seidel", "jacobi"])
+def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(yaw_peak_fmu, coupling_name):
+    """The master takes a system of four: the three FMUs' results stay as they were to the bit, and the
+    fourth block's column is what it computes from the plant's yaw rate, in C and in Python alike."""
+    import numpy as np
+    from evesc.cosim.scenario import Scenario
+    from evesc.cosim.system import CONNECTIONS, FMUS, System
+    fmus = (*FMUS, Fmu("YawPeak", ("yaw_rate",), ("peak_yaw_rate",), "driver"))
+    system = System(fmus, connect(fmus), {"YawPeak": yaw_peak_fmu})
+    assert len(system.connections) == len(CONNECTIONS) + 1
+    scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.5, "cosim.coupling": coupling_name})
+    three = master.simulate(scn)
+    four = master.simulate(scn, system=system)
+    in_python = master.simulate(scn, system=system, c_loop=False)
+    assert four.columns == (*three.columns, "peak_yaw_rate")
+    assert four.data[:, :-1].tobytes() == three.data.tobytes()
+    assert four.data.tobytes() == in_python.data.tobytes()
+    assert four.extra["fmu_steps"] == three.extra["fmu_steps"] + three.extra["steps"] + (
+        coupling_name == "gauss-seidel")   # the driver's period is H here: a doStep at every point
+    magnitude = np.abs(four["yaw_rate"])
+    if coupling_name == "gauss-seidel":   # it samples the plant's outputs of the same point
+        assert np.array_equal(four["peak_yaw_rate"], np.maximum.accumulate(magnitude))
+    else:   # it steps from the plant's outputs of the point before
+        assert np.array_equal(four["peak_yaw_rate"][1:], np.maximum.accumulate(magnitude)[:-1])
+
+
+def test_a_system_fmu_without_a_file_is_named():
+    from evesc.cosim.scenario import Scenario
+    from evesc.cosim.system import FMUS, System
+    fmus = (*FMUS, Fmu("YawPeak", ("yaw_rate",), ("peak_yaw_rate",), "driver"))
+    with pytest.raises(master.CosimError, match=r"^YawPeak: no FMU file for it \(System.paths names none\)$"):
+        master.simulate(Scenario(name="sine_with_dwell").with_overrides({"duration": 0.01}),
+                        system=System(fmus, connect(fmus)))

@@ -22,12 +22,12 @@ from .observers import CsvStream, RealtimePacer, Recorder
 from .plan import PythonExecutor
 from .results import Result
 from .scenario import Scenario
-from .system import CONNECTIONS, FMUS, PLANT, decimations, parameter_values
+from .system import System, decimations, parameter_values
 
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
              realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None,
-             csv: tuple[Path, int] | None = None, c_loop: bool = True) -> Result:
+             csv: tuple[Path, int] | None = None, c_loop: bool = True, system: System | None = None) -> Result:
     """Co-simulate the scenario; rows at every communication point, as the monolithic run.
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
@@ -35,30 +35,31 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     hands its rows over at the end).
     c_loop: the fixed-step plan runs in C where it can (fixed_loop.py: a plan without a Python-only operation,
     over FMUs with C calls; the same results); False: always in Python.
+    system: the FMUs and their connections (system.System; default: the system table's three).
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu);
     a CSV helper that stalls is waited for only until such a signal. A CSV helper that dies leaves the run's
     result whole: the file is named in `Result.missing`.
     """
     with interrupts.deferred() as pending:
-        paths = checked_fmus(fmu_dir, check_hash)
+        system = System() if system is None else system
+        paths = {**checked_fmus(fmu_dir, check_hash), **system.paths}   # evesc's FMUs, then the system's own
         n_steps = checked_steps(scn, realtime, ecu)
         comps: dict[str, Component] = {}
         stream = None
         try:
-            for fmu in FMUS:
-                comps[fmu.name] = component(fmu, paths[fmu.name], ecu)
+            add_components(comps, system, paths, ecu)
             instantiate(comps, parameter_values(scn))
             if debug:
-                print("\n".join(f"  {c.source}.{c.name} -> {c.target}.{c.name}" for c in CONNECTIONS))
-            recorder = Recorder(comps[fmu.name].out_buf for fmu in FMUS)
-            coupling = make_coupling(scn, comps)
+                print("\n".join(f"  {c.source}.{c.name} -> {c.target}.{c.name}" for c in system.connections))
+            recorder = Recorder((comps[fmu.name].out_buf for fmu in system.fmus), system.columns)
+            coupling = make_coupling(scn, comps, system)
             pacer = RealtimePacer(scn.cosim.step / realtime_factor, realtime_factor) if realtime else None
             stream = CsvStream(csv[0], recorder, csv[1], pending) if csv else None
             coupling.initialize()
             start = wallclock.perf_counter()
             if scn.cosim.adaptive:
-                extra = run_adaptive(AdaptiveStep(coupling, comps, scn.cosim, sample_periods(scn), recorder),
+                extra = run_adaptive(AdaptiveStep(coupling, comps, scn.cosim, sample_periods(scn, system), recorder),
                                      recorder, scn.duration, pending)
             else:
                 observers = [o for o in (stream, pacer) if o is not None]
@@ -69,7 +70,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                                   fixed_loop.available() if in_c else None)
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
-                         connections=len(CONNECTIONS), **({"realtime": pacer.report()} if pacer else {}),
+                         connections=len(system.connections), **({"realtime": pacer.report()} if pacer else {}),
                          **({"remote_ecu": comps["EscController"].report()} if ecu else {}))
             missing = stream.finish() if stream is not None else {}
             return recorder.result(wall, extra, missing)
@@ -80,12 +81,20 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 comp.free()
 
 
+def add_components(comps: dict[str, Component], system: System, paths: dict[str, Path], ecu: str | None) -> None:
+    """Every FMU instance of the system into `comps`, in the table's order (the caller frees them)."""
+    for fmu in system.fmus:
+        if fmu.name not in paths:
+            raise CosimError(f"{fmu.name}: no FMU file for it (System.paths names none)")
+        comps[fmu.name] = component(fmu, paths[fmu.name], ecu)
+
+
 def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, object]]) -> None:
     """FMU by FMU: fmi2Instantiate, fmi2SetupExperiment, the parameters, fmi2EnterInitializationMode."""
     for comp in comps.values():
         comp.call("fmi2Instantiate", comp.instantiate)
         comp.call("fmi2SetupExperiment", comp.slave.setupExperiment, None, 0.0, None)
-        comp.set_parameters(parameters[comp.name])
+        comp.set_parameters(parameters.get(comp.name, {}))   # an FMU the scenario does not know: its defaults
         comp.call("fmi2EnterInitializationMode", comp.slave.enterInitializationMode)
 
 
@@ -165,14 +174,15 @@ def component(fmu, path: Path, ecu: str | None):
     return Component(fmu.name, path, fmu.inputs, fmu.outputs)
 
 
-def make_coupling(scn: Scenario, comps: dict[str, Component]) -> GaussSeidel | Jacobi:
+def make_coupling(scn: Scenario, comps: dict[str, Component], system: System) -> GaussSeidel | Jacobi:
     """The scenario's coupling over the instantiated components (the adaptive step: Gauss-Seidel with every
     block stepping at every point, which aligns its steps to their sample instants instead)."""
     cfg = scn.cosim
-    every = {name: 1 for name in comps} if cfg.adaptive else decimations(scn, cfg.step)
-    return (Jacobi if cfg.coupling == "jacobi" else GaussSeidel)(comps, cfg.extrapolation, every, cfg.step)
+    every = {name: 1 for name in comps} if cfg.adaptive else decimations(scn, cfg.step, system.fmus)
+    return (Jacobi if cfg.coupling == "jacobi" else GaussSeidel)(comps, cfg.extrapolation, every, cfg.step,
+                                                                 system.fmus, system.connections)
 
 
-def sample_periods(scn: Scenario) -> list[float]:
-    """The sample periods of the sampled blocks (0: continuous)."""
-    return [fmu.sample_period(scn) for fmu in FMUS if fmu.name != PLANT]
+def sample_periods(scn: Scenario, system: System) -> list[float]:
+    """The sample periods of the sampled blocks."""
+    return [fmu.sample_period(scn) for fmu in system.fmus if fmu.sample_period_key is not None]

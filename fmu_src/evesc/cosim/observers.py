@@ -33,8 +33,9 @@ class Recorder:
     executor, the adaptive step's accepted half steps) hand them over with add_rows.
     """
 
-    def __init__(self, output_buffers):
+    def __init__(self, output_buffers, columns: tuple[str, ...] = COLUMNS):
         self.buffers = list(output_buffers)   # in the order of the columns
+        self.columns = tuple(columns)
         self.width = 1 + sum(len(b) for b in self.buffers)
         self.rows: list[bytes] = []
 
@@ -58,7 +59,7 @@ class Recorder:
 
     def result(self, wall_time_s: float, extra: dict, missing: dict[str, str] | None = None) -> Result:
         data = np.frombuffer(bytearray(b"".join(self.rows)), dtype=float).reshape(len(self.rows), self.width)
-        return Result(columns=COLUMNS, data=data, mode="cosim", wall_time_s=wall_time_s, extra=extra,
+        return Result(columns=self.columns, data=data, mode="cosim", wall_time_s=wall_time_s, extra=extra,
                       missing=dict(missing or {}))
 
 
@@ -146,7 +147,7 @@ class CsvStream:
             raise OutputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
         try:
             os.fchmod(fd, file_mode())
-            os.write(fd, (",".join(COLUMNS) + "\n").encode())
+            os.write(fd, (",".join(recorder.columns) + "\n").encode())
             command = [sys.executable, "-P", "-m", "evesc.support.csv_rows", str(recorder.width)]
             self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=fd, stderr=subprocess.PIPE)
         except BaseException:

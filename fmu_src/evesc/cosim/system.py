@@ -9,7 +9,8 @@ outputs, which is also the order of the recorded columns (signals.COLUMNS).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from ..control import driver, esc
@@ -77,6 +78,21 @@ def connect(fmus: tuple[Fmu, ...] = FMUS) -> tuple[Connection, ...]:
 CONNECTIONS: tuple[Connection, ...] = connect()
 
 
+@dataclass(frozen=True)
+class System:
+    """The FMUs a master co-simulates and their connections: by default this table's three. `paths`: where
+    the FMUs that `evesc build` does not make are (name: path; not checked against the physics)."""
+
+    fmus: tuple[Fmu, ...] = FMUS
+    connections: tuple[Connection, ...] = CONNECTIONS
+    paths: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The recorded columns: the time, then every FMU's outputs in the table's order."""
+        return ("time", *(name for fmu in self.fmus for name in fmu.outputs))
+
+
 def feeding(target: str) -> tuple[Connection, ...]:
     """The connections into `target`, in the order of its inputs."""
     return tuple(c for c in CONNECTIONS if c.target == target)
@@ -105,6 +121,6 @@ def decimation(period: float, step: float) -> int:
     return every if every >= 1 and abs(every * step - period) <= GRID_TOLERANCE * period else 1
 
 
-def decimations(scn: Any, step: float) -> dict[str, int]:
+def decimations(scn: Any, step: float, fmus: tuple[Fmu, ...] = FMUS) -> dict[str, int]:
     """The communication steps per doStep of every FMU at the fixed step `step`."""
-    return {fmu.name: decimation(fmu.sample_period(scn), step) for fmu in FMUS}
+    return {fmu.name: decimation(fmu.sample_period(scn), step) for fmu in fmus}
