@@ -22,7 +22,7 @@ from .observers import CsvStream, RealtimePacer, Recorder
 from .plan import PythonExecutor
 from .results import Result
 from .scenario import Scenario
-from .system import System, decimations, parameter_values
+from .system import CONTROLLER, System, decimations, parameter_values
 
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
@@ -71,7 +71,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
                          connections=len(system.connections), **({"realtime": pacer.report()} if pacer else {}),
-                         **({"remote_ecu": comps["EscController"].report()} if ecu else {}))
+                         **({"remote_ecu": comps[CONTROLLER].report()} if ecu else {}))
             missing = stream.finish() if stream is not None else {}
             return recorder.result(wall, extra, missing)
         finally:
@@ -168,7 +168,7 @@ def checked_steps(scn: Scenario, realtime: bool, ecu: str | None) -> int:
 
 def component(fmu, path: Path, ecu: str | None):
     """The FMU instance, or for the controller with `ecu` given, its stand-in on the remote ECU."""
-    if fmu.name == "EscController" and ecu:
+    if fmu.name == CONTROLLER and ecu:
         from .remote_ecu import RemoteController
         return RemoteController(ecu)
     return Component(fmu.name, path, fmu.inputs, fmu.outputs)

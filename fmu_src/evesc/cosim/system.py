@@ -40,6 +40,7 @@ FMUS: tuple[Fmu, ...] = (
 FMU_NAMES: tuple[str, ...] = tuple(f.name for f in FMUS)
 BY_NAME: dict[str, Fmu] = {f.name: f for f in FMUS}
 PLANT = "EvVehicle"   # the continuous block; the others are sampled
+CONTROLLER = "EscController"   # the block that `--ecu` runs in another process (the remote ECU)
 
 
 class WiringError(ValueError):
