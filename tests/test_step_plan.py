@@ -120,15 +120,6 @@ def test_the_c_executor_runs_the_four_fmu_plan_as_the_python_one(kind):
 # --------------------------------------------------------------------------- a fourth FMU, built
 
 @pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    """The three FMUs, built for this module (a clean checkout has none in its *_fmu folders)."""
-    from evesc.fmi.build import build_fmus
-    dest = tmp_path_factory.mktemp("fmus")
-    build_fmus(dest)
-    return dest
-
-
-@pytest.fixture(scope="module")
 def yaw_peak_fmu(tmp_path_factory):
     """tests/fmus/yaw_peak_slave.py built into an FMU with pythonfmu, as evesc builds its slaves."""
     import sys
@@ -147,7 +138,7 @@ def yaw_peak_fmu(tmp_path_factory):
 
 
 @pytest.mark.parametrize("coupling_name", ["gauss-seidel", "jacobi"])
-def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(fmu_dir, yaw_peak_fmu, coupling_name):
+def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(built_fmus, yaw_peak_fmu, coupling_name):
     """The master takes a system of four: the three FMUs' results stay as they were to the bit, and the
     fourth block's column is what it computes from the plant's yaw rate, in C and in Python alike."""
     import numpy as np
@@ -157,9 +148,9 @@ def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(fmu_dir, ya
     system = System(fmus, connect(fmus), {"YawPeak": yaw_peak_fmu})
     assert len(system.connections) == len(CONNECTIONS) + 1
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.5, "cosim.coupling": coupling_name})
-    three = master.simulate(scn, fmu_dir=fmu_dir)
-    four = master.simulate(scn, fmu_dir=fmu_dir, system=system)
-    in_python = master.simulate(scn, fmu_dir=fmu_dir, system=system, c_loop=False)
+    three = master.simulate(scn, fmu_dir=built_fmus)
+    four = master.simulate(scn, fmu_dir=built_fmus, system=system)
+    in_python = master.simulate(scn, fmu_dir=built_fmus, system=system, c_loop=False)
     assert four.columns == (*three.columns, "peak_yaw_rate")
     assert four.data[:, :-1].tobytes() == three.data.tobytes()
     assert four.data.tobytes() == in_python.data.tobytes()
@@ -172,10 +163,10 @@ def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(fmu_dir, ya
         assert np.array_equal(four["peak_yaw_rate"][1:], np.maximum.accumulate(magnitude)[:-1])
 
 
-def test_a_system_fmu_without_a_file_is_named(fmu_dir):
+def test_a_system_fmu_without_a_file_is_named(built_fmus):
     from evesc.cosim.scenario import Scenario
     from evesc.cosim.system import FMUS, System
     fmus = (*FMUS, Fmu("YawPeak", ("yaw_rate",), ("peak_yaw_rate",), "driver"))
     with pytest.raises(master.CosimError, match=r"^YawPeak: no FMU file for it \(System.paths names none\)$"):
-        master.simulate(Scenario(name="sine_with_dwell").with_overrides({"duration": 0.01}), fmu_dir=fmu_dir,
+        master.simulate(Scenario(name="sine_with_dwell").with_overrides({"duration": 0.01}), fmu_dir=built_fmus,
                         system=System(fmus, connect(fmus)))
