@@ -118,34 +118,47 @@ def file_list(folder: str | os.PathLike) -> dict[str, list[int]]:
     return files
 
 
+def first_difference(folder: str | os.PathLike, files) -> str | None:
+    """What differs first between `folder` and `files` ((path relative to it, size, CRC-32) each), or None.
+    The sizes first: a file cut short is told without reading anything. Also the extracted-FMU cache's check
+    (support.extracted_fmus), against a zip's directory."""
+    files = list(files)
+    name = ""
+    try:
+        for name, size, _ in files:
+            actual = os.stat(os.path.join(folder, name)).st_size
+            if actual != size:
+                return f"{name} has {actual} bytes, not {size}"
+        for name, _, crc in files:
+            with open(os.path.join(folder, name), "rb") as handle:
+                if zlib.crc32(handle.read()) != crc:
+                    return f"{name} differs from its checksum"
+    except FileNotFoundError:
+        return f"{name} is missing"
+    except OSError as exc:
+        return f"{name} cannot be read ({exc.strerror or exc})"
+    return None
+
+
 def damaged(folder: str | os.PathLike) -> str | None:
     """Why a build folder cannot be loaded, or None when it is sound: its manifest, one extension per compiled
-    module, and every file the manifest lists with its size and CRC-32 (the sizes first: a file cut short is
-    told without reading it)."""
+    module, and every file the manifest lists with its size and CRC-32 (first_difference)."""
     try:
         with open(os.path.join(folder, MANIFEST), encoding="utf-8") as handle:
             manifest = json.load(handle)
         if "files" not in manifest:
             return "made by an older evesc, without the files' checksums"
-        listed = manifest["files"]
-        suffix = abi_tag()
-        for name in COMPILED_MODULES:
-            module = "evesc/" + module_file(name, suffix).replace(os.sep, "/")
-            if module not in listed:
-                return f"{module} is not in its manifest"
-        for relative, (size, _) in listed.items():
-            actual = os.stat(os.path.join(folder, relative)).st_size
-            if actual != size:
-                return f"{relative} has {actual} bytes, not {size}"
-        for relative, (_, crc) in listed.items():
-            with open(os.path.join(folder, relative), "rb") as handle:
-                if zlib.crc32(handle.read()) != crc:
-                    return f"{relative} differs from its checksum"
-    except FileNotFoundError as exc:
-        return f"{os.path.relpath(exc.filename, folder) if exc.filename else 'a file'} is missing"
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        listed = [(relative, size, crc) for relative, (size, crc) in manifest["files"].items()]
+    except FileNotFoundError:
+        return f"{MANIFEST} is missing"
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         return f"its manifest cannot be read ({type(exc).__name__}: {exc})"
-    return None
+    suffix = abi_tag()
+    for name in COMPILED_MODULES:
+        module = "evesc/" + module_file(name, suffix).replace(os.sep, "/")
+        if module not in {relative for relative, _, _ in listed}:
+            return f"{module} is not in its manifest"
+    return first_difference(folder, listed)
 
 
 def is_complete(folder: str | os.PathLike) -> bool:

@@ -98,23 +98,9 @@ def extracted(path: Path) -> str:
 
 
 def _damage(folder: Path, members) -> str | None:
-    """What differs between an extracted folder and the zip's members (name, size, CRC-32), or None. The sizes
-    first: a file cut short is told without reading anything."""
-    import zlib
-    try:
-        for name, size, _ in members:
-            actual = os.stat(folder / name).st_size
-            if actual != size:
-                return f"{name} has {actual} bytes, not {size}"
-        for name, _, crc in members:
-            with open(folder / name, "rb") as handle:
-                if zlib.crc32(handle.read()) != crc:
-                    return f"{name} differs from the FMU's"
-    except FileNotFoundError:
-        return f"{name} is missing"
-    except OSError as exc:
-        return f"{name} cannot be read ({exc.strerror or exc})"
-    return None
+    """What differs between an extracted folder and the zip's members (name, size, CRC-32), or None."""
+    from .. import native
+    return native.first_difference(folder, members)
 
 
 # Which extracted FMUs this process uses: one open lock file each, locked shared until the process ends
