@@ -19,6 +19,8 @@ import ctypes
 import hashlib
 import os
 import platform
+import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -91,10 +93,9 @@ _LOAD_CHECK = ("import ctypes, sys\n"
 def _compiler_identity() -> str:
     """What the cache key must hold of the compiler: its command as given (with any flags in $CC) and the
     binary it resolves to, with that file's size and time (an upgraded compiler builds anew)."""
-    import shutil as _shutil
     from ..fmi.build import c_compiler
     command = c_compiler() or []
-    found = _shutil.which(command[0]) if command else None
+    found = shutil.which(command[0]) if command else None
     stat = os.stat(os.path.realpath(found)) if found else None
     return repr((command, os.path.realpath(found) if found else None,
                  (stat.st_size, stat.st_mtime_ns) if stat else None))
@@ -122,7 +123,6 @@ def _compiled() -> Path:
         why = compile_shared_library(SOURCE, Path(tmp), libraries=("-lm",))
         if why is not None:
             raise CosimError(why)
-        import subprocess
         check = subprocess.run([sys.executable, "-c", _LOAD_CHECK, tmp, *_ENTRY_POINTS],
                                capture_output=True, text=True, env={**os.environ, native.DISABLE_VARIABLE: "0"})
         if check.returncode != 0:
