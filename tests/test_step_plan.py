@@ -39,7 +39,7 @@ class StandIn:
         self.out_buf = (ctypes.c_double * len(fmu.outputs))()
         self.state = [0.0] * len(fmu.outputs)
         self.held = [0.0] * len(fmu.inputs)
-        self.inputs_set, self.steps = None, 0
+        self.steps = 0
         self._set, self._get, self._step = _REAL(self.c_set), _REAL(self.c_get), _STEP(self.c_step)
 
     # The C functions (the executor in C calls them through their addresses).
@@ -67,10 +67,7 @@ class StandIn:
 
     # The Python executor's calls, as Component makes them: the same functions.
     def set_inputs(self):
-        values = bytes(self.in_buf)
-        if values != self.inputs_set:
-            self._set(None, self.in_vr, len(self.in_vr), self.in_buf)
-            self.inputs_set = values
+        self._set(None, self.in_vr, len(self.in_vr), self.in_buf)
 
     def step(self, t, h):
         self.steps += 1

@@ -68,7 +68,6 @@ class Component:
         self._component = None   # the fmi2Component, once instantiated
         self._initialized = False   # fmi2ExitInitializationMode succeeded: fmi2Terminate is allowed
         self.steps = 0
-        self._inputs_set = None   # the input values last set, as bytes: unchanged inputs need no fmi2SetReal
 
     def instantiate(self) -> None:
         def logger(env, instance, status, category, message):
@@ -121,12 +120,8 @@ class Component:
 
     # The lean path: raw calls on preallocated arrays.
     def set_inputs(self) -> None:
-        values = bytes(self.in_buf)
-        if values == self._inputs_set:
-            return   # an FMU keeps its inputs until they are set again (FMI 2.0)
         if self._set_real(self._component_arg, self.in_vr, self._in_count, self.in_buf) > _FMI_WARNING:
             raise self.error("fmi2SetReal returned an error")
-        self._inputs_set = values
 
     def raw_calls(self) -> tuple[int, int, int, int]:
         """The fmi2Component and the addresses of its fmi2SetReal, fmi2GetReal and fmi2DoStep, for the master's
@@ -134,19 +129,6 @@ class Component:
         def address(function) -> int:
             return ctypes.cast(function, ctypes.c_void_p).value
         return self._component, address(self._set_real), address(self._get_real), address(self._do_step)
-
-    @property
-    def inputs_set(self) -> bytes | None:
-        """The input values last set (None: unknown, set them next time); the C loop reads and hands it back."""
-        return self._inputs_set
-
-    @inputs_set.setter
-    def inputs_set(self, values: bytes | None) -> None:
-        self._inputs_set = values
-
-    def forget_inputs(self) -> None:
-        """The FMU's inputs may differ from the last ones set (its state was restored): set them next time."""
-        self._inputs_set = None
 
     def step(self, t: float, h: float) -> None:
         self.steps += 1

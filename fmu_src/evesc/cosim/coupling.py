@@ -150,7 +150,6 @@ class SavedStates:
         for name, comp in self.comps.items():
             comp.call("fmi2SetFMUstate", comp.slave.setFMUstate, self.states[name])
             comp.get_outputs()  # the master's copy of the outputs goes back with the FMU
-            comp.forget_inputs()
         self.coupling.plant_inputs.restore(self.history)
 
     def release(self) -> None:

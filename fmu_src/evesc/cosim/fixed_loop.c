@@ -11,7 +11,6 @@
    Standard C99; no Python headers. */
 
 #include <stddef.h>
-#include <string.h>
 #include <math.h>
 
 #define FMI2_WARNING 1   /* fmi2Warning: a status above it is a failed call */
@@ -31,8 +30,6 @@ typedef struct {
     size_t n_out;
     double *out_buf;
     const double **sources;   /* n_in: the output each input is routed from */
-    double *inputs_set;       /* n_in: the inputs last set, valid if has_inputs_set */
-    int has_inputs_set;
     long steps;               /* doSteps made */
 } evesc_fmu;
 
@@ -62,17 +59,10 @@ static void route(evesc_fmu *b)
     for (i = 0; i < b->n_in; i++) b->in_buf[i] = *b->sources[i];
 }
 
-/* fmi2SetReal of the inputs unless they are the bytes set last (an FMU keeps its inputs: FMI 2.0). */
 static int set_inputs(evesc_fmu *b)
 {
-    size_t bytes = b->n_in * sizeof(double);
-    int status;
-    if (b->has_inputs_set && memcmp(b->inputs_set, b->in_buf, bytes) == 0) return 0;
-    status = b->set_real(b->component, b->in_vr, b->n_in, b->in_buf);
-    if (status > FMI2_WARNING) return status;
-    memcpy(b->inputs_set, b->in_buf, bytes);
-    b->has_inputs_set = 1;
-    return 0;
+    int status = b->set_real(b->component, b->in_vr, b->n_in, b->in_buf);
+    return status > FMI2_WARNING ? status : 0;
 }
 
 static int get_outputs(evesc_fmu *b)

@@ -39,8 +39,7 @@ class Fmu(ctypes.Structure):
     _fields_ = [("component", ctypes.c_void_p), ("set_real", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
                 ("do_step", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
                 ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p), ("n_out", ctypes.c_size_t),
-                ("out_buf", ctypes.c_void_p), ("sources", ctypes.c_void_p), ("inputs_set", ctypes.c_void_p),
-                ("has_inputs_set", ctypes.c_int), ("steps", ctypes.c_long)]
+                ("out_buf", ctypes.c_void_p), ("sources", ctypes.c_void_p), ("steps", ctypes.c_long)]
 
 
 class Op(ctypes.Structure):
@@ -152,22 +151,16 @@ class _Fmus:
             sources = (ctypes.c_void_p * max(1, len(wiring)))()
             for source, j, i in wiring:
                 sources[i] = ctypes.addressof(source) + j * ctypes.sizeof(ctypes.c_double)
-            inputs_set = (ctypes.c_double * max(1, len(comp.in_buf)))()
-            if comp.inputs_set is not None:
-                ctypes.memmove(inputs_set, comp.inputs_set, len(comp.inputs_set))
             self.records[n] = Fmu(*comp.raw_calls(), ctypes.addressof(comp.in_vr), len(comp.in_buf),
                                   ctypes.addressof(comp.in_buf), ctypes.addressof(comp.out_vr), len(comp.out_buf),
-                                  ctypes.addressof(comp.out_buf), ctypes.addressof(sources),
-                                  ctypes.addressof(inputs_set), int(comp.inputs_set is not None), 0)
-            self._keep += [sources, inputs_set]
+                                  ctypes.addressof(comp.out_buf), ctypes.addressof(sources), 0)
+            self._keep.append(sources)
 
-    def hand_back(self) -> None:
-        """What the executor changed, back to the components: their doStep counts and the inputs last set."""
+    def count_steps(self) -> None:
+        """The doSteps the executor made, onto the components' counts (fmu_steps)."""
         for comp, record in zip(self.components, self.records):
             comp.steps += record.steps
             record.steps = 0
-            if record.has_inputs_set:
-                comp.inputs_set = ctypes.string_at(record.inputs_set, len(comp.in_buf) * ctypes.sizeof(ctypes.c_double))
 
 
 def runs(plan) -> bool:
@@ -213,4 +206,4 @@ def run(c_executor, plan, recorder, observers, n_steps: int, h: float, pending) 
             for observer in observers:
                 observer.observe(k1, k1 * h)
     finally:
-        fmus.hand_back()
+        fmus.count_steps()
