@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--no-cprofile", action="store_true", help="just run (for an outside sampler)")
     ap.add_argument("--python-loop", action="store_true",
-                    help="the master's Python loop, not its C one (cosim/fixed_loop.py)")
+                    help="the master's Python executor, not its C one (cosim/c_executor.py)")
     args = ap.parse_args(argv)
 
     sys.path.insert(0, str(HERE))
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
 
     from evesc import api
     scn = scenario(args.duration, args.step, args.coupling, args.dense)
-    options = {"c_loop": False} if args.python_loop and args.mode == "cosim" else {}
+    options = {"executor": "python"} if args.python_loop and args.mode == "cosim" else {}
     api.run(scenario(10 * args.step, args.step, args.coupling, args.dense), mode=args.mode, **options)  # imports
     if args.no_cprofile:
         result = api.run(scn, mode=args.mode, **options)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from evesc import api
-from evesc.cosim import fixed_loop, master, system
+from evesc.cosim import c_executor, master, system
 from evesc.fmi import provenance
 from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario
@@ -156,43 +156,48 @@ def test_multirate_stepping_counts_its_doSteps(fmu_dir):
     assert co.extra["fmu_steps"] == 100 + 101 + 11
 
 
-# --------------------------------------------------------------------------- the loop in C (fixed_loop.py)
+# --------------------------------------------------------------------------- the loop in C (c_executor.py)
 
-c_loop_only = pytest.mark.skipif(fixed_loop.available() is None,
-                                 reason="no C loop here (EVESC_NATIVE=0 or no C compiler): the Python loop runs")
+c_executor_only = pytest.mark.skipif(c_executor.available() is None,
+                                     reason="no C executor here (EVESC_NATIVE=0 or no C compiler): the Python one runs")
 
 
-@c_loop_only
+@c_executor_only
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
 @pytest.mark.parametrize("overrides", [{}, {"driver.sample_time": 0.01, "cosim.step": 0.002},
                                        {"esc.enabled": False, "road.mu": 0.3}])
-def test_the_c_loop_makes_the_python_loops_run_bit_for_bit(fmu_dir, monkeypatch, coupling, overrides):
+def test_the_c_executor_runs_the_python_executors_results_bit_for_bit(fmu_dir, monkeypatch, coupling, overrides):
     """The same calls in the same order on the same buffers: every recorded value and count the same, with the
     sampled blocks at their own periods (ECU every 10 ms, the driver every step or every 5 steps)."""
     ran = []
-    real_run = fixed_loop.run
-    monkeypatch.setattr(fixed_loop, "run", lambda *args: ran.append(True) or real_run(*args))
+    real_run = c_executor.run
+    monkeypatch.setattr(c_executor, "run", lambda *args: ran.append(True) or real_run(*args))
     # 1.3 s: five blocks of steps and a part of one
     scn = sine(duration=1.3, **{"cosim.coupling": coupling, **overrides})
     in_c = master.simulate(scn, fmu_dir=fmu_dir)
-    in_python = master.simulate(scn, fmu_dir=fmu_dir, c_loop=False)
+    in_python = master.simulate(scn, fmu_dir=fmu_dir, executor="python")
     assert ran == [True]
     assert in_c.data.shape == in_python.data.shape
     assert in_c.data.tobytes() == in_python.data.tobytes()
     assert in_c.extra == in_python.extra
 
 
-@c_loop_only
+
+def test_an_unknown_executor_is_named_before_any_fmu_is_instantiated(fmu_dir):
+    with pytest.raises(master.CosimError, match=r"^executor 'c': expected one of auto, python$"):
+        master.simulate(sine(duration=0.1), fmu_dir=fmu_dir, executor="c")
+
+@c_executor_only
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
-def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_dir, coupling):
+def test_a_doStep_refused_inside_the_c_executor_says_what_the_python_one_says(fmu_dir, coupling):
     """The plant refuses a step its solver cannot make; the error names the FMU, the call and the time, with
-    the FMU's log, from either loop."""
+    the FMU's log, from either executor."""
     # Brakes 1e20 times too quick for any step: the first brake command (the ESC's, at 1.71 s) underflows it.
     scn = sine(duration=2.0, **{"vehicle.brake_time_constant": 1e-20, "cosim.coupling": coupling})
     messages = []
-    for c_loop in (True, False):
+    for executor in ("auto", "python"):
         with pytest.raises(master.CosimError) as info:
-            master.simulate(scn, fmu_dir=fmu_dir, c_loop=c_loop)
+            master.simulate(scn, fmu_dir=fmu_dir, executor=executor)
         messages.append(str(info.value))
     assert messages[0] == messages[1]
     # Jacobi: the ECU sees the plant a step late, and its first brake command comes a sample (10 ms) later
@@ -201,8 +206,8 @@ def test_a_doStep_refused_inside_the_c_loop_says_what_the_python_loop_says(fmu_d
     assert f"step size underflow at t = {t} s" in messages[0] and "brake_torque_fr" in messages[0]
 
 
-_LOOP_PROBE = ("import sys\nfrom evesc.cosim import fixed_loop\n"
-               "print('c' if fixed_loop.available() else 'python')\n")
+_LOOP_PROBE = ("import sys\nfrom evesc.cosim import c_executor\n"
+               "print('c' if c_executor.available() else 'python')\n")
 
 
 def _loop_in_a_new_process(cache: Path, **env) -> tuple[str, str]:
@@ -227,8 +232,8 @@ def _address_sanitizer_builds() -> bool:
                               capture_output=True).returncode == 0
 
 
-@c_loop_only
-def test_a_compiler_flag_cannot_poison_the_c_loop_of_later_runs(tmp_path):
+@c_executor_only
+def test_a_compiler_flag_cannot_poison_the_c_executor_of_later_runs(tmp_path):
     """One run with CC="cc -fsanitize=address" cached a library that no plain Python can load, and every
     later run, without CC, then exited 1: the cache key ignored the compiler. Now the compiler is in the key
     and a library is loaded in a fresh interpreter before it is cached."""
@@ -240,14 +245,14 @@ def test_a_compiler_flag_cannot_poison_the_c_loop_of_later_runs(tmp_path):
     assert _loop_in_a_new_process(tmp_path, CC="cc -fsanitize=address")[0] == "python"   # never cached
 
 
-@c_loop_only
+@c_executor_only
 @pytest.mark.parametrize("damage", ["cut short", "another library"])
-def test_a_damaged_c_loop_in_the_cache_is_compiled_anew(tmp_path, damage):
+def test_a_damaged_c_executor_in_the_cache_is_compiled_anew(tmp_path, damage):
     """A library cut short was never rebuilt (every run then took the slower loop), and one without the entry
     points ended the run by AttributeError. Each is told by its recorded SHA-256 and compiled anew."""
     import _ctypes
     assert _loop_in_a_new_process(tmp_path)[0] == "c"
-    (library,) = (tmp_path / "master").glob("*/fixed_loop.so")
+    (library,) = (tmp_path / "master").glob("*/c_executor.so")
     if damage == "cut short":
         with open(library, "r+b") as handle:
             handle.truncate(library.stat().st_size // 2)
@@ -440,12 +445,13 @@ def test_each_coupling_builds_its_step_plan_once_with_the_fmus_by_index(extrapol
 def test_the_c_executor_knows_no_coupling():
     """The order of Gauss-Seidel and Jacobi is written in the plan builders only: the C file has one
     executor of plans, no loop per coupling."""
-    source = fixed_loop.SOURCE.read_text()
-    assert fixed_loop._ENTRY_POINTS == ("evesc_run_plan",)
+    source = c_executor.SOURCE.read_text()
+    assert c_executor._ENTRY_POINTS == ("evesc_run_plan",)
     assert "gauss" not in source.lower() and "jacobi" not in source.lower()
 
 
-@c_loop_only
+
+@c_executor_only
 def test_both_executors_run_a_plan_no_coupling_was_written_for_bit_for_bit(fmu_dir, monkeypatch):
     """A Gauss-Seidel plan with the sampled blocks in the other order (the controller samples before the
     driver): the C executor and the Python one make the same rows, and they differ from the usual order's."""
@@ -461,10 +467,10 @@ def test_both_executors_run_a_plan_no_coupling_was_written_for_bit_for_bit(fmu_d
     before = master.simulate(scn, fmu_dir=fmu_dir)
     monkeypatch.setattr(coupling.GaussSeidel, "operations", controller_first)
     ran = []
-    real_run = fixed_loop.run
-    monkeypatch.setattr(fixed_loop, "run", lambda *args: ran.append(True) or real_run(*args))
+    real_run = c_executor.run
+    monkeypatch.setattr(c_executor, "run", lambda *args: ran.append(True) or real_run(*args))
     in_c = master.simulate(scn, fmu_dir=fmu_dir)
-    in_python = master.simulate(scn, fmu_dir=fmu_dir, c_loop=False)
+    in_python = master.simulate(scn, fmu_dir=fmu_dir, executor="python")
     assert ran == [True]
     assert in_c.data.tobytes() == in_python.data.tobytes()
     assert in_c.extra == in_python.extra

@@ -97,7 +97,7 @@ def test_a_cosimulation_that_fails_half_way_leaves_no_partial_csv(built_fmus, tm
     original = observers.CsvStream.observe
 
     def failing(self, k, t):
-        # The Python loop shows the stream every step, the C loop (fixed_loop.py) every 256: both reach 700.
+        # The Python executor shows the stream every step, the C one (c_executor.py) every 256: both reach 700.
         if k >= 700:
             raise RuntimeError("a fault half-way")
         return original(self, k, t)

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from evesc.cosim import coupling, fixed_loop, master
+from evesc.cosim import coupling, c_executor, master
 from evesc.cosim.observers import Recorder
 from evesc.cosim.system import Fmu, connect
 
@@ -83,7 +83,7 @@ def run(kind, in_c: bool, n_steps: int = 12, h: float = 0.1):
     the_coupling = kind(comps, 0, EVERY, h, fmus=SYSTEM, connections=connect(SYSTEM))
     recorder = Recorder(comp.out_buf for comp in comps.values())
     pending = SimpleNamespace(check=lambda: None)
-    master.run_fixed(the_coupling, recorder, [], n_steps, h, pending, fixed_loop.available() if in_c else None)
+    master.run_fixed(the_coupling, recorder, [], n_steps, h, pending, c_executor.available() if in_c else None)
     return bytes(b"".join(recorder.rows)), log, {name: comp.steps for name, comp in comps.items()}
 
 
@@ -105,7 +105,7 @@ def test_a_fourth_fmu_runs_through_the_couplings_and_the_recorder_unchanged(kind
     assert len(first_set) == 4
 
 
-@pytest.mark.skipif(fixed_loop.available() is None, reason="no C executor here: the Python one runs")
+@pytest.mark.skipif(c_executor.available() is None, reason="no C executor here: the Python one runs")
 @pytest.mark.parametrize("kind", [coupling.GaussSeidel, coupling.Jacobi])
 def test_the_c_executor_runs_the_four_fmu_plan_as_the_python_one(kind):
     in_python, in_c = run(kind, in_c=False), run(kind, in_c=True)
@@ -147,7 +147,7 @@ def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(built_fmus,
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 1.5, "cosim.coupling": coupling_name})
     three = master.simulate(scn, fmu_dir=built_fmus)
     four = master.simulate(scn, fmu_dir=built_fmus, system=system)
-    in_python = master.simulate(scn, fmu_dir=built_fmus, system=system, c_loop=False)
+    in_python = master.simulate(scn, fmu_dir=built_fmus, system=system, executor="python")
     assert four.columns == (*three.columns, "peak_yaw_rate")
     assert four.data[:, :-1].tobytes() == three.data.tobytes()
     assert four.data.tobytes() == in_python.data.tobytes()

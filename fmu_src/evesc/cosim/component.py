@@ -125,7 +125,7 @@ class Component:
 
     def raw_calls(self) -> tuple[int, int, int, int]:
         """The fmi2Component and the addresses of its fmi2SetReal, fmi2GetReal and fmi2DoStep, for the master's
-        loop in C (fixed_loop.py), which calls them as set_inputs, get_outputs and step do."""
+        C executor (c_executor.py), which calls them as set_inputs, get_outputs and step do."""
         def address(function) -> int:
             return ctypes.cast(function, ctypes.c_void_p).value
         return self._component, address(self._set_real), address(self._get_real), address(self._do_step)

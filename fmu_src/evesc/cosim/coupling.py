@@ -8,7 +8,7 @@ Every coupling has the same three calls:
 - ``advance(t, h)``: the system from t to t + h.
 
 Both run the coupling's step plan (plan.py), which each coupling builds once from its order of operations:
-that order is written nowhere else (the C executor of fixed_loop.py runs the same plan).
+that order is written nowhere else (the C executor of c_executor.py runs the same plan).
 
 The sampled blocks (here the steering robot and the ECU) step once per period (multirate: ``decimation`` steps of
 the plant), sampling their inputs at its start. The plant's inputs are extrapolated to the middle of the

@@ -14,7 +14,7 @@ import time as wallclock
 from pathlib import Path
 
 from ..support import interrupts
-from . import fixed_loop
+from . import c_executor
 from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
 from ..fmi.build import fmu_paths
@@ -24,17 +24,20 @@ from .results import Result
 from .scenario import Scenario
 from .system import CONTROLLER, System, decimations, parameter_values
 
+EXECUTORS = ("auto", "python")   # simulate(executor=...)
+
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
              realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None,
-             csv: tuple[Path, int] | None = None, c_loop: bool = True, system: System | None = None) -> Result:
+             csv: tuple[Path, int] | None = None, executor: str = "auto", system: System | None = None) -> Result:
     """Co-simulate the scenario; rows at every communication point, as the monolithic run.
 
     ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
     csv: (path, every): timeseries.csv written during the run, every n-th row (CsvStream; the adaptive step
     hands its rows over at the end).
-    c_loop: the fixed-step plan runs in C where it can (fixed_loop.py: a plan without a Python-only operation,
-    over FMUs with C calls; the same results); False: always in Python.
+    executor: which executor runs the fixed-step plan: "auto", the C one where it can (c_executor.py: a plan
+    without a Python-only operation, over FMUs with C calls), else the Python one (plan.py); "python", always
+    the Python one. Both make the same calls: the results are the same to the bit.
     system: the FMUs and their connections (system.System; default: the system table's three).
     Ctrl-C (and SIGTERM) only set a flag while the FMUs live: the loop stops between steps, the FMUs are
     freed, then the signal is delivered (interrupts.py; a KeyboardInterrupt inside a slave crashes pythonfmu);
@@ -44,7 +47,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
     with interrupts.deferred() as pending:
         system = System() if system is None else system
         paths = {**checked_fmus(fmu_dir, check_hash), **system.paths}   # evesc's FMUs, then the system's own
-        n_steps = checked_steps(scn, realtime, ecu)
+        n_steps = checked_steps(scn, realtime, ecu, executor)
         comps: dict[str, Component] = {}
         stream = None
         try:
@@ -65,9 +68,9 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 observers = [o for o in (stream, pacer) if o is not None]
                 # The pacer waits at every step: the C executor, which comes back every few hundred, is not
                 # for it.
-                in_c = c_loop and pacer is None and fixed_loop.runs(coupling.plan)
+                in_c = executor == "auto" and pacer is None and c_executor.runs(coupling.plan)
                 extra = run_fixed(coupling, recorder, observers, n_steps, scn.cosim.step, pending,
-                                  fixed_loop.available() if in_c else None)
+                                  c_executor.available() if in_c else None)
             wall = wallclock.perf_counter() - start
             extra.update(fmu_steps=sum(comp.steps for comp in comps.values()), coupling=scn.cosim.coupling,
                          connections=len(system.connections), **({"realtime": pacer.report()} if pacer else {}),
@@ -99,17 +102,17 @@ def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, obj
 
 
 def run_fixed(coupling, recorder: Recorder, observers, n_steps: int, h: float, pending,
-              c_executor=None) -> dict:
+              in_c=None) -> dict:
     """The fixed step H: the coupling's plan (plan.py), its end operations at 0 (the initial point and its
     row), then for every step k its start operations at k H and its end operations at (k + 1) H (the last
     point only samples, for the last row); the rows are the plan's, into `recorder`, and the observers
-    look after each point. c_executor: fixed_loop.available(), to run the steps in C."""
+    look after each point. in_c: c_executor.available(), to run the steps in C."""
     steps = PythonExecutor(coupling.plan, recorder.record)
     steps.end(0.0, h)
     for observer in observers:
         observer.observe(0, 0.0)
-    if c_executor is not None:
-        fixed_loop.run(c_executor, coupling.plan, recorder, observers, n_steps, h, pending)
+    if in_c is not None:
+        c_executor.run(in_c, coupling.plan, recorder, observers, n_steps, h, pending)
     else:
         start, end = steps.start, steps.end
         for k in range(n_steps):
@@ -151,8 +154,10 @@ def checked_fmus(fmu_dir, check_hash: bool) -> dict[str, Path]:
     return paths
 
 
-def checked_steps(scn: Scenario, realtime: bool, ecu: str | None) -> int:
+def checked_steps(scn: Scenario, realtime: bool, ecu: str | None, executor: str = "auto") -> int:
     """The number of fixed communication steps; refuses what the chosen algorithm cannot do."""
+    if executor not in EXECUTORS:
+        raise CosimError(f"executor {executor!r}: expected one of {', '.join(EXECUTORS)}")
     h, adaptive = scn.cosim.step, scn.cosim.adaptive
     n_steps = int(round(scn.duration / h))
     if not adaptive and abs(n_steps * h - scn.duration) > 1e-9 * max(1.0, scn.duration):

@@ -7,7 +7,7 @@ multiple of its decimation ``every``. A run is the end operations at 0 (the init
 its row), then for every step k the start operations at k H and the end operations at (k + 1) H.
 
 The couplings (coupling.py) build the plans: the order of Gauss-Seidel and Jacobi is written there only.
-This module runs any plan in Python; fixed_loop.py runs in C the plans without a Python-only operation
+This module runs any plan in Python; c_executor.py runs in C the plans without a Python-only operation
 (the extrapolation of the plant's inputs) over FMUs whose calls are plain C functions (not the remote ECU's
 stand-in).
 """
@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
-# The operations; the first five are the C executor's too (fixed_loop.c, same numbers).
+# The operations; the first five are the C executor's too (c_executor.c, same numbers).
 ROUTE = 1         # the FMU's input buffer from the output buffers that feed it (the system's connections)
 SET = 2           # fmi2SetReal of the inputs (Component.set_inputs: skipped when they are the ones set last)
 STEP = 3          # fmi2DoStep from the point over `every` communication steps

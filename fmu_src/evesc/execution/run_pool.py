@@ -41,8 +41,8 @@ def warm_imports(mode: str) -> None:
     from .. import api  # noqa: F401
     from ..analysis import criteria  # noqa: F401
     if mode == "cosim":
-        from ..cosim import fixed_loop, master  # noqa: F401
-        fixed_loop.available()   # compiled (once per source) and loaded before the workers fork
+        from ..cosim import c_executor, master  # noqa: F401
+        c_executor.available()   # compiled (once per source) and loaded before the workers fork
         # What the slaves import when an FMU is instantiated (0.02 s of a worker's first run).
         from ..fmi import model_description, model_steps, slave  # noqa: F401
     else:

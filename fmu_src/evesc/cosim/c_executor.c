@@ -1,4 +1,4 @@
-/* The C executor of evesc's step plans (cosim/plan.py; cosim/fixed_loop.py loads it with ctypes).
+/* The C executor of evesc's step plans (cosim/plan.py; cosim/c_executor.py loads it with ctypes).
 
    A plan is an ordered list of operations on FMUs given by index, each at the step's start point k h or its
    end point (k + 1) h, and only where round(t / H) is a multiple of its decimation: route an FMU's inputs
@@ -18,7 +18,7 @@
 typedef int (*real_access_t)(void *component, const unsigned int vr[], size_t n, double values[]);
 typedef int (*do_step_t)(void *component, double current_time, double step_size, int no_set_prior_state);
 
-/* One FMU instance as the executor sees it (cosim/fixed_loop.py: Fmu, field for field). */
+/* One FMU instance as the executor sees it (cosim/c_executor.py: Fmu, field for field). */
 typedef struct {
     void *component;
     real_access_t set_real, get_real;
@@ -33,7 +33,7 @@ typedef struct {
     long steps;               /* doSteps made */
 } evesc_fmu;
 
-/* One operation of a plan (cosim/fixed_loop.py: Op; the kinds are plan.py's). */
+/* One operation of a plan (cosim/c_executor.py: Op; the kinds are plan.py's). */
 typedef struct {
     int kind;     /* OP_ROUTE ... OP_RECORD */
     int fmu;      /* index into the FMUs (OP_RECORD: unused) */
@@ -154,3 +154,4 @@ int evesc_run_plan(evesc_fmu *fmus, const evesc_op *start, size_t n_start, const
     }
     return 0;
 }
+

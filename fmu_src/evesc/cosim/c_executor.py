@@ -1,4 +1,4 @@
-"""The C executor of the step plans (fixed_loop.c): the master's own Python off the hot path.
+"""The C executor of the step plans (c_executor.c): the master's own Python off the hot path.
 
 At 1 ms a communication step of the three FMUs costs some 35 us, and about a third of it was the master's
 Python between the FMI calls: routing the outputs to the inputs, the calls through ctypes, the recorder.
@@ -10,7 +10,7 @@ functions (``raw_calls``; not the remote ECU's stand-in): ``runs``.
 
 The C file is compiled once per source, with the C compiler the FMUs' loader is built with, into the user
 cache (evesc.native.cache_root()/master); where that cannot be done, or with EVESC_NATIVE=0, ``available()``
-is None and the master runs its Python loop, with the same results.
+is None and the master runs the Python executor (plan.py), with the same results.
 """
 
 from __future__ import annotations
@@ -28,13 +28,13 @@ from pathlib import Path
 from .. import native
 from .component import CosimError
 
-SOURCE = Path(__file__).with_name("fixed_loop.c")
+SOURCE = Path(__file__).with_name("c_executor.c")
 BLOCK_STEPS = 256   # steps per call into C: a Ctrl-C waits at most this many (a few ms at 1 ms)
 _CALLS = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
 
 
 class Fmu(ctypes.Structure):
-    """One FMU instance as the C executor sees it (evesc_fmu in fixed_loop.c)."""
+    """One FMU instance as the C executor sees it (evesc_fmu in c_executor.c)."""
 
     _fields_ = [("component", ctypes.c_void_p), ("set_real", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
                 ("do_step", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
@@ -43,7 +43,7 @@ class Fmu(ctypes.Structure):
 
 
 class Op(ctypes.Structure):
-    """One operation of a plan (evesc_op in fixed_loop.c; the kinds are plan.py's)."""
+    """One operation of a plan (evesc_op in c_executor.c; the kinds are plan.py's)."""
 
     _fields_ = [("kind", ctypes.c_int), ("fmu", ctypes.c_int), ("every", ctypes.c_long)]
 
@@ -72,7 +72,7 @@ def _load():
         library = ctypes.PyDLL(str(_compiled()))   # PyDLL: called with the GIL held, as the FMUs' slaves want it
         run_plan = library.evesc_run_plan
     except (OSError, AttributeError, CosimError) as exc:
-        print(f"note: the master runs its Python loop ({exc})", file=sys.stderr)
+        print(f"note: the master runs its Python executor ({exc})", file=sys.stderr)
         return None
     run_plan.restype = ctypes.c_int
     run_plan.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
@@ -106,7 +106,7 @@ def _compiled() -> Path:
     from ..fmi.build import compile_shared_library
     key = hashlib.sha256(SOURCE.read_bytes() + f"{sys.platform} {platform.machine()}".encode()
                          + _compiler_identity().encode()).hexdigest()[:24]
-    target = Path(native.cache_root()) / "master" / key / "fixed_loop.so"
+    target = Path(native.cache_root()) / "master" / key / "c_executor.so"
     recorded = target.with_name(target.name + ".sha256")
     if target.is_file():
         try:
@@ -114,9 +114,9 @@ def _compiled() -> Path:
                 return target
         except OSError:
             pass
-        print(f"note: the master's compiled loop {target} is damaged; compiling it anew", file=sys.stderr)
+        print(f"note: the master's compiled C executor {target} is damaged; compiling it anew", file=sys.stderr)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".fixed_loop.", suffix=".so", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=".c_executor.", suffix=".so", dir=target.parent)
     os.close(fd)
     try:
         why = compile_shared_library(SOURCE, Path(tmp), libraries=("-lm",))
@@ -126,11 +126,11 @@ def _compiled() -> Path:
                                capture_output=True, text=True, env={**os.environ, native.DISABLE_VARIABLE: "0"})
         if check.returncode != 0:
             said = (check.stderr.strip().splitlines() or [f"exit status {check.returncode}"])[-1]
-            raise CosimError(f"the compiled loop does not load in a Python process ({said[:200]}); "
+            raise CosimError(f"the compiled C executor does not load in a Python process ({said[:200]}); "
                              f"compiler {_compiler_identity()}")
         digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
         os.replace(tmp, target)   # whole or not at all: processes compiling at once each rename their own
-        fd, sums = tempfile.mkstemp(prefix=".fixed_loop.", suffix=".sha256", dir=target.parent)
+        fd, sums = tempfile.mkstemp(prefix=".c_executor.", suffix=".sha256", dir=target.parent)
         with os.fdopen(fd, "w") as handle:
             handle.write(digest + "\n")
         os.replace(sums, recorded)
