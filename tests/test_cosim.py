@@ -446,9 +446,25 @@ def test_the_c_executor_knows_no_coupling():
     """The order of Gauss-Seidel and Jacobi is written in the plan builders only: the C file has one
     executor of plans, no loop per coupling."""
     source = c_executor.SOURCE.read_text()
-    assert c_executor._ENTRY_POINTS == ("evesc_run_plan",)
+    assert c_executor._ENTRY_POINTS == ("evesc_run_plan", "evesc_layout")
     assert "gauss" not in source.lower() and "jacobi" not in source.lower()
 
+
+@c_executor_only
+def test_the_c_records_are_laid_out_as_the_ctypes_ones_and_a_drift_is_refused(monkeypatch, capsys):
+    """The structs of c_executor.c are written again in ctypes; the library reports its own layout, and one
+    that differs (a field added on one side only) is never called: the Python executor runs instead."""
+    import ctypes
+    library = ctypes.PyDLL(str(c_executor._compiled()))
+    assert c_executor.c_layout(library) == c_executor.python_layout()
+    assert len(c_executor.python_layout()) == 3 + sum(len(r._fields_) for r in (c_executor.Fmu, c_executor.Op,
+                                                                                  c_executor.Failure))
+    drifted = c_executor.python_layout()
+    drifted[-1] += 8   # Failure.time moved, as a field inserted before it in one file would move it
+    monkeypatch.setattr(c_executor, "python_layout", lambda: drifted)
+    assert c_executor._load() is None
+    said = capsys.readouterr().err
+    assert "note: the master runs its Python executor (its records differ from c_executor.py's" in said
 
 
 @c_executor_only

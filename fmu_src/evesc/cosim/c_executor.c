@@ -18,7 +18,7 @@
 typedef int (*real_access_t)(void *component, const unsigned int vr[], size_t n, double values[]);
 typedef int (*do_step_t)(void *component, double current_time, double step_size, int no_set_prior_state);
 
-/* One FMU instance as the executor sees it (cosim/c_executor.py: Fmu, field for field). */
+/* One FMU instance as the executor sees it (cosim/c_executor.py: Fmu, field for field; evesc_layout). */
 typedef struct {
     void *component;
     real_access_t set_real, get_real;
@@ -155,3 +155,23 @@ int evesc_run_plan(evesc_fmu *fmus, const evesc_op *start, size_t n_start, const
     return 0;
 }
 
+/* Each record's size and its fields' offsets, in the order of c_executor.py's ctypes records, which
+   compares them before it calls anything here: the two definitions cannot drift apart unnoticed. Writes
+   at most `capacity` figures into out; returns how many there are. */
+__attribute__((visibility("default")))
+size_t evesc_layout(size_t out[], size_t capacity)
+{
+    const size_t layout[] = {
+        sizeof(evesc_fmu), offsetof(evesc_fmu, component), offsetof(evesc_fmu, set_real),
+        offsetof(evesc_fmu, get_real), offsetof(evesc_fmu, do_step), offsetof(evesc_fmu, in_vr),
+        offsetof(evesc_fmu, n_in), offsetof(evesc_fmu, in_buf), offsetof(evesc_fmu, out_vr),
+        offsetof(evesc_fmu, n_out), offsetof(evesc_fmu, out_buf), offsetof(evesc_fmu, sources),
+        offsetof(evesc_fmu, steps),
+        sizeof(evesc_op), offsetof(evesc_op, kind), offsetof(evesc_op, fmu), offsetof(evesc_op, every),
+        sizeof(evesc_failure), offsetof(evesc_failure, k), offsetof(evesc_failure, fmu),
+        offsetof(evesc_failure, call), offsetof(evesc_failure, status), offsetof(evesc_failure, time),
+    };
+    size_t n = sizeof layout / sizeof layout[0], i;
+    for (i = 0; i < n && i < capacity; i++) out[i] = layout[i];
+    return n;
+}

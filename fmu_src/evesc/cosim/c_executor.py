@@ -33,6 +33,9 @@ BLOCK_STEPS = 256   # steps per call into C: a Ctrl-C waits at most this many (a
 _CALLS = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
 
 
+# The three records below are the C file's structs, written again for ctypes: a C struct has no other way
+# into Python without a compiler at run time. The C file reports its own layout (evesc_layout), and a
+# library whose layout is not this one is never called (available(): `layout_mismatch`).
 class Fmu(ctypes.Structure):
     """One FMU instance as the C executor sees it (evesc_fmu in c_executor.c)."""
 
@@ -54,7 +57,7 @@ class Failure(ctypes.Structure):
 
 
 _loaded: list = []   # [the library's executor, or None], once per process
-_ENTRY_POINTS = ("evesc_run_plan",)
+_ENTRY_POINTS = ("evesc_run_plan", "evesc_layout")
 
 
 def available():
@@ -71,6 +74,9 @@ def _load():
     try:
         library = ctypes.PyDLL(str(_compiled()))   # PyDLL: called with the GIL held, as the FMUs' slaves want it
         run_plan = library.evesc_run_plan
+        mismatch = layout_mismatch(library)
+        if mismatch:
+            raise CosimError(f"its records differ from c_executor.py's: {mismatch}")
     except (OSError, AttributeError, CosimError) as exc:
         print(f"note: the master runs its Python executor ({exc})", file=sys.stderr)
         return None
@@ -79,6 +85,33 @@ def _load():
                          ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long, ctypes.c_long, ctypes.c_double,
                          ctypes.c_double, ctypes.c_void_p, ctypes.POINTER(ctypes.c_long), ctypes.POINTER(Failure))
     return run_plan
+
+
+def python_layout() -> list[int]:
+    """Each record's size and its fields' offsets, as ctypes lays them out (evesc_layout's order)."""
+    layout = []
+    for record in (Fmu, Op, Failure):
+        layout += [ctypes.sizeof(record), *(getattr(record, name).offset for name, _ in record._fields_)]
+    return layout
+
+
+def c_layout(library) -> list[int]:
+    """The same figures as the compiled C file has them."""
+    layout = library.evesc_layout
+    layout.restype = ctypes.c_size_t
+    layout.argtypes = (ctypes.POINTER(ctypes.c_size_t), ctypes.c_size_t)
+    n = layout(None, 0)
+    out = (ctypes.c_size_t * n)()
+    layout(out, n)
+    return list(out)
+
+
+def layout_mismatch(library) -> str | None:
+    """None if the library's records are laid out as the ctypes ones, else what differs."""
+    ours, theirs = python_layout(), c_layout(library)
+    if ours == theirs:
+        return None
+    return f"ctypes {ours}, C {theirs} (sizes and offsets of Fmu, Op and Failure)"
 
 
 # Run in a fresh interpreter before a compiled library enters the cache: one that cannot be loaded into a
