@@ -118,20 +118,35 @@ def test_the_c_executor_runs_the_four_fmu_plan_as_the_python_one(kind):
 
 @pytest.fixture(scope="module")
 def yaw_peak_fmu(tmp_path_factory):
-    """tests/fmus/yaw_peak_slave.py built into an FMU with pythonfmu, as evesc builds its slaves."""
-    import sys
+    """tests/fmus/yaw_peak_slave.py built into an FMU as evesc builds its own (build_fmus: the bundled
+    package, the build record, the loader)."""
     from pathlib import Path
-    from pythonfmu import FmuBuilder
-    from evesc.fmi.build import BUILD_OPTIONS
+    from evesc.fmi.build import build_fmus
     script = Path(__file__).with_name("fmus") / "yaw_peak_slave.py"
-    dest = tmp_path_factory.mktemp("yaw_peak")
-    saved = list(sys.path)
-    try:
-        path = Path(FmuBuilder.build_FMU(script, dest=dest, **BUILD_OPTIONS))
-    finally:
-        sys.path[:] = saved
-        sys.modules.pop(script.stem, None)
-    return path
+    return build_fmus(tmp_path_factory.mktemp("yaw_peak"), native=False, slaves={"YawPeak": script})["YawPeak"]
+
+
+def test_the_fourth_fmu_is_built_as_evescs_own(built_fmus, yaw_peak_fmu):
+    """The same FMU layout as evesc's own: the build record, the bundled package and, where evesc's FMUs
+    have it, the loader in front of pythonfmu's wrapper."""
+    import zipfile
+    from evesc.fmi import build, provenance
+    from pathlib import Path
+
+    def members(path, model):
+        names = set(zipfile.ZipFile(path).namelist())
+        binaries = f"binaries/{provenance.LOADER_PLATFORM}/{model}"
+        return (f"resources/{provenance.BUILD_INFO_FILE}" in names, "resources/evesc/__init__.py" in names,
+                f"{binaries}.so" in names, f"{binaries}{build.WRAPPER_SUFFIX}.so" in names)
+    assert members(yaw_peak_fmu, "YawPeak") == members(Path(built_fmus) / "EvVehicle.fmu", "EvVehicle")
+    assert members(yaw_peak_fmu, "YawPeak")[:3] == (True, True, True)
+
+
+def test_build_fmus_with_other_slaves_needs_a_destination():
+    from pathlib import Path
+    from evesc.fmi.build import BuildError, build_fmus
+    with pytest.raises(BuildError, match=r"needs dest"):
+        build_fmus(slaves={"YawPeak": Path(__file__).with_name("fmus") / "yaw_peak_slave.py"})
 
 
 @pytest.mark.parametrize("coupling_name", ["gauss-seidel", "jacobi"])

@@ -1,26 +1,39 @@
 """YawPeak: a small FMU for the tests only, a fourth block beside the system's three.
 
 It reads the plant's yaw rate at its samples and outputs the largest magnitude seen so far, so that a run
-with it has the three FMUs' results unchanged plus one column that the test can check against them.
+with it has the three FMUs' results unchanged plus one column that the test can check against them. It is
+an evesc slave, built by evesc's build (build_fmus(slaves=...)), so that it has what evesc's own FMUs have:
+the loader, and its fast path for fmi2SetReal, fmi2GetReal and fmi2DoStep.
 """
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+from typing import NamedTuple
+
+from evesc.fmi.model_description import INPUT, OUTPUT, Port
+from evesc.fmi.slave import EvescSlave
 
 
-class YawPeak(Fmi2Slave):
+class PeakState(NamedTuple):
+    peak_yaw_rate: float   # rad/s
+
+
+class YawPeak(EvescSlave):
     author = "evesc tests"
-    description = "The peak |yaw_rate| over the samples so far"
+    description = "YawPeak: the peak |yaw_rate| over the samples so far"
+    assumptions = ("It samples the yaw rate set before each doStep and at exitInitializationMode.",)
+    state_type = PeakState
+    PORTS = (
+        Port("yaw_rate", float, INPUT, "rad/s", "the plant's yaw rate", 0.0),
+        Port("peak_yaw_rate", float, OUTPUT, "rad/s", "the largest |yaw_rate| sampled so far",
+             variability="discrete"),
+    )
 
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.yaw_rate = 0.0
-        self.peak_yaw_rate = 0.0
-        self.register_variable(Real("yaw_rate", causality=Fmi2Causality.input))
-        self.register_variable(Real("peak_yaw_rate", causality=Fmi2Causality.output))
+    def configure(self, values):
+        return None
 
-    def exit_initialization_mode(self):
-        self.peak_yaw_rate = abs(self.yaw_rate)
+    def start(self, config, time, inputs):
+        peak = abs(inputs[0])
+        return PeakState(peak), (peak,)
 
-    def do_step(self, current_time, step_size):
-        self.peak_yaw_rate = max(self.peak_yaw_rate, abs(self.yaw_rate))
-        return True
+    def step(self, config, model_state, time, step_size, inputs):
+        peak = max(model_state.peak_yaw_rate, abs(inputs[0]))
+        return PeakState(peak), (peak,)

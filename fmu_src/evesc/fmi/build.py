@@ -96,17 +96,26 @@ def ensure_fmus(dest: str | Path | None = None) -> dict[str, Path]:
     return paths
 
 
-def build_fmus(dest: str | Path | None = None, native: bool | None = None) -> dict[str, Path]:
+def build_fmus(dest: str | Path | None = None, native: bool | None = None,
+               slaves: dict[str, Path] | None = None) -> dict[str, Path]:
     """Build EvVehicle.fmu, EscController.fmu and Driver.fmu; returns model name -> FMU path.
 
     native: bundle the compiled physics (evesc.native) for hosts of this interpreter's ABI, compiling it
     first if needed. None: if it can be compiled here (else a note on stderr and Python only); True: or
     fail; False: Python only. The bundled Python modules are always there, for every other host.
+    slaves: model name -> slave script (its class of that name), built instead of the three, each into
+    dest/<model>.fmu: another FMU (a test's, a user's block) made as evesc makes its own, with the bundled
+    package, the build record, the documentation and the loader.
     """
     from pythonfmu import FmuBuilder
 
-    scripts = {model: slave_script(model) for model in MODELS}
-    targets = fmu_paths(dest)
+    if slaves is None:
+        scripts, targets = {model: slave_script(model) for model in MODELS}, fmu_paths(dest)
+    elif dest is None:
+        raise BuildError("build_fmus(slaves=...) needs dest, the folder for the FMUs")
+    else:
+        scripts = {model: Path(script) for model, script in slaves.items()}
+        targets = {model: Path(dest) / f"{model}.fmu" for model in scripts}
     digest = provenance.physics_hash()
     built = {}
     saved_path = list(sys.path)
