@@ -4,8 +4,8 @@ the lateral acceleration), on numpy alone.
 The same filter as scipy.signal's ``filtfilt(*butter(order, wn))``: the digital Butterworth of scipy's
 ``butter`` (analog prototype poles, pre-warped bilinear transform), run forwards and backwards with
 scipy's default edge handling (odd extension of 3 (order + 1) samples, the initial state of
-``lfilter_zi`` scaled by the first sample). It exists because ``import scipy.signal`` costs about half a
-second (it pulls scipy.stats in), more than a whole `evesc run` of the sine with dwell may take; every
+``lfilter_zi`` scaled by the first sample). It exists because ``import scipy.signal`` pulls scipy.stats
+in and takes longer than a whole `evesc run` of the sine with dwell may take; every
 `evesc run` judges its run with it.
 
 How: each pass starts in the steady state of its first sample, so it is that sample times the DC gain plus

@@ -103,8 +103,8 @@ def yaw_rate_plot(runs: dict[str, Result], path: Path, title: str = "") -> Path:
     return _save(fig, path)
 
 
-# Margins in inches, for the run plots' one or two stacked axes: fixed rather than tight_layout, which took
-# a third of the plots' time (it measures every label by drawing the figure once more).
+# Margins in inches, for the run plots' one or two stacked axes: fixed rather than tight_layout, which
+# measures every label by drawing the figure once more.
 _MARGIN_IN = {"left": 0.8, "right": 0.2, "bottom": 0.55, "top": 0.35}
 
 

@@ -1,7 +1,7 @@
 """A run's plots drawn by a helper process, which imports matplotlib while the run goes on.
 
-matplotlib takes about 0.35 s to import and the three run plots about 0.35 s to draw: together longer than
-the sine with dwell's whole co-simulation. `evesc run` starts this process before the run (the import then
+Importing matplotlib and drawing the three run plots take longer together than the sine with dwell's whole
+co-simulation. `evesc run` starts this process before the run (the import then
 happens on the other core), hands it the results when the run is done, and writes the CSV and the
 criteria while it draws, on both cores (one plot in a forked child). The plots are run_plots' own, so they
 are the same as drawn in the process itself. A helper that fails or is killed costs only the plots: `failure`

@@ -1,7 +1,7 @@
 """The C executor of the step plans (c_executor.c): the master's own Python off the hot path.
 
-At 1 ms a communication step of the three FMUs costs some 35 us, and about a third of it was the master's
-Python between the FMI calls: routing the outputs to the inputs, the calls through ctypes, the recorder.
+At 1 ms a good part of a communication step of the three FMUs would be the master's Python between the FMI calls:
+routing the outputs to the inputs, the calls through ctypes, the recorder.
 ``run`` executes a coupling's plan (plan.py) as the Python executor does, the same calls in the same order
 on the same buffers (tests/test_cosim.py holds the two to the same bits), in blocks of steps, between which
 it checks for a deferred Ctrl-C, hands the rows to the recorder and lets the observers look (the CSV

@@ -26,8 +26,8 @@ _FMI_WARNING = 1  # fmi2Warning: anything above it is a failed call
 # (PyGILState_Ensure); a CFUNCTYPE call would release it first and both sides then hand it over twice more.
 # The Real accesses declare no argument types: every argument is a ctypes object built once (Component:
 # _component_arg, the arrays, the counts), which ctypes passes as it is. Declared pointer types would be
-# checked against each argument at every call (0.65 against 1.14 us per fmi2GetReal of the plant's outputs:
-# benchmarks/fmi_call_costs.py).
+# checked against each argument at every call, which makes every fmi2GetReal of the plant's outputs
+# markedly dearer (benchmarks/fmi_call_costs.py).
 _REAL_ACCESS = ctypes.PYFUNCTYPE(ctypes.c_int)
 _DO_STEP = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, fmi2Real, fmi2Real, ctypes.c_int)
 

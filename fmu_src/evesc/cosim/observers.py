@@ -113,8 +113,8 @@ class RealtimePacer:
 class CsvStream:
     """Observer: timeseries.csv written while the co-simulation runs, by a helper process on another core.
 
-    Formatting the sine with dwell's 6000 rows takes about 0.2 s, longer than its co-simulation (0.15 s at
-    1 ms); the recorder's raw rows go to the helper in blocks, which turns them into the same text as
+    Formatting the sine with dwell's 6000 rows takes longer than its co-simulation at 1 ms; the recorder's
+    raw rows go to the helper in blocks, which turns them into the same text as
     results.write_csv (support/csv_rows.py, every `every`-th row). A thread of this process writes the blocks
     into the helper's pipe, so that the run does not wait whenever the pipe is full (only once it is QUEUED
     blocks ahead). At finish this process formats the blocks still waiting itself, while the helper does the

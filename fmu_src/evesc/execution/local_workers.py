@@ -4,12 +4,12 @@ The workers are forked from this process once it has imported what a run needs (
 extracted the FMUs, so each is ready in milliseconds and starts with all of it; off Linux (macOS, Windows)
 they are spawned and import it themselves (start_method). A thread of this process per worker hands it one
 item at a time over a pipe and puts the result where the caller collects them, so a worker never waits for
-a batch of another and the last items end together (about 50 us per item: benchmarks/pool_costs.py). Items,
+a batch of another and the last items end together (the cost per item: benchmarks/pool_costs.py). Items,
 task and results travel by cloudpickle, as Dask sends them, so what runs on a Dask worker runs here.
 
-Why not a Dask LocalCluster on one machine: on two cores its fixed cost, importing distributed (0.22 s) and
-the scheduler's, nannies' and workers' event loops, was about 0.5 s of CPU for a 16-point sweep of 0.1 s
-runs (benchmarks/NOTES.md, sixth round), CPU the runs need, for nothing a sweep uses here. Dask is for runs
+Why not a Dask LocalCluster on one machine: on two cores its fixed cost, importing distributed and the
+scheduler's, nannies' and workers' event loops, takes CPU the runs of a short sweep need (benchmarks/NOTES.md),
+for nothing a sweep uses here. Dask is for runs
 that go beyond this machine (`--scheduler`). As there, an item whose worker dies running it runs again on a
 replacement, RETRIES times, and then is WorkerLost; a caller that leaves (a Ctrl-C, an error) kills the
 workers that are running an item instead of waiting for it. An item still running after the caller's

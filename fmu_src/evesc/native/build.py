@@ -1,6 +1,6 @@
 """Compile the physics modules with mypyc into the user cache (see evesc.native for how they are chosen).
 
-    evesc native build      # compile (about 20 s the first time; a no-op while the sources are unchanged)
+    evesc native build      # compile (slow the first time; a no-op while the sources are unchanged)
     evesc native status     # which physics code a new process would run, and why
 
 Needs the ``native`` extra (mypy, whose mypyc does the compiling, and setuptools) and a C compiler. Without

@@ -1,4 +1,4 @@
-"""Output files that cannot be overwritten by mistake or mixed (issue 12).
+"""Output files that cannot be overwritten by mistake or mixed.
 
 Every file evesc writes goes through `replacing`: a temporary file made with O_EXCL beside the target under
 an unpredictable name, renamed onto the target, which must be a regular file or absent (never a directory, a
