@@ -87,8 +87,8 @@ class IntegrationError(Exception):
 
 
 # The records of the hot path are plain classes, not NamedTuples: mypyc compiles them to native classes,
-# which are built without a call into Python (a NamedTuple's __new__ is Python code, about 0.3 us each,
-# and a communication step builds several).
+# which are built without a call into Python (a NamedTuple's __new__ is Python code, and a communication
+# step builds several).
 
 class StepControl:
     """The step-size controller's tolerances and its largest step."""

@@ -27,7 +27,8 @@ DIRECTION_BLEND_SPEED: Final = 0.05
 # Near rest a deflection beyond the sliding one relaxes to it with this time constant (s).
 SLIDE_RELAXATION_TIME: Final = 0.01
 # mypyc compiles math.hypot and math.atan2 (unlike sqrt, sin, cos) as a look-up in the math module and a
-# Python call: bound once here, the look-up goes (8 % of a right-hand side); the functions are the same.
+# Python call: bound once here, the look-up goes (on every tyre of every right-hand side); the functions are
+# the same.
 _hypot: Final = math.hypot
 _atan2: Final = math.atan2
 
