@@ -80,7 +80,7 @@ def definitions(module: str) -> tuple[dict[str, ast.AST], str]:
     return {node.name: node for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))}, source
 
 
-# The master reads like the FMI sequence, each coupling is one screen (issue 14).
+# The master reads like the FMI sequence, each coupling is one screen.
 MAX_LINES = 40
 
 

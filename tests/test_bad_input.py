@@ -1,4 +1,4 @@
-"""Bad input exits 2 with one line naming what is wrong (issue 12: items 8-10 and the weak cases)."""
+"""Bad input exits 2 with one line naming what is wrong."""
 
 import os
 

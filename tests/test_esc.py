@@ -478,7 +478,7 @@ def integrate_observer(beta0, ay, ax, r, vx, p, p_esc, duration=5.0, dt=0.01):
 @pytest.mark.parametrize("side", [1.0, -1.0])
 def test_observer_follows_a_steady_drift_at_the_limit(params, esc_params, usage, beta_true, side):
     """Steady drift: constant beta, ay = Vx r (the kinematic rate zero) at |ay| >= 0.8 mu g. Started at the true
-    value, the estimate stays within 10 % of it for 5 s (forward Euler at 10 ms), as the old leak to zero did not."""
+    value, the estimate stays within 10 % of it for 5 s (forward Euler at 10 ms), where a leak to zero would not."""
     p_esc = esc_params
     vx = 20.0
     ay_turn = side * usage * p_esc.mu_estimate * G

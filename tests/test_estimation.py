@@ -1,7 +1,7 @@
 """The ECU's estimates of the car's speed and the road's friction, and its brake-force distribution, against
 the truth: what a production ESC stands on when the driver brakes or drives hard at the limit.
 
-The closed-loop cases are issue 23's (scenarios/ecu_at_the_limit.py runs and prints them all); their criteria
+The closed-loop cases are those of scenarios/ecu_at_the_limit.py (it runs and prints them all); their criteria
 use the plant's true speed, sideslip and road friction, never the estimates'.
 """
 

@@ -419,7 +419,7 @@ def _refused(instance, call, *args) -> str:
 
 
 def test_calls_out_of_the_fmi_state_machine_are_refused(fmus, unzipped):
-    """ALLOWED in fmi_slave.py, the Reference FMUs' table: each case below was accepted before. Where the
+    """ALLOWED in fmi_slave.py, the Reference FMUs' table: each case below is a call that table forbids. Where the
     refusal is fmi2Fatal (pythonfmu's status for a failed initialisation call) the instance is finished: the
     FMU's loader refuses everything after it, so each such case gets its own instance."""
     def refusal(prepare, call_name, *args):

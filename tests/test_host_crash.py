@@ -1,9 +1,9 @@
-"""The host process survives whatever reaches the FMUs (issue 12, items 1-3).
+"""The host process survives whatever reaches the FMUs.
 
 pythonfmu 0.7 turns an exception leaving a slave call into fmi2Fatal and, on the way, drops its references to
 the instance, its class and its log queue; fmi2FreeInstance drops them again (evesc.fmi.pythonfmu_compat).
 Each case runs in a fresh interpreter with PYTHONMALLOC=debug and gc.collect() between calls, so freed
-objects are overwritten and reused at once: on the code before the fix every case here ended by SIGSEGV.
+objects are overwritten and reused at once: without pythonfmu_compat's repairs every case here ends by SIGSEGV.
 """
 
 import os
@@ -164,7 +164,7 @@ def test_the_nan_input_recipe_then_fifty_cycles(fmu_dir):
 
 @pytest.mark.parametrize("freed", [True, False], ids=["instances-freed", "instances-left-to-exit"])
 def test_nothing_touches_freed_memory_when_the_host_exits(fmu_dir, freed):
-    """Issue 12's abort at the end of interrupted runs ("corrupted double-linked list" in a free at exit, under
+    """The abort at the end of interrupted runs ("corrupted double-linked list" in a free at exit, under
     OpenBLAS's gotoblas_quit): pythonfmu's wrapper, kept loaded by the FMU loader, frees its PyState block in
     its C++ static destructor (an exit handler) and then, in its library destructor finalizePythonInterpreter,
     decrements a reference count inside the freed block. An abort only when the freed block sits in a malloc

@@ -1,4 +1,4 @@
-"""Ctrl-C and SIGTERM during a co-simulation run (issue 12, item 1): the signal lands inside FMU code,
+"""Ctrl-C and SIGTERM during a co-simulation run: the signal lands inside FMU code,
 deterministically (the plant's integrator sends it on its 200th call, from inside the vehicle slave's doStep);
 the run stops between steps, frees its FMUs, exits 130 (143 for SIGTERM) and leaves no temp folder."""
 

@@ -1,4 +1,4 @@
-"""Output files (issue 12, items 4 and 7): a target that is not a regular file is refused, temp files are
+"""Output files: a target that is not a regular file is refused, temp files are
 never predictable or followed, a failure leaves nothing behind, an output directory has one writer at a time.
 Run as root in CI: no real device node is touched (a FIFO stands for one, ENOSPC is injected)."""
 
@@ -53,7 +53,7 @@ def test_ssp_never_follows_a_planted_part_symlink(fmu_dir, tmp_path):
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
     out = tmp_path / "loop.ssp"
-    (tmp_path / ".loop.ssp.part").symlink_to(victim)   # the temp name the old code used
+    (tmp_path / ".loop.ssp.part").symlink_to(victim)   # a predictable temp name beside the target
     assert cli.main(["ssp", SCENARIO, "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
     assert victim.read_text() == "precious"
     assert out.stat().st_size > 0 and stat.S_ISREG(os.lstat(out).st_mode)

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _slow_csv(result: Result) -> str:
-    """The writer as it was: one repr per value."""
+    """The plain writer, one repr per value: the text the fast one must match."""
     lines = [",".join(result.columns)]
     lines += [",".join(repr(float(v)) for v in row) for row in result.data]
     return "\n".join(lines) + "\n"

@@ -210,7 +210,7 @@ def test_show_plot_true_calls_show(alone, fmus, monkeypatch):
     monkeypatch.setattr(plt, "show", lambda *a, **k: shown.append(True))
     alone.simulate_vehicle(show_plot=True, fmu_path=fmus["EvVehicle"], stop_time=0.05)
     assert shown == [True] and len(plt.get_fignums()) == 1
-    assert matplotlib.get_backend().lower() == "agg"   # the backend this session chose, untouched
+    assert matplotlib.get_backend().lower() == "agg"   # the backend this test session chose, untouched
 
 
 def test_scripts_and_evesc_leave_the_users_matplotlib_backend_alone(tmp_path):

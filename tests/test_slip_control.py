@@ -1,5 +1,5 @@
 """ABS and traction control on the in-wheel motors, under the yaw control: the braking and traction tests
-engineers run, against the truth (issue 24; scenarios/braking_and_traction.py prints them all).
+engineers run, against the truth (scenarios/braking_and_traction.py prints them all).
 
 d_lim, the stop of a car whose tyres give mu_peak m g through the brake's first-order lag with the plant's drag
 and rolling resistance, is computed here from that definition, not by the code under test.

@@ -299,7 +299,7 @@ def test_run_writes_a_report_with_criteria_and_changed_parameters(tmp_path):
 
 
 def test_lateral_displacement_of_a_run_shorter_than_bos_plus_1_07_s_is_not_a_value():
-    """It was the last sample held by np.interp, reported as a pass (2.573 m at 2.0 s)."""
+    """Not the last sample held by np.interp, which would read as a pass (2.573 m at 2.0 s)."""
     scn = Scenario(name="sine_with_dwell").with_overrides({"duration": 2.0})
     found = criteria.fmvss126(api.run(scn, mode="mono"), scn)
     lateral = found["lateral_displacement"]

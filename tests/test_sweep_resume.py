@@ -1,4 +1,4 @@
-"""runs.csv and resuming a sweep (issue 12, items 5 and 6): the header has every column whatever row comes
+"""runs.csv and resuming a sweep: the header has every column whatever row comes
 first, done rows are reused only for the same runs, a cut-off row is not done, a value given twice runs once."""
 
 import csv

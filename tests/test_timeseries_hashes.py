@@ -1,4 +1,4 @@
-"""Guard of the redesign (issue 14): every scenario's whole time series, bit for bit.
+"""Guard of every refactoring: every scenario's whole time series, bit for bit.
 
 A SHA-256 of each run's column names and float64 data, co-simulation and monolithic, for every TOML scenario
 and for the master's other paths on the sine with dwell (Jacobi coupling, extrapolated inputs, the adaptive
@@ -12,11 +12,11 @@ the two to the same numbers); a difference between the two builds is itself a fa
 
 The monolithic runs are pinned by a fingerprint instead (every column's minimum, maximum, mean and last
 value, to 1e-9 of the column's largest magnitude): they go through numpy and scipy (RK45), whose kernels are
-chosen by the CPU at import, so their last bits may differ between machines of one kind (the hashes written
-in one session failed on unchanged code in the next, on a machine without AVX-512, while the co-simulation
-hashes held). A perturbation of the step-size control, rtol x (1 + 1e-9), moves no scenario by more than
-3e-13 of a column's scale (`.venv/bin/python benchmarks/mono_fingerprint_margin.py`); a change of the
-physics moves it far more (test_the_mono_fingerprint_sees_a_change_of_the_physics).
+chosen by the CPU at import, so their last bits may differ between machines of one kind (with and without
+AVX-512, say), where the co-simulation's hashes hold. A perturbation of the step-size control,
+rtol x (1 + 1e-9), moves no scenario by more than 3e-13 of a column's scale
+(`.venv/bin/python benchmarks/mono_fingerprint_margin.py`); a change of the physics moves it far more
+(test_the_mono_fingerprint_sees_a_change_of_the_physics).
 """
 
 from __future__ import annotations
