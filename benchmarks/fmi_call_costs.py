@@ -1,4 +1,4 @@
-"""What one FMI call costs on the master's hot path (docs/fmi_notes.md, benchmarks/NOTES.md: issue 15).
+"""What one FMI call costs on the master's hot path (docs/fmi_notes.md, benchmarks/NOTES.md).
 
     .venv/bin/python benchmarks/fmi_call_costs.py [--calls 20000]
 

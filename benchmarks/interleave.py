@@ -1,6 +1,6 @@
-"""Two trees of evesc against each other on the commands of issue 15, interleaved, so that a machine whose speed
-wanders (benchmarks/machine_speed.py) treats both alike: `evesc sweep` over 16 points and `evesc fmvss126` with
-one and two workers, and `evesc run` of the sine with dwell with and without plots and `evesc --help`.
+"""Two trees of evesc against each other on the commands a user waits for, interleaved, so that a machine whose
+speed wanders (benchmarks/machine_speed.py) treats both alike: `evesc sweep` over 16 points and `evesc fmvss126`
+with one and two workers, and `evesc run` of the sine with dwell with and without plots and `evesc --help`.
 
     .venv/bin/python benchmarks/interleave.py OLD_TREE [NEW_TREE] [--rounds 4] [--only procedures|command_line]
 

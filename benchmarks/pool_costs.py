@@ -1,5 +1,5 @@
 """What running on local workers costs beside the runs themselves (execution/local_workers.py; the figures
-of benchmarks/NOTES.md's sixth round).
+of benchmarks/NOTES.md's section on local workers without a Dask cluster).
 
     .venv/bin/python benchmarks/pool_costs.py [--rounds 2]
 

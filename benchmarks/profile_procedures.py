@@ -1,13 +1,12 @@
-"""Where the time of `evesc sweep` (16 points) and `evesc fmvss126` goes (benchmarks/NOTES.md, issue 15's fifth
-and sixth rounds): a timeline of each command run in this process, and the interpreter's exit after each run as
-a program.
+"""Where the time of `evesc sweep` (16 points) and `evesc fmvss126` goes (benchmarks/NOTES.md): a timeline of
+each command run in this process, and the interpreter's exit after each run as a program.
 
     .venv/bin/python benchmarks/profile_procedures.py [--workers 2] [--plots-in-turn]
 
 1. Timeline (seconds from the command's start): the pool entered (with two or more workers they are forked
-   then), the workers ready, the first result (a tree of the fifth round: how many items its head start took
-   while the cluster started), FMVSS 126's reference angle, the runs' end, and the plots (the sweep's map;
-   FMVSS 126's four, drawn at once, or one after another with --plots-in-turn).
+   then), the workers ready, the first result (for an older tree whose pool has a head start: how many
+   items the head start took while the cluster started), FMVSS 126's reference angle, the runs' end, and the
+   plots (the sweep's map; FMVSS 126's four, drawn at once, or one after another with --plots-in-turn).
 2. The exit: each command run as the program in a subprocess, from its return to the process's end (the
    interpreter's teardown), three times.
 With PYTHONPATH pointing at another tree's fmu_src, that tree's code is what runs. Printed figures; nothing is
@@ -61,7 +60,7 @@ def timeline(command: list[str], workers: int, plots_in_turn: bool) -> list[tupl
 
     def first_result(original):
         def unordered(pool, task, items):
-            # Trees of the fifth round counted the items their head start took while the cluster started.
+            # Older trees with a head start count the items it took while the cluster started.
             first, ahead = True, lambda: (f"; {pool.head_start_items} taken by the head start"
                                           if hasattr(pool, "head_start_items") else "")
             try:

@@ -1,4 +1,4 @@
-"""evesc benchmarks: every figure of issue 6 in one run, printed side by side and written to JSON.
+"""evesc benchmarks: the project's standard figures in one run, printed side by side and written to JSON.
 
     python3 tasks.py bench                     # the full set (30 s spans), about two minutes on 2 cores
     .venv/bin/python benchmarks/run.py --quick # 6 s spans, fewer sweep points: a quick look
@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 SECTIONS = ("cosim", "overhead", "rhs", "mono", "libcosim", "sweep", "procedure", "build", "first_step",
             "command_line")
 
-# Targets on a 2-core machine (issues 6 and 15).
+# Targets on a 2-core machine.
 TARGET_REAL_TIME_FACTOR = 40.0          # Gauss-Seidel, three FMUs, H = 1 ms, 30 s simulated
 TARGET_RUN_S = 0.6                      # `evesc run scenarios/sine_with_dwell.toml --no-plots`, start to exit
 TARGET_RUN_PLOTS_S = 1.0                # the same with its plots
@@ -32,7 +32,7 @@ TARGET_HELP_S = 0.15                    # `evesc --help`
 TARGET_OVERHEAD_US = 10.0               # master + FMI per FMU per step
 TARGET_LIBCOSIM_RATIO = 3.0             # libcosim wall / evesc wall, same SSP, H and span
 TARGET_MONO_S = 2.0                     # the monolithic sine with dwell (its 6 s)
-# Issue 15: two workers against one, whole commands, start-up included.
+# Two workers against one, whole commands, start-up included.
 TARGET_SWEEP_SPEEDUP = 1.6
 TARGET_FMVSS126_SPEEDUP = 1.7
 
@@ -103,8 +103,8 @@ def machine() -> dict:
 def reference_speed() -> float:
     """ns per iteration of a fixed pure-Python loop, fastest of five: how fast this machine runs Python now.
 
-    Machines of one kind differ (a compiled right-hand side of 1.06 us in one session, 1.53-1.92 us in the
-    next) and one machine drifts (benchmarks/machine_speed.py times this loop again and again), so the
+    Machines of one kind differ (one compiled right-hand side took half as long again on one as on another)
+    and one machine drifts (benchmarks/machine_speed.py times this loop again and again), so the
     figures of two runs compare only beside their reference speeds.
     """
     import time

@@ -1,4 +1,4 @@
-"""Issue 12's stress check, outside the suite: interrupted co-simulation runs and the heap-corruption recipe.
+"""The stress check of interrupts, outside the suite: interrupted co-simulation runs and the heap-corruption recipe.
 
     .venv/bin/python benchmarks/stress_interrupts.py [--runs 200] [--loops 200] [--load 2] [--duration 10]
 
@@ -13,7 +13,7 @@
    signal at a random instant of its run, in turn: SIGINT to its whole process group (a terminal's Ctrl-C),
    SIGTERM to the group, SIGINT and SIGTERM to the command alone: each must end with exit 0, 130 or 143, leave
    no process of its group, nothing in its TMPDIR, and a runs.csv that reads whole (the rows done).
-`--load N` keeps N busy-looping processes (nice 19) running meanwhile: the "under full CPU load" of the issue.
+`--load N` keeps N busy-looping processes (nice 19) running meanwhile: the runs under full CPU load.
 """
 
 from __future__ import annotations
