@@ -181,8 +181,8 @@ def main(argv: list[str]) -> int:
 
 def draw_in_parallel(jobs) -> None:
     """The plot jobs at once: the first here, each other one in a child forked from this process (matplotlib
-    already imported). Once the run is done both cores are free, and the three plots take 0.35 s one after
-    another. In order here where there is no fork; a failed child fails the helper."""
+    already imported). Once the run is done both cores are free, and one plot after another would leave one
+    of them idle. In order here where there is no fork; a failed child fails the helper."""
     if not hasattr(os, "fork") or len(jobs) < 2:
         for job in jobs:
             job()

@@ -43,7 +43,7 @@ def warm_imports(mode: str) -> None:
     if mode == "cosim":
         from ..cosim import c_executor, master  # noqa: F401
         c_executor.available()   # compiled (once per source) and loaded before the workers fork
-        # What the slaves import when an FMU is instantiated (0.02 s of a worker's first run).
+        # What the slaves import when an FMU is instantiated, imported once here, not in every worker's first run.
         from ..fmi import model_description, model_steps, slave  # noqa: F401
     else:
         from ..cosim import monolithic  # noqa: F401
@@ -102,7 +102,7 @@ class RunPool:
 
     `workers`: local workers, by default one per core this process may run on, never more than `at_most`
     (the items there will be: no idle worker; one runs in this process). `meanwhile`: modules this process
-    needs after the runs (matplotlib for the plots, 0.2-0.5 s), imported in a thread once the workers are
+    needs after the runs (matplotlib for the plots, a slow import), imported in a thread once the workers are
     started, while they run (not with one worker in this process, whose runs would share the interpreter with
     the import)."""
 
