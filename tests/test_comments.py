@@ -106,7 +106,7 @@ def test_the_benchmarks_describe_what_they_measure_not_their_history():
 def test_no_test_is_named_after_a_ticket():
     named = [f"{path.relative_to(ROOT)}: {node.name}" for path in sources("tests") if path.suffix == ".py"
              for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
-             if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and re.search(r"issue_?\d", node.name, re.I)]
+             if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and re.search(r"issue", node.name, re.I)]
     assert not named, "tests named after a ticket:\n  " + "\n  ".join(named)
 
 

@@ -49,7 +49,7 @@ def d_lim(mu: float, v0: float) -> float:
     return x
 
 
-def test_d_lim_is_the_issues():
+def test_d_lim_against_the_ideal_stop_and_the_criterion():
     """From 100 km/h: about 1.01, 0.99, 0.90 and 0.82 times v^2 / (2 mu g) on dry, wet, snow and ice."""
     v = 100 / 3.6
     for surface, share in (("asphalt_dry", 1.01), ("asphalt_wet", 0.99), ("snow", 0.90), ("ice", 0.82)):
