@@ -165,7 +165,7 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 
 def cmd_build(args) -> int:
-    from .fmi.build import build_fmus
+    from .fmi.on_demand import build_fmus
     if args.dest is not None:
         dest = Path(args.dest)
         if not str(args.dest).strip():
@@ -194,8 +194,12 @@ def cmd_native(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .fmi.build import validate_fmus
-    findings = validate_fmus(args.dir)
+    from .fmi import on_demand
+    from .fmi.build import checkout_root, validate_fmus
+    fmu_dir = args.dir
+    if fmu_dir is None and checkout_root() is None:
+        fmu_dir = on_demand.ensure()["EvVehicle"].parent
+    findings = validate_fmus(fmu_dir)
     bad = 0
     for name, problems in findings.items():
         print(f"{name}: {'clean' if not problems else f'{len(problems)} finding(s)'}")
@@ -335,7 +339,8 @@ def _add_scenario_options(p, with_cosim: bool = True) -> None:
         p.add_argument("--tolerance", type=float, help="with --step auto: the error tolerance")
         p.add_argument("--coupling", choices=("gauss-seidel", "jacobi"))
         p.add_argument("--extrapolation", type=int, choices=(0, 1, 2))
-    p.add_argument("--fmu-dir", help="directory holding the built FMUs (default: the repository's FMU folders)")
+    p.add_argument("--fmu-dir", help="directory holding the built FMUs (default: the checkout's FMU folders; "
+                                     "outside a checkout, FMUs built on demand into the user cache)")
 
 
 def parser() -> argparse.ArgumentParser:

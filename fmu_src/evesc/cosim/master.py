@@ -17,7 +17,7 @@ from ..support import interrupts
 from . import c_executor
 from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
-from ..fmi.build import fmu_paths
+from ..fmi.on_demand import fmus
 from .observers import CsvStream, RealtimePacer, Recorder
 from .plan import PythonExecutor
 from .results import Result
@@ -143,7 +143,7 @@ def run_adaptive(stepper: AdaptiveStep, recorder: Recorder, end: float, pending)
 
 def checked_fmus(fmu_dir, check_hash: bool) -> dict[str, Path]:
     """The FMUs' paths; each must exist and (check_hash) be built from the installed physics."""
-    paths = fmu_paths(fmu_dir)
+    paths = fmus(fmu_dir)
     for path in paths.values():
         if not path.exists():
             raise CosimError(f"{path}: FMU not found; build the FMUs with `evesc build`")

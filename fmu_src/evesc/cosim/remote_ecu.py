@@ -79,8 +79,8 @@ class EcuServer:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, fmu_dir: str | Path | None = None,
                  idle_timeout_s: float = SESSION_IDLE_S, clock=time.monotonic):
-        from ..fmi.build import fmu_paths
-        self.fmu_path = fmu_paths(fmu_dir)["EscController"]
+        from ..fmi.on_demand import fmus
+        self.fmu_path = fmus(fmu_dir)["EscController"]
         if not self.fmu_path.exists():
             raise FileNotFoundError(f"{self.fmu_path}: FMU not found; build the FMUs with `evesc build`")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -17,7 +17,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from ..fmi.build import fmu_paths
+from ..fmi.on_demand import fmus
 from .system import CONNECTIONS, FMUS, parameter_values
 from ..support.outputs import check_target, replacing
 from .scenario import Scenario
@@ -88,7 +88,7 @@ def system_structure(scn: Scenario) -> ET.ElementTree:
 def export_ssp(scn: Scenario, out: Path, fmu_dir=None) -> Path:
     """Write the .ssp archive (FMUs as built; build them first with `evesc build`)."""
     out = Path(out)
-    paths = fmu_paths(fmu_dir)
+    paths = fmus(fmu_dir)
     for path in paths.values():
         if not path.exists():
             raise FileNotFoundError(f"{path}: FMU not found; build the FMUs with `evesc build`")

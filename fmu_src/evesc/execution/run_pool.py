@@ -53,8 +53,8 @@ def extract_fmus(fmu_dir: str | None) -> None:
     """Each FMU unzipped once in this process (support.extracted_fmus.unzipped keeps it); missing ones are left to the
     run, which says what is missing."""
     from ..support.extracted_fmus import unzipped
-    from ..fmi.build import fmu_paths
-    for path in fmu_paths(fmu_dir).values():
+    from ..fmi.on_demand import fmus
+    for path in fmus(fmu_dir).values():
         if path.exists():
             unzipped(path)
 

@@ -14,6 +14,7 @@ FMU's binary, as pythonfmu builds it, and a non-Python host must preload libpyth
 
 from __future__ import annotations
 
+import hashlib
 import html
 import importlib.util
 import os
@@ -57,13 +58,19 @@ class BuildError(RuntimeError):
     """The FMUs cannot be built (slave scripts missing, pythonfmu failure)."""
 
 
-def source_root() -> Path | None:
-    """The repository holding the slave scripts: the package's own checkout, else the working directory
-    (an installed, non-editable package run from the repository root)."""
+def checkout_root() -> Path | None:
+    """The source checkout whose files a command uses (slave scripts, scenarios, the FMUs in *_fmu/): the
+    package's own repository, else the working directory (an installed package run from a checkout's root);
+    None outside a checkout."""
     for root in (REPOSITORY, Path.cwd()):
         if all((root / folder / script).is_file() for folder, script in MODELS.values()):
             return root
     return None
+
+
+def source_root() -> Path | None:
+    """The repository holding the slave scripts (checkout_root)."""
+    return checkout_root()
 
 
 def slave_script(model: str) -> Path:
@@ -78,11 +85,32 @@ def slave_script(model: str) -> Path:
 
 
 def fmu_paths(dest: str | Path | None = None) -> dict[str, Path]:
-    """Where build_fmus puts (and a master finds) each FMU: all in `dest`, or the repository folders."""
+    """Where build_fmus puts (and a master finds) each FMU: all in `dest`, or the checkout's folders.
+    Outside a checkout a command given no folder uses the on-demand build (fmi.on_demand)."""
     if dest is not None:
         return {model: Path(dest) / f"{model}.fmu" for model in MODELS}
-    root = source_root() or Path.cwd()
+    root = checkout_root()
+    if root is None:
+        raise BuildError(f"no evesc checkout here ({Path.cwd()}) to hold the FMUs: give a folder for them")
     return {model: root / folder / f"{model}.fmu" for model, (folder, _) in MODELS.items()}
+
+
+def sources_key() -> str:
+    """A hash of everything the three FMUs are built from: the physics hash (the modules they run), the
+    whole bundled package, the slave scripts, the loader's sources, and the interpreter (its ABI, whose
+    compiled physics they carry, and its libpython, which the loader names)."""
+    from .. import native
+    digest = hashlib.sha256()
+    files = {path.relative_to(PACKAGE_DIR).as_posix(): path for path in PACKAGE_DIR.rglob("*")
+             if path.is_file() and path.suffix not in (".so", ".pyd")
+             and not {"__pycache__", native.BUNDLE_FOLDER} & set(path.relative_to(PACKAGE_DIR).parts)}
+    files.update({f"{folder}/{script}": slave_script(model) for model, (folder, script) in MODELS.items()})
+    named = (item for name in sorted(files) for item in (name, files[name].read_bytes()))
+    for chunk in (provenance.physics_hash(), native.abi_tag(), build_libpython(), sys.version, *named):
+        data = chunk if isinstance(chunk, bytes) else chunk.encode("utf-8")
+        digest.update(len(data).to_bytes(8, "little"))
+        digest.update(data)
+    return digest.hexdigest()[:24]
 
 
 def ensure_fmus(dest: str | Path | None = None) -> dict[str, Path]:

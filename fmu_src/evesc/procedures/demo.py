@@ -16,7 +16,7 @@ from ..cosim.scenario import Scenario
 
 
 def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | None = None) -> dict:
-    from ..fmi.build import build_fmus
+    from ..fmi.on_demand import build_fmus
     out = Path(out)
     built = build_fmus(fmu_dir)
     print("built " + ", ".join(str(p) for p in built.values()))

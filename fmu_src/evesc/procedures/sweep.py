@@ -272,7 +272,7 @@ def sweep(scn: Scenario, grid: dict[str, list[Any]], out: Path, workers: int | N
         return rows
     if mode == "cosim":
         # Missing or stale FMUs are built here, once, not found out in every row.
-        from ..fmi.build import ensure_fmus
+        from ..fmi.on_demand import ensure_fmus
         ensure_fmus(fmu_dir)
     draws_map = len([k for k in grid if k != "esc.enabled"]) >= 2
     with RunPool(workers, scheduler, fmu_dir, mode, meanwhile=MAP_MODULES if draws_map else (),
