@@ -140,7 +140,8 @@ def test_python_m_keeps_the_exit_code_of_a_handled_interrupt(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "as_module"], cwd=tmp_path, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 2, proc.stderr   # the command's own code (a missing file), not -SIGINT
-    assert proc.stderr.strip() == "evesc: error: no_such.toml: no such scenario file"
+    assert proc.stderr.startswith("evesc: error: no_such.toml: no such scenario file")
+    assert proc.stderr.count("\n") == 1
 
 
 def run_with_stopped_csv_helper(fmu_dir, tmp_path, signum):

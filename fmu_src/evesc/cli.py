@@ -182,6 +182,18 @@ def cmd_build(args) -> int:
     return 0
 
 
+def cmd_scenarios(args) -> int:
+    from .cosim import scenario_library
+    listing = scenario_library.listing()
+    if not listing:
+        raise UsageError("scenarios: no scenario library here (neither a checkout nor an installed package "
+                         "carrying one)")
+    width = max(len(name) for name, _ in listing)
+    for name, summary in listing:
+        print(f"{name:{width}s}  {summary}".rstrip())
+    return 0
+
+
 def cmd_native(args) -> int:
     from .native import build as native_build
     if args.action == "build":
@@ -331,7 +343,8 @@ def cmd_ecu_serve(args) -> int:
 
 
 def _add_scenario_options(p, with_cosim: bool = True) -> None:
-    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in sine with dwell)")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file, or the name of one of the library "
+                                               "(`evesc scenarios`; default: the built-in sine with dwell)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scenario value")
     p.add_argument("--esc", choices=("on", "off"), help="shorthand for --set esc.enabled=true|false")
     if with_cosim:
@@ -371,6 +384,9 @@ def parser() -> argparse.ArgumentParser:
                        help="bundle the compiled physics, or fail (default: bundle it if it can be compiled)")
     group.add_argument("--pure", dest="native", action="store_false", help="bundle the Python physics only")
     p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("scenarios", help="list the scenario library: each name (for evesc run NAME) and what it is")
+    p.set_defaults(func=cmd_scenarios)
 
     p = sub.add_parser("native", help="compile the physics with mypyc (evesc.native), or say which runs")
     p.add_argument("action", choices=("build", "status"))

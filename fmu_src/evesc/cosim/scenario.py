@@ -26,6 +26,7 @@ from typing import Any
 
 from ..physics.parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
                                   SolverParams, VehicleParams, short_repr)
+from . import scenario_library
 
 TOP_LEVEL_KEYS = ("name", "description", "duration")
 # Section -> record type; "vehicle" is the flat union of the plant's part records.
@@ -353,8 +354,11 @@ def _printable(text: str, limit: int) -> str:
 
 
 def load(path: str | Path, overrides: list[str] | dict[str, Any] = ()) -> Scenario:
-    """Read a scenario file and apply `SECTION.KEY=VALUE` overrides."""
+    """Read a scenario file, or the library's scenario of that name (scenario_library), and apply
+    `SECTION.KEY=VALUE` overrides."""
     path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        path = scenario_library.find(path) or path
     source = str(path)
     text = _read_scenario(path, source)
     for number, line in enumerate(text.splitlines(), start=1):
@@ -387,7 +391,9 @@ def _read_scenario(path: Path, source: str) -> str:
                 raise ScenarioError(f"{source}: not a regular file")
             data = handle.read(MAX_SCENARIO_BYTES + 1)
     except FileNotFoundError:
-        raise ScenarioError(f"{source}: no such scenario file") from None
+        library = scenario_library.names()
+        raise ScenarioError(f"{source}: no such scenario file, nor a name in the scenario library"
+                            + (f" ({', '.join(library)})" if library else " (there is none here)")) from None
     except OSError as exc:
         raise ScenarioError(f"{source}: cannot read the scenario file ({exc.__class__.__name__})") from None
     if len(data) > MAX_SCENARIO_BYTES:
