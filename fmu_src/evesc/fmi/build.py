@@ -33,6 +33,9 @@ from . import provenance
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]   # evesc/, above fmi/
 REPOSITORY = PACKAGE_DIR.parents[1]   # fmu_src/evesc -> the repository, in a source checkout
+# In an installed package: the repository's files its wheel carries (slave scripts, scenario library), in
+# the repository's layout; setup.py puts them there.
+BUNDLE_DIR = PACKAGE_DIR / "_repository"
 
 # Model name -> (repository folder, slave script).
 MODELS: dict[str, tuple[str, str]] = {
@@ -69,18 +72,22 @@ def checkout_root() -> Path | None:
 
 
 def source_root() -> Path | None:
-    """The repository holding the slave scripts (checkout_root)."""
-    return checkout_root()
+    """Where the slave scripts and the scenario library are, laid out as in the repository: the checkout,
+    else the copy an installed package carries (BUNDLE_DIR); None if neither has them."""
+    root = checkout_root()
+    if root is None and all((BUNDLE_DIR / folder / script).is_file() for folder, script in MODELS.values()):
+        root = BUNDLE_DIR
+    return root
 
 
 def slave_script(model: str) -> Path:
-    """The repository's slave script of `model`."""
+    """The slave script of `model`: the checkout's, else the installed package's copy."""
     folder, script = MODELS[model]
     root = source_root()
     if root is None:
-        raise BuildError(f"{model}: slave script {folder}/{script} not found next to the evesc package "
-                         f"({REPOSITORY}) nor in the working directory ({Path.cwd()}). `evesc build` needs the "
-                         f"evesc source repository: run it from the repository root")
+        raise BuildError(f"{model}: slave script {folder}/{script} not found in a checkout ({REPOSITORY} or the "
+                         f"working directory {Path.cwd()}) nor in the installed package ({BUNDLE_DIR}): "
+                         f"reinstall evesc from its wheel, or run `evesc build` in its source repository")
     return root / folder / script
 
 
@@ -184,7 +191,7 @@ def _package_copy(target: Path, native: bool | None) -> Path:
     from ..native import build as native_build
     shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.pyd",
                                                                         native_build.native.BUNDLE_FOLDER,
-                                                                        LOADER_DIR.name))
+                                                                        LOADER_DIR.name, BUNDLE_DIR.name))
     if native is False:
         return target
     try:
