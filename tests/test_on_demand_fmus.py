@@ -107,3 +107,14 @@ def on_demand_folder(cache: Path) -> Path:
     out = subprocess.run([sys.executable, "-c", "from evesc.fmi import on_demand; print(on_demand.folder())"],
                          env=env, capture_output=True, text=True, check=True).stdout
     return Path(out.strip())
+
+
+def test_a_killed_builds_temporary_folder_goes_with_the_next_build(tmp_path, monkeypatch):
+    cache = cache_with_the_compiled_physics(tmp_path)
+    monkeypatch.setenv(native.CACHE_VARIABLE, str(cache))
+    target = on_demand.folder()
+    left = target.parent / f".{target.name}-killed"   # as a build killed by SIGKILL leaves it
+    (left / "fmus").mkdir(parents=True)
+    (left / "fmus" / "EvVehicle.fmu").write_bytes(b"cut short")
+    on_demand.ensure()
+    assert sorted(p.name for p in target.parent.iterdir()) == sorted([target.name, f"{target.name}.lock"])

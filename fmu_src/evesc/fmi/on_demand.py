@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -61,9 +62,12 @@ def ensure(native: bool | None = None, rebuild: bool = False) -> dict[str, Path]
     if not rebuild and complete(paths):
         return paths
     target.parent.mkdir(parents=True, exist_ok=True)
-    with _locked(target.parent / f"{target.name}.lock"):
+    with _locked(target.parent / f"{target.name}.lock") as exclusive:
         if not rebuild and complete(paths):   # another process built it while this one waited
             return paths
+        if exclusive:   # no other build is under way: a temporary folder left is a killed build's
+            for left in target.parent.glob(f".{target.name}-*"):
+                shutil.rmtree(left, ignore_errors=True)
         print(f"evesc: no FMU folder given and no checkout here: building the FMUs into {target}",
               file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory(prefix=f".{target.name}-", dir=target.parent) as tmp:
@@ -91,16 +95,17 @@ def complete(paths: dict[str, Path]) -> bool:
 
 
 @contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    """An exclusive lock on `path` (created) for the block; none where the platform has no flock."""
+def _locked(path: Path) -> Iterator[bool]:
+    """An exclusive lock on `path` (created) for the block, which is told whether it holds one: not where the
+    platform has no flock."""
     try:
         import fcntl
     except ImportError:   # Windows: the atomic rename alone
-        yield
+        yield False
         return
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
+        yield True
     finally:
         os.close(fd)
