@@ -1,4 +1,4 @@
-"""The limit-turn oscillation in an independent model (issue 23): CommonRoad's single-track drift model.
+"""The limit-turn oscillation in an independent model: CommonRoad's single-track drift model.
 
 CommonRoad's vehicle_dynamics_std (commonroad-vehicle-models 3.0.2, Pacejka Magic Formula tyres) with its BMW
 320i (parameters_vehicle2), the friction scaled to mu = 0.5, the steer ramped to a constant value at or past the

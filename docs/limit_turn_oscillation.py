@@ -1,4 +1,4 @@
-"""The yaw oscillation of paper_understeer without the ESC (issue 23): a damped mode of a car at its limit.
+"""The yaw oscillation of paper_understeer without the ESC: a damped mode of a car at its limit.
 
     .venv/bin/python docs/limit_turn_oscillation.py
 

@@ -1,4 +1,4 @@
-"""ABS and traction control against the tests engineers run (issue 24): straight stops from 100 km/h on every
+"""ABS and traction control against the tests engineers run: straight stops from 100 km/h on every
 road surface of Table 1, full throttle on snow and ice, braking in a wet turn, split-mu braking after ECE R13-H.
 
     python scenarios/braking_and_traction.py [--only stops,traction,turn,split] [--mode cosim|mono]

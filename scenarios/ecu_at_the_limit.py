@@ -1,5 +1,5 @@
 """The ECU at the limit: its speed and friction estimates, braking and throttle in a turn, a friction jump and
-an emergency stop (issue 23's cases), each against the truth.
+an emergency stop, each against the truth.
 
     python scenarios/ecu_at_the_limit.py [--mode cosim|mono] [--only NAME,...]
 

@@ -1,4 +1,4 @@
-"""The "no harm" map (issue 24): the scenario library and its perturbations, everything on against everything
+"""The "no harm" map: the scenario library and its perturbations, everything on against everything
 off, by `evesc sweep`.
 
     python scenarios/no_harm.py [--workers N] [--out out/no_harm] [--subset]

@@ -97,8 +97,9 @@ def test_the_code_says_why_not_when():
 
 
 def test_the_benchmarks_describe_what_they_measure_not_their_history():
-    # Their printed output and what they measure may hold figures; their history goes to benchmarks/NOTES.md.
-    found = findings(sources("benchmarks"), HISTORY)
+    # The benchmarks and the scripts that make the README's figures (scenarios/, docs/) may hold figures in
+    # their printed output and in what they say they measure; their history goes to benchmarks/NOTES.md.
+    found = findings([*sources("benchmarks", "scenarios"), *sorted((ROOT / "docs").glob("*.py"))], HISTORY)
     assert not found, "history in the benchmarks' comments (it goes to benchmarks/NOTES.md):\n  " + \
         "\n  ".join(found)
 
