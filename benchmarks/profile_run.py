@@ -1,4 +1,4 @@
-"""Where the time of one `evesc run` of the sine with dwell goes (the README's Performance paragraph).
+"""Where the time of one `evesc run` of the sine with dwell goes (benchmarks/NOTES.md).
 
     .venv/bin/python benchmarks/profile_run.py [--repeat 3]
 

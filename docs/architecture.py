@@ -1,11 +1,11 @@
-"""evesc's architecture from its imports: the layers, the import graph, and the README's module diagram.
+"""evesc's architecture from its imports: the layers, the import graph, and the module diagram of docs/architecture.md.
 
     python3 docs/architecture.py            # print the diagram (Mermaid)
-    python3 docs/architecture.py --write    # put it into README.md, between the markers
+    python3 docs/architecture.py --write    # put it into docs/architecture.md, between the markers
 
 The package's imports are read with ast, those inside functions included. Each module belongs to one layer
 (LAYERS, lowest first, by its folder); tests/test_architecture.py checks that no import reaches up a layer,
-that the graph has no cycle and that the README's diagram is this one.
+that the graph has no cycle and that the diagram in docs/architecture.md is this one.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 PACKAGE = REPOSITORY / "fmu_src" / "evesc"
-README = REPOSITORY / "README.md"
+DIAGRAM_PAGE = REPOSITORY / "docs" / "architecture.md"
 BEGIN, END = "<!-- module diagram: docs/architecture.py --write -->", "<!-- end of module diagram -->"
 
 # Lowest first: the package's folders (and its top-level modules). A module is named by its dotted path
@@ -155,25 +155,25 @@ def diagram(package: Path = PACKAGE) -> str:
     return "\n".join(lines)
 
 
-def readme_diagram(text: str) -> str | None:
-    """The diagram between the README's markers, or None."""
+def shown_diagram(text: str) -> str | None:
+    """The diagram between the page's markers, or None."""
     if BEGIN not in text or END not in text:
         return None
     return text.split(BEGIN, 1)[1].split(END, 1)[0].strip()
 
 
 def write_readme() -> None:
-    text = README.read_text()
-    if readme_diagram(text) is None:
-        sys.exit(f"{README}: no markers {BEGIN} ... {END}")
+    text = DIAGRAM_PAGE.read_text()
+    if shown_diagram(text) is None:
+        sys.exit(f"{DIAGRAM_PAGE}: no markers {BEGIN} ... {END}")
     head, rest = text.split(BEGIN, 1)
     tail = rest.split(END, 1)[1]
-    README.write_text(f"{head}{BEGIN}\n{diagram()}\n{END}{tail}")
+    DIAGRAM_PAGE.write_text(f"{head}{BEGIN}\n{diagram()}\n{END}{tail}")
 
 
 if __name__ == "__main__":
     if sys.argv[1:] == ["--write"]:
         write_readme()
-        print(f"wrote the module diagram into {README}")
+        print(f"wrote the module diagram into {DIAGRAM_PAGE}")
     else:
         print(diagram())

@@ -1,4 +1,4 @@
-"""The figures of the README's "Standing still": the plant alone, at rest on a grade with its brakes applied.
+"""The figures of "Standing still" in docs/modelling.md: the plant alone, at rest on a grade with its brakes applied.
 
     .venv/bin/python docs/standing_still.py
 

@@ -1,5 +1,6 @@
-"""The package's imports, those inside functions included, form layers without cycles, and the README's module
-diagram is the one the imports give (docs/architecture.py holds the walk, the layers and the diagram).
+"""The package's imports, those inside functions included, form layers without cycles, and the module
+diagram of docs/architecture.md is the one the imports give (docs/architecture.py holds the walk, the layers
+and the diagram).
 
 Each module belongs to one layer (lowest first: base, physics, control, fmi, cosim, analysis, api,
 execution, procedures, cli); a module may import from its own layer and from the layers below, never from one
@@ -56,9 +57,10 @@ def test_the_cycle_finder_finds_a_cycle():
     assert architecture.cycles({"a": {"b"}, "b": set()}) == []
 
 
-def test_the_readme_diagram_is_the_generated_one():
-    shown = architecture.readme_diagram(architecture.README.read_text())
-    assert shown == architecture.diagram(), "the README's module diagram is stale: python3 docs/architecture.py --write"
+def test_the_architecture_page_shows_the_generated_diagram():
+    shown = architecture.shown_diagram(architecture.DIAGRAM_PAGE.read_text())
+    assert shown == architecture.diagram(), \
+        "the module diagram of docs/architecture.md is stale: python3 docs/architecture.py --write"
 
 
 def code_lines(node: ast.AST, source: str) -> int:

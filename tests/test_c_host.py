@@ -284,7 +284,7 @@ def _runtimes() -> list[Path]:
 
 @pytest.mark.parametrize("runtime", _runtimes(), ids=str)
 def test_the_closed_loop_is_the_same_on_every_python_runtime_here(host, unzipped, runtime):
-    """The README's table of Python versions: each runtime of 3.10 or newer on the machine runs the closed
+    """The table of Python versions in docs/fmus_in_other_tools.md: each runtime of 3.10 or newer on the machine runs the closed
     loop with the same output to the last digit; only the build's minor version runs the compiled physics."""
     loop = ["--stop", "0.5", "--maps", "--step-order", "Driver,EscController,EvVehicle",
             *(str(unzipped[m]) for m in ("EvVehicle", "Driver", "EscController"))]
