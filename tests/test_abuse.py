@@ -11,6 +11,8 @@ from evesc.physics.body import axle_loads, wheel_loads
 from evesc.physics.parameters import RoadParams, VehicleParams
 from plant import inputs, simulate_plant
 
+pytestmark = pytest.mark.pure_python
+
 P = VehicleParams()
 G = P.body.gravity
 DRY = RoadParams(mu=0.8, mu_sliding=0.75)

@@ -15,6 +15,8 @@ from evesc.fmi import provenance
 from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario
 
+pytestmark = pytest.mark.pure_python
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -10,6 +10,8 @@ import pytest
 from evesc.control import driver
 from evesc.physics.parameters import DriverParams
 
+pytestmark = pytest.mark.pure_python
+
 A = 3.5        # steering-wheel amplitude (rad)
 F = 0.7        # Hz
 DWELL = 0.5    # s

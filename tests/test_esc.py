@@ -18,6 +18,8 @@ from evesc.physics.parameters import BodyParams, BrakeParams, EscParams, MotorPa
 
 from plant import SIGNAL_INDEX, simulate_plant
 
+pytestmark = pytest.mark.pure_python
+
 G = 9.8
 MIRROR = (1, 0, 3, 2)   # fl <-> fr, rl <-> rr
 

@@ -23,6 +23,8 @@ from evesc.physics.parameters import DriverParams, EscParams
 from evesc.fmi.provenance import StaleFmuError, check_fmu_hash, physics_hash
 from evesc.fmi.signals import SIGNALS
 
+pytestmark = pytest.mark.pure_python
+
 STEP = 0.001   # s
 
 

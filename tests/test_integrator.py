@@ -2,8 +2,12 @@
 
 import math
 
+import pytest
+
 from evesc.physics import integrator
 from evesc.physics.integrator import SolverState, StepControl
+
+pytestmark = pytest.mark.pure_python
 
 TIGHT = StepControl(rtol=1e-9, atol=1e-9, max_step=0.01)
 

@@ -9,6 +9,8 @@ import pytest
 from evesc import api, cli
 from evesc.control.schedule import sample_due
 
+pytestmark = pytest.mark.pure_python
+
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 
 

@@ -9,6 +9,8 @@ import pytest
 
 from evesc.physics.parameters import (MANEUVERS, SURFACES, BodyParams, BrakeParams, CosimParams, DriverParams, EscParams, MotorParams, ParameterError, RoadParams, SolverParams, TyreParams, VehicleParams, WheelParams)
 
+pytestmark = pytest.mark.pure_python
+
 RECORDS = (BodyParams, TyreParams, WheelParams, MotorParams, BrakeParams, RoadParams, EscParams, DriverParams,
            CosimParams, SolverParams)
 

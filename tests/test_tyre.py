@@ -17,6 +17,8 @@ from hypothesis import example, given, settings, strategies as st
 from evesc.physics.parameters import SURFACES, ParameterError, TyreParams, VehicleParams
 from evesc.physics.tyre import (cornering_stiffness, dugoff_forces, friction, friction_load_factor, slip_angle, slip_angle_tan, slip_ratio, slip_stiffness, transient_tyre_forces, tyre_forces)
 
+pytestmark = pytest.mark.pure_python
+
 TYRE = TyreParams()
 FZ0 = VehicleParams().nominal_load          # N, m g / 4: the load at which the parameters hold exactly
 C_SIGMA = TYRE.c_sigma                      # N

@@ -13,6 +13,8 @@ from evesc.physics.parameters import RoadParams, VehicleParams
 
 from plant import SIGNAL_INDEX, STATE_INDEX, inputs, simulate_plant
 
+pytestmark = pytest.mark.pure_python
+
 OMEGAS = slice(STATE_INDEX["omega_fl"], STATE_INDEX["omega_rr"] + 1)
 
 
