@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
 import tomllib
 from pathlib import Path
 
@@ -48,3 +49,34 @@ def test_the_pure_python_pass_selects_by_marker_not_by_a_list_of_files():
     text = CI_RUN.read_text()
     assert re.search(rf"-m {MARKER}\b", text)
     assert not re.search(r"tests/test_\w+\.py", text), "a hand-kept list of test files"
+
+
+# ------------------------------------------------------------------------- the pass on another Python
+OTHER_PYTHON = ROOT / ".ci" / "other-python"
+
+
+def which_other_python(pyenv_root: Path) -> subprocess.CompletedProcess:
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(pyenv_root), "PYENV_ROOT": str(pyenv_root)}
+    return subprocess.run(["bash", str(OTHER_PYTHON), "--which"], env=env, capture_output=True, text=True)
+
+
+def test_ci_run_runs_the_pure_python_tests_on_another_python():
+    assert ".ci/other-python" in CI_RUN.read_text()
+
+
+def test_without_another_python_in_pyenv_the_pass_says_why(tmp_path):
+    done = which_other_python(tmp_path)
+    assert done.returncode == 1
+    assert done.stdout.strip() == f"no Python 3.12 or 3.13 under {tmp_path}/versions (pyenv): other-Python pass skipped"
+
+
+@pytest.mark.parametrize("versions, chosen", [(["3.11.7", "3.13.0"], "3.13.0"),
+                                               (["3.11.7", "3.12.1", "3.13.0"], "3.12.1")])
+def test_the_other_python_comes_from_pyenv_and_is_not_3_11(tmp_path, versions, chosen):
+    for version in versions:
+        python = tmp_path / "versions" / version / "bin" / "python3"
+        python.parent.mkdir(parents=True)
+        python.write_text("#!/bin/sh\n")
+        python.chmod(0o755)
+    done = which_other_python(tmp_path)
+    assert (done.returncode, done.stdout.strip()) == (0, str(tmp_path / "versions" / chosen / "bin" / "python3"))
