@@ -32,7 +32,7 @@ def ensure_venv() -> None:
         venv.EnvBuilder(with_pip=True).create(VENV)
     pip = [str(BIN / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
     subprocess.run([*pip, "--upgrade", "pip"], check=True)
-    subprocess.run([*pip, "-e", f"{ROOT}[test,cosim-tools,native]"], check=True)
+    subprocess.run([*pip, "-e", f"{ROOT}[test,dev,cosim-tools,native]"], check=True)
     STAMP.write_text(wanted)
 
 

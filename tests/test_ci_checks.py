@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import re
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -80,3 +81,24 @@ def test_the_other_python_comes_from_pyenv_and_is_not_3_11(tmp_path, versions, c
         python.chmod(0o755)
     done = which_other_python(tmp_path)
     assert (done.returncode, done.stdout.strip()) == (0, str(tmp_path / "versions" / chosen / "bin" / "python3"))
+
+
+# ------------------------------------------------------------------------- type check and linter
+TYPED_PACKAGES = ("fmu_src/evesc/physics", "fmu_src/evesc/control")
+
+
+def test_ci_run_type_checks_physics_and_control_strictly():
+    assert re.search(r"mypy --strict " + " ".join(TYPED_PACKAGES) + r"\b", CI_RUN.read_text())
+
+
+def test_the_checkers_are_dev_dependencies_tasks_py_installs():
+    extras = pyproject()["project"]["optional-dependencies"]
+    assert any(req.startswith("mypy") for req in extras["dev"])
+    assert re.search(r"\[[^]]*\bdev\b[^]]*\]", (ROOT / "tasks.py").read_text())
+
+
+def test_physics_and_control_pass_mypy_strict():
+    pytest.importorskip("mypy")
+    done = subprocess.run([sys.executable, "-m", "mypy", "--strict", *TYPED_PACKAGES], cwd=ROOT,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout

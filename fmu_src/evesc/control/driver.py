@@ -14,6 +14,7 @@ from __future__ import annotations
 import bisect
 import csv
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from ..physics.parameters import DriverParams
@@ -181,7 +182,8 @@ def path_following_steer(vx: float, x: float, y: float, psi: float, p: DriverPar
     return delta * p.steering_ratio
 
 
-def steering_wheel_angle(t: float, sensors, p: DriverParams, table: SteeringTable | None = None) -> float:
+def steering_wheel_angle(t: float, sensors: Sequence[float], p: DriverParams,
+                         table: SteeringTable | None = None) -> float:
     """Steering-wheel angle (rad) the robot commands at time t, clipped to steering_wheel_max."""
     tau = t - p.start_time
     m = p.maneuver
@@ -208,7 +210,7 @@ def steering_wheel_angle(t: float, sensors, p: DriverParams, table: SteeringTabl
     return max(-limit, min(limit, angle))
 
 
-def evaluate(t: float, sensors, cruise_integral: float, p: DriverParams,
+def evaluate(t: float, sensors: Sequence[float], cruise_integral: float, p: DriverParams,
              table: SteeringTable | None = None) -> tuple[tuple[float, float, float, float], float]:
     """The driver's outputs (OUTPUT_NAMES order) at time t, and d(cruise_integral)/dt (m/s).
 
@@ -233,7 +235,7 @@ def evaluate(t: float, sensors, cruise_integral: float, p: DriverParams,
     return (swa, swa / p.steering_ratio, drive, brake_demand), integral_rate
 
 
-def sample(state: DriverState, t: float, sensors, p: DriverParams,
+def sample(state: DriverState, t: float, sensors: Sequence[float], p: DriverParams,
            table: SteeringTable | None = None) -> tuple[DriverState, tuple[float, float, float, float]]:
     """One sample of the steering robot and the speed control at time t: advance the cruise integral by
     forward Euler over the time since the previous sample, then evaluate.

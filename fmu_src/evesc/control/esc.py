@@ -25,7 +25,8 @@ ECU also takes the driver's drive torque away while it acts, so that the car slo
 from __future__ import annotations
 
 import math
-from typing import Final, NamedTuple
+from collections.abc import Sequence
+from typing import Any, Final, NamedTuple
 
 from ..physics import motor
 from . import estimation, slip_control
@@ -108,7 +109,8 @@ def desired_sideslip(delta: float, vx: float, vehicle: VehicleParams, esc: EscPa
     return max(-bound, min(bound, beta))
 
 
-def speed_estimate(omegas, delta: float, yaw_rate: float, beta_est: float, vehicle: VehicleParams) -> float:
+def speed_estimate(omegas: Sequence[float], delta: float, yaw_rate: float, beta_est: float,
+                   vehicle: VehicleParams) -> float:
     """Vx estimate (m/s) of freely rolling wheels: each wheel turned into the Vx it implies (its position, the
     steering angle, the measured yaw rate and the sideslip estimate), then the mean of the middle two. Where the
     estimate starts; while the car brakes or drives hard, estimation.reference_speed carries it."""
@@ -246,8 +248,8 @@ def sideslip_drive_share(beta_ahead: float, vehicle: VehicleParams, esc: EscPara
     return max(0.0, min(1.0, (bound - abs(beta_ahead)) / (bound - acting)))
 
 
-def _braking_room(index: int, motors: list[float], brakes: list[float], fz, radius: float, mu: float,
-                  slips, vehicle: VehicleParams) -> float:
+def _braking_room(index: int, motors: list[float], brakes: list[float], fz: Sequence[float], radius: float,
+                  mu: float, slips: Sequence[float], vehicle: VehicleParams) -> float:
     """How much more braking torque (N m) the wheel can take before its total torque, motor less brake, asks
     for more than its grip mu Fz r; none for a wheel already past its friction peak."""
     if _past_peak(slips[index], vehicle):
@@ -255,8 +257,8 @@ def _braking_room(index: int, motors: list[float], brakes: list[float], fz, radi
     return max(0.0, mu * fz[index] * radius + motors[index] - brakes[index])
 
 
-def allocate(moment: float, yaw_rate: float, ay: float, omegas, drive_demand: float, brake_demand: float,
-             vehicle: VehicleParams, esc: EscParams, mu: float = -1.0, ax: float = 0.0,
+def allocate(moment: float, yaw_rate: float, ay: float, omegas: Sequence[float], drive_demand: float,
+             brake_demand: float, vehicle: VehicleParams, esc: EscParams, mu: float = -1.0, ax: float = 0.0,
              slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> tuple[list[float], list[float]]:
     """Motor and brake torque commands (N m, order fl, fr, rl, rr) that add `moment` to the driver's demand.
 
@@ -321,9 +323,9 @@ def control_reference(yaw_rate_ref: float, yaw_rate: float, ay: float, vehicle: 
     return yaw_rate_ref
 
 
-def evaluate(beta_est: float, sensors, vehicle: VehicleParams, esc: EscParams, vx_est: float = -1.0,
+def evaluate(beta_est: float, sensors: Sequence[float], vehicle: VehicleParams, esc: EscParams, vx_est: float = -1.0,
              mu_est: float = -1.0, slips: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
-             held: bool = False) -> tuple[tuple, float]:
+             held: bool = False) -> tuple[tuple[Any, ...], float]:
     """Controller outputs (OUTPUT_NAMES order) and d(beta_est)/dt for the current sensor readings and
     estimates: the speed (by default that of freely rolling wheels, speed_estimate), the friction (by default
     the initial estimate), each wheel's slip ratio and whether the slip layer holds wheels (held). The slip
@@ -398,9 +400,10 @@ def _under_slip_control(net: float, relief: float) -> float:
     return net
 
 
-def _slip_layer(outputs: tuple, reliefs: tuple[float, float, float, float], slips, brakes_model, omegas,
-                ax: float, ay: float, vx: float, mu: float, beta_ahead: float, dt: float, vehicle: VehicleParams,
-                esc: EscParams) -> tuple[tuple, tuple[float, float, float, float]]:
+def _slip_layer(outputs: tuple[Any, ...], reliefs: tuple[float, float, float, float],
+                slips: tuple[float, float, float, float], brakes_model: tuple[float, float, float, float],
+                omegas: Sequence[float], ax: float, ay: float, vx: float, mu: float, beta_ahead: float, dt: float,
+                vehicle: VehicleParams, esc: EscParams) -> tuple[tuple[Any, ...], tuple[float, float, float, float]]:
     """The outputs with ABS and traction control applied (slip_control), and the new reliefs."""
     b = vehicle.body
     front, rear = axle_loads(b, ax, 0.0, 0.0)
@@ -413,7 +416,8 @@ def _slip_layer(outputs: tuple, reliefs: tuple[float, float, float, float], slip
     return (*motors, *brakes, *outputs[8:-2], float(n_abs), float(n_tcs)), new
 
 
-def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: EscParams) -> tuple[EcuState, tuple]:
+def sample(state: EcuState, time: float, sensors: Sequence[float], vehicle: VehicleParams,
+           esc: EscParams) -> tuple[EcuState, tuple[Any, ...]]:
     """One ECU sample at `time`: advance the estimators over the time since the previous sample (the sideslip
     by forward Euler, the actuator model exactly, the speed and the friction by their own rules), then
     evaluate. Returns the new state and the outputs to hold until the next sample."""
@@ -461,8 +465,8 @@ def sample(state: EcuState, time: float, sensors, vehicle: VehicleParams, esc: E
     return new, outputs
 
 
-def evaluate_held(state: EcuState, beta_est: float, sensors, vehicle: VehicleParams,
-                  esc: EscParams) -> tuple[tuple, float]:
+def evaluate_held(state: EcuState, beta_est: float, sensors: Sequence[float], vehicle: VehicleParams,
+                  esc: EscParams) -> tuple[tuple[Any, ...], float]:
     """evaluate with the speed and friction estimates of the last sample held: an ECU evaluated continuously
     (sample_time = 0), its sideslip integrated with the plant, its estimators advanced at the communication
     points (sample)."""

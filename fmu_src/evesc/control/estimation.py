@@ -25,6 +25,7 @@ tyres prove, never above its initial value (the prior). Far from the limit it ke
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Final
 
 from ..physics.body import axle_loads, wheel_loads
@@ -55,7 +56,7 @@ def wheel_implied_vx(omega: float, x_wheel: float, y_wheel: float, delta: float,
     return (omega * radius + yaw_rate * (y_wheel * cos_d - x_wheel * sin_d)) / (cos_d + tan_beta * sin_d)
 
 
-def implied_speeds(omegas, delta: float, yaw_rate: float, beta_est: float,
+def implied_speeds(omegas: Sequence[float], delta: float, yaw_rate: float, beta_est: float,
                    vehicle: VehicleParams) -> tuple[float, float, float, float]:
     """The Vx each of the four wheels implies (m/s, fl, fr, rl, rr)."""
     b = vehicle.body

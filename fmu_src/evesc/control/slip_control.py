@@ -16,6 +16,8 @@ K_p = bandwidth J v / r per unit slip, and the integral has the time constant sl
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from ..physics import motor
 from ..physics.body import WHEEL_SIDE
 from ..physics.parameters import EscParams, VehicleParams
@@ -49,7 +51,7 @@ def target_share(side: float, moment: float, braking: bool, esc: EscParams) -> f
 
 def control(motors: list[float], brakes: list[float], reliefs: tuple[float, float, float, float],
             slips: tuple[float, float, float, float], brake_model: tuple[float, float, float, float],
-            fz: tuple[float, float, float, float], omegas, vx_est: float, mu: float, moment: float,
+            fz: tuple[float, float, float, float], omegas: Sequence[float], vx_est: float, mu: float, moment: float,
             drive_share: float, dt: float,
             vehicle: VehicleParams, esc: EscParams) -> tuple[list[float], list[float], tuple[float, float, float, float]]:
     """The commands with the slip layer applied, and the new reliefs (N m, one per wheel: positive where ABS

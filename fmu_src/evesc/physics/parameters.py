@@ -30,8 +30,9 @@ class ParameterError(ValueError):
         self.name = name
 
 
-def param(default, unit: str, doc: str, lo=None, hi=None, lo_open=False, hi_open=False,
-          choices=None, gap: str | None = None, tunable: bool = False):
+def param(default: Any, unit: str, doc: str, lo: float | None = None, hi: float | None = None,
+          lo_open: bool = False, hi_open: bool = False, choices: tuple[Any, ...] | None = None,
+          gap: str | None = None, tunable: bool = False) -> Any:
     """A record field with its unit, description and allowed range."""
     return field(default=default, metadata={
         "unit": unit, "doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open,
@@ -56,7 +57,7 @@ def short_repr(value: Any) -> str:
     return text if len(text) <= 80 else f"{text[:60]}... ({len(text)} characters)"
 
 
-def _check_field(record: str, f: dataclasses.Field, value: Any) -> None:
+def _check_field(record: str, f: dataclasses.Field[Any], value: Any) -> None:
     """The value's kind must be the default's (bool is not a number here, a number not a flag), then its
     choices or range hold."""
     meta, default = f.metadata, f.default
@@ -95,7 +96,7 @@ class Record:
     def _check_relations(self) -> None:
         """Checks that involve more than one field (overridden where needed)."""
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[Any, ...]:
         # Rebuilt through the constructor (checked again): also the way for compiled records, whose frozen
         # __setattr__ refuses the default slot-by-slot unpickling.
         return type(self), tuple(getattr(self, f.name) for f in dataclasses.fields(self))  # type: ignore[arg-type]
@@ -312,7 +313,7 @@ class VehicleParams:
                 "motor": MotorParams, "brake": BrakeParams}
 
     @classmethod
-    def flat_fields(cls) -> dict[str, tuple[str, dataclasses.Field]]:
+    def flat_fields(cls) -> dict[str, tuple[str, dataclasses.Field[Any]]]:
         """Every plant parameter by its flat (FMU and scenario) name -> (part, field)."""
         table = {}
         for part, typ in cls.part_types().items():
@@ -330,7 +331,7 @@ class VehicleParams:
             per_part[table[name][0]][name] = value
         return cls(**{p: typ(**per_part[p]) for p, typ in cls.part_types().items()})
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[Any, ...]:
         return type(self), tuple(getattr(self, part) for part in self.part_types())
 
     def as_flat(self) -> dict[str, Any]:

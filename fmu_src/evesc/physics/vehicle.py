@@ -201,16 +201,17 @@ class Plant:
         return _evaluate(state, self.inputs, self.p, self.road, True)
 
 
-def derivatives(state, inputs, p: VehicleParams, road: RoadParams) -> list[float]:
+def derivatives(state: Sequence[float], inputs: Sequence[float], p: VehicleParams, road: RoadParams) -> list[float]:
     """d(state)/dt in the order of STATE_NAMES."""
     return _evaluate(state, inputs, p, road, False)[0]
 
 
-def signals(state, inputs, p: VehicleParams, road: RoadParams) -> tuple[float, ...]:
+def signals(state: Sequence[float], inputs: Sequence[float], p: VehicleParams, road: RoadParams) -> tuple[float, ...]:
     """Every plant output in the order of SIGNAL_NAMES."""
     return _evaluate(state, inputs, p, road, True)[1]
 
 
-def derivatives_and_signals(state, inputs, p: VehicleParams, road: RoadParams) -> tuple[list[float], tuple[float, ...]]:
+def derivatives_and_signals(state: Sequence[float], inputs: Sequence[float], p: VehicleParams,
+                            road: RoadParams) -> tuple[list[float], tuple[float, ...]]:
     """Both of the above from one evaluation."""
     return _evaluate(state, inputs, p, road, True)
