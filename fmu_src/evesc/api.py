@@ -14,10 +14,11 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from . import native
+from . import __version__, native
 from .analysis import criteria, report
 from .cosim.results import Result, output_every, write_csv, write_json
 from .cosim.scenario import Scenario, ScenarioError, load
+from .fmi import provenance
 from .fmi.signals import COLUMNS
 from .support.outputs import OutputError, PartialOutput, check_target
 
@@ -117,6 +118,9 @@ def summarize(result: Result, scn: Scenario) -> dict[str, Any]:
         "wall_time_s": result.wall_time_s,
         # The FMUs run inside this process and so import its evesc: one answer for both modes.
         "physics_code": "native" if native.active_build is not None else "python",
+        # Which sources computed it (the FMUs' are checked to be these before a co-simulation starts).
+        "evesc_version": __version__,
+        "physics_hash": provenance.physics_hash(),
         "real_time_factor": scn.duration / result.wall_time_s if result.wall_time_s > 0 else None,
         "parameters": scn.parameters(),
         "metrics": criteria.metrics(result, scn),

@@ -356,9 +356,25 @@ def _add_scenario_options(p, with_cosim: bool = True) -> None:
                                      "outside a checkout, FMUs built on demand into the user cache)")
 
 
+def _version_action() -> type:
+    class VersionAction(argparse.Action):
+        """Prints provenance.version_text(): the physics hash is read from the sources only when asked for."""
+
+        def __init__(self, option_strings, dest, **kwargs):
+            super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                             help="print the evesc version and its physics hash, and exit")
+
+        def __call__(self, parser, namespace, values, option_string=None):
+            from .fmi.provenance import version_text
+            print(version_text())
+            parser.exit()
+    return VersionAction
+
+
 def parser() -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="evesc", description=__doc__)
     top.add_argument("--debug", action="store_true", help="show tracebacks and the master's connections")
+    top.add_argument("--version", action=_version_action())
     sub = top.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="one run, co-simulation (default) or monolithic")

@@ -50,6 +50,13 @@ def physics_hash(package_dir: str | Path | None = None) -> str:
     return digest.hexdigest()
 
 
+def version_text(digest: str | None = None) -> str:
+    """What `evesc --version` prints and an FMU's generationTool begins with: the package version and the
+    first 12 hex digits of the physics hash (the installed sources' unless `digest` is given)."""
+    from .. import __version__
+    return f"evesc {__version__} (physics {(physics_hash() if digest is None else digest)[:12]})"
+
+
 def write_build_info(path: str | Path, digest: str) -> Path:
     """The file bundled as resources/evesc_build.json."""
     from .. import __version__

@@ -273,7 +273,13 @@ class EvescSlave(Fmi2Slave, metaclass=pythonfmu_compat.SlaveClass):
         self._stepping_flag.value = mode is STEPPING
 
     def to_xml(self, model_options=dict()):
-        return complete_xml(super().to_xml(model_options), self.all_ports())
+        root = complete_xml(super().to_xml(model_options), self.all_ports())
+        # FMI 2.0 gives a model description two free-text attributes for this: `version` (the FMU's version,
+        # the class attribute above) and `generationTool`, which tools show beside it; the full hash is the
+        # constant physics_hash variable, which a host can also read through fmi2GetString.
+        root.set("generationTool", f"{provenance.version_text(provenance.build_hash(self.resources))}, "
+                                   f"{root.get('generationTool')}")
+        return root
 
     # -- get/set over the buffers
     def get_real(self, vrs):
