@@ -102,3 +102,13 @@ def test_physics_and_control_pass_mypy_strict():
     done = subprocess.run([sys.executable, "-m", "mypy", "--strict", *TYPED_PACKAGES], cwd=ROOT,
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stdout
+
+
+def test_ci_run_lints_with_ruff_as_configured_in_pyproject():
+    ruff = pyproject()["tool"]["ruff"]
+    assert ruff["line-length"] == 120
+    assert sorted(ruff["lint"]["select"]) == ["E", "F", "I", "W"]
+    assert any(req.startswith("ruff") for req in pyproject()["project"]["optional-dependencies"]["dev"])
+    text = CI_RUN.read_text()
+    assert re.search(r"ruff check\b", text)
+    assert "ruff format" not in text   # waits for the single reformat commit
