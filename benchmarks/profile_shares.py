@@ -1,6 +1,7 @@
 """Shares of a co-simulation step by part, from a py-spy raw profile of profile_step.py (the tables in NOTES.md).
 
-    py-spy record -r 3000 -f raw -o profile.txt -- .venv/bin/python benchmarks/profile_step.py --no-cprofile --duration 30
+    py-spy record -r 3000 -f raw -o profile.txt -- \
+        .venv/bin/python benchmarks/profile_step.py --no-cprofile --duration 30
     python benchmarks/profile_shares.py profile.txt [--step-us 23.6]
 
 Only the samples inside the master's Gauss-Seidel loop count. Compiled physics (evesc.native) has no Python

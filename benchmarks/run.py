@@ -267,7 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         r = results[key]
         print("failed" if "error" in r else f"{r.get('wall_s', 0):.2f} s", file=sys.stderr)
     report = {
-        "command": " ".join([Path(sys.executable).name, "benchmarks/run.py", *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join([Path(sys.executable).name, "benchmarks/run.py",
+                             *(argv if argv is not None else sys.argv[1:])]),
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "commit": _commit(), "machine": machine(), "load_average_before": load_before,
         "load_average_after": _load(), "reference_ns_per_loop": [speed_before, reference_speed()],

@@ -12,7 +12,7 @@ damping ratio), the slip angles, and the eigenvalues of the closed loop linearis
 
 docs/limit_turn_oscillation.md has the results.
 """
-import sys, math, json, copy
+import sys, math, json
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.signal import find_peaks
@@ -33,8 +33,10 @@ def make_params(mu=MU):
     return p
 
 def delta_ref(t, d):
-    if t <= T_RAMP0: return 0.0
-    if t >= T_RAMP1: return d
+    if t <= T_RAMP0:
+        return 0.0
+    if t >= T_RAMP1:
+        return d
     return d * (t - T_RAMP0) / (T_RAMP1 - T_RAMP0)
 
 def accel_cmd(z, t, mode):
@@ -67,29 +69,37 @@ def simulate(d, mode, p):
     return sol
 
 def analyse(sol, p, mode, d):
-    t = sol.t; Z = sol.y
+    t = sol.t
+    Z = sol.y
     m = t >= 6.0
-    r = Z[5, m]; tt = t[m]
+    r = Z[5, m]
+    tt = t[m]
     v = Z[3, m]
     af, ar = np.array([slips(Z[:, i], p) for i in np.where(m)[0]]).T
     # lateral accel approx v*(r + beta_dot); use finite diff of beta
     beta = Z[6]
     bdot = np.gradient(beta, t)
     ay = (Z[3] * (Z[5] + bdot))[m]
-    rm = r.mean(); dr = r - rm
+    rm = r.mean()
+    dr = r - rm
     # FFT
-    n = len(dr); dt = tt[1] - tt[0]
+    n = len(dr)
+    dt = tt[1] - tt[0]
     w = np.hanning(n)
-    F = np.abs(np.fft.rfft(dr * w)); fr = np.fft.rfftfreq(n, dt)
+    F = np.abs(np.fft.rfft(dr * w))
+    fr = np.fft.rfftfreq(n, dt)
     fdom = fr[1:][np.argmax(F[1:])]
     # zero crossings
     zc = np.where(np.diff(np.sign(dr)) != 0)[0]
     fzc = (len(zc) - 1) / 2 / (tt[zc[-1]] - tt[zc[0]]) if len(zc) > 2 else float('nan')
     # log decrement on yaw rate from ramp end (2 s) on, about the final mean
     m2 = t >= T_RAMP1
-    r2 = Z[5, m2] - Z[5, t >= T_END - 3].mean(); t2 = t[m2]
-    pk, _ = find_peaks(r2); pk = [i for i in pk if r2[i] > 1e-6]
-    zeta = float('nan'); fpk = float('nan')
+    r2 = Z[5, m2] - Z[5, t >= T_END - 3].mean()
+    t2 = t[m2]
+    pk, _ = find_peaks(r2)
+    pk = [i for i in pk if r2[i] > 1e-6]
+    zeta = float('nan')
+    fpk = float('nan')
     if len(pk) >= 3:
         A = r2[pk]
         dl = np.log(A[:-1] / A[1:])
@@ -112,8 +122,10 @@ def linearise(sol, p, d, mode):
     J = np.zeros((len(idx), len(idx)))
     for j, k in enumerate(idx):
         h = 1e-6 * max(1.0, abs(z0[k]))
-        zp = z0.copy(); zp[k] += h
-        zm = z0.copy(); zm[k] -= h
+        zp = z0.copy()
+        zp[k] += h
+        zm = z0.copy()
+        zm[k] -= h
         fp = np.array(rhs(0, zp, p, d, mode, hold_delta=True))
         fm = np.array(rhs(0, zm, p, d, mode, hold_delta=True))
         J[:, j] = ((fp - fm) / (2 * h))[idx]
@@ -121,7 +133,8 @@ def linearise(sol, p, d, mode):
     out = []
     for e in sorted(ev, key=lambda e: -e.real):
         if e.imag > 1e-9:
-            wn = abs(e); out.append(('osc', wn / 2 / math.pi, -e.real / wn, e))
+            wn = abs(e)
+            out.append(('osc', wn / 2 / math.pi, -e.real / wn, e))
         elif abs(e.imag) <= 1e-9:
             out.append(('real', e.real))
     return f0[[3, 5, 6]], out
@@ -163,6 +176,7 @@ if __name__ == '__main__':
             a = analyse(sol, p, mode, d)
             fres, eig = linearise(sol, p, d, mode)
             a['resid_end'] = [float(x) for x in fres]
-            a['eig'] = [(e[0], round(e[1], 4), round(e[2], 4)) if e[0] == 'osc' else (e[0], round(float(e[1]), 4)) for e in eig]
+            a['eig'] = [(e[0], round(e[1], 4), round(e[2], 4)) if e[0] == 'osc' else (e[0], round(float(e[1]), 4))
+                        for e in eig]
             res.append(a)
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in a.items()}), flush=True)

@@ -30,7 +30,8 @@ def position(p: VehicleParams, road: RoadParams, brake_per_wheel: float, times: 
 def main() -> None:
     p = VehicleParams()
     b = p.body
-    print("| grade (rad) | brake per wheel (N m) | holding torque m g sin(theta) r / 4 | x at 2 s | moved in the next 20 s |")
+    print("| grade (rad) | brake per wheel (N m) | holding torque m g sin(theta) r / 4 | x at 2 s "
+          "| moved in the next 20 s |")
     print("|---|---|---|---|---|")
     for grade, brake in ((0.15, 2000.0), (0.04, 1000.0), (0.15, 165.0), (0.15, 140.0), (0.04, 0.0)):
         hold = b.mass * b.gravity * math.sin(grade) * p.wheel.wheel_radius / 4.0

@@ -103,7 +103,8 @@ def split_mu(mode: str) -> None:
         res = api.run(scn, mode=mode)
         s = api.summarize(res, scn)["criteria"]
         print(f"split-mu R13-H, ABS {'with' if esc_on else 'without'} the yaw control: longest lock above 5 m/s "
-              f"{criteria.longest_lock(res, scn):.2f} s (above 0 m/s: {criteria.longest_lock(res, scn, 0.5):.2f}), steering correction in 2 s "
+              f"{criteria.longest_lock(res, scn):.2f} s (above 0 m/s: {criteria.longest_lock(res, scn, 0.5):.2f}), "
+              f"steering correction in 2 s "
               f"{math.degrees(s['steering_correction_2s']['value']):.0f} deg, in all "
               f"{math.degrees(s['steering_correction']['value']):.0f} deg, heading "
               f"{math.degrees(s['heading_change']['value']):.1f} deg", flush=True)

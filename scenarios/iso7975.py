@@ -110,7 +110,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['brake_torque']:.0f} | {r['mean_deceleration']:.2f} | {r['yaw_rate_ratio']:.3f} | "
-              f"{r['lateral_acceleration']:.2f} | {r['sideslip_change']:+.4f} | {math.degrees(r['heading_deviation']):+.2f} | "
+              f"{r['lateral_acceleration']:.2f} | {r['sideslip_change']:+.4f} | "
+              f"{math.degrees(r['heading_deviation']):+.2f} | "
               f"{r['path_deviation']:+.2f} | {r['max_sideslip']:.4f} ({r['bound']:.4f}) | {r['longest_lock']:.2f} |")
 
 

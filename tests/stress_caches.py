@@ -5,12 +5,13 @@ end by a signal.
     .venv/bin/python tests/stress_caches.py [--runs 200] [--seed 1]
 
 Works on a copy of the cache in a temporary folder (EVESC_CACHE_DIR), restored before each command, so the
-user's own cache is never touched. Each time one file (of a part drawn first, each alike) of the compiled physics (native/), the extracted FMUs
-(fmus/) or the master's compiled loop (master/) is cut short, removed, or replaced by random bytes of the
-same or another size; then one of `evesc --help`, `evesc native status`, a co-simulation run or a monolithic
-run (the sine with dwell, 1 s) runs. Every command must end by exit, not by a signal; a run must pass as an
-undamaged one does. Prints one line per outcome kind and exits 1 if any command ended by a signal or a run
-did not give the undamaged result. Not part of the suite: about 4 minutes on two cores.
+user's own cache is never touched. Each time one file (of a part drawn first, each alike) of the compiled
+physics (native/), the extracted FMUs (fmus/) or the master's compiled loop (master/) is cut short, removed,
+or replaced by random bytes of the same or another size; then one of `evesc --help`, `evesc native status`, a
+co-simulation run or a monolithic run (the sine with dwell, 1 s) runs. Every command must end by exit, not by
+a signal; a run must pass as an undamaged one does. Prints one line per outcome kind and exits 1 if any
+command ended by a signal or a run did not give the undamaged result. Not part of the suite: about 4 minutes
+on two cores.
 """
 
 from __future__ import annotations

@@ -70,10 +70,10 @@ def test_sine_with_dwell_direction_and_start_time():
     left = DriverParams(maneuver="sine_with_dwell", direction=1.0, start_time=1.0, amplitude=A)
     right = DriverParams(maneuver="sine_with_dwell", direction=-1.0, start_time=1.0, amplitude=A)
     for t in (0.0, 0.99, 1.2, 1.5, 2.2, 2.6, 3.0):
-        l = driver.steering_wheel_angle(t, (22.0, 0.0, 0.0, 0.0), left)
-        r = driver.steering_wheel_angle(t, (22.0, 0.0, 0.0, 0.0), right)
-        assert r == -l
-        assert l == pytest.approx(swd(t - 1.0), rel=1e-12, abs=1e-15)
+        lft = driver.steering_wheel_angle(t, (22.0, 0.0, 0.0, 0.0), left)
+        rgt = driver.steering_wheel_angle(t, (22.0, 0.0, 0.0, 0.0), right)
+        assert rgt == -lft
+        assert lft == pytest.approx(swd(t - 1.0), rel=1e-12, abs=1e-15)
     assert driver.steering_wheel_angle(1.0 + 0.25 / F, (22.0, 0, 0, 0), left) > 0.0   # first steer to the left
 
 

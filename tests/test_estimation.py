@@ -16,7 +16,7 @@ import pytest
 from evesc import api
 from evesc.control import esc, estimation
 from evesc.physics.body import axle_loads
-from evesc.physics.parameters import EscParams, ParameterError, VehicleParams
+from evesc.physics.parameters import EscParams, ParameterError
 from evesc.physics.tyre import dugoff_forces
 
 import scenario_scripts

@@ -540,7 +540,8 @@ def test_a_step_beyond_the_documented_maximum_is_refused_at_once(fmus, unzipped)
     from evesc.fmi.slave import MAX_STEP_SIZE
     instance = Instance(fmus, unzipped, "EvVehicle")
     instance.initialize()
-    assert f"1e+308 s is beyond the maximum {MAX_STEP_SIZE:g} s" in _refused(instance, instance.slave.doStep, 0.0, 1e308)
+    refused = _refused(instance, instance.slave.doStep, 0.0, 1e308)
+    assert f"1e+308 s is beyond the maximum {MAX_STEP_SIZE:g} s" in refused
     instance.slave.doStep(0.0, STEP)   # still usable
     instance.free()
 

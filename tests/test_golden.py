@@ -1,7 +1,8 @@
 """Golden values of the plant's right-hand side: vehicle.derivatives at a handful of states (standstill, held
-on a grade, steady cornering, braking, split-mu, reversing) against a second, independent evaluation of the same equations written
-out here from the paper and the documented gap-fills (eqs 1-8, Dugoff with Pacejka's load sensitivity, the tyre's relaxation, Karnopp's sticking brake), so that a
-refactor or a compiled build cannot drift unseen.
+on a grade, steady cornering, braking, split-mu, reversing) against a second, independent evaluation of the
+same equations written out here from the paper and the documented gap-fills (eqs 1-8, Dugoff with Pacejka's
+load sensitivity, the tyre's relaxation, Karnopp's sticking brake), so that a refactor or a compiled build
+cannot drift unseen.
 
 This file deliberately imports nothing of the physics but the parameter records: every number below is worked
 out from the equations in the modules' docstrings, not by calling them.

@@ -8,8 +8,9 @@ import gc
 import os
 import sys
 
+# Standard library only, like this module's own imports: main() imports the rest, so that a Ctrl-C landing in
+# those imports is already its to handle.
 from .support import interrupts
-                           # so that a Ctrl-C landing in those imports is already its to handle
 
 
 def _imports() -> None:

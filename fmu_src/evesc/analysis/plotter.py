@@ -21,8 +21,6 @@ import tempfile
 import traceback
 from pathlib import Path
 
-from ..support.outputs import OutputError
-
 
 ABORT_WAIT_S = 10   # how long abort() waits for a stopped helper before it kills it
 

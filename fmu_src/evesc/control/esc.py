@@ -2,8 +2,8 @@
 
 The controller sees sensor signals only (``INPUT_NAMES``): the road-wheel steering
 angle from the steering-angle sensor, the yaw-rate sensor and the lateral and
-longitudinal accelerometers of the ESC sensor cluster, the four wheel speeds and the driver's torque demands. Its model of the
-car (``vehicle``) is a VehicleParams record: by default the plant's own values, a
+longitudinal accelerometers of the ESC sensor cluster, the four wheel speeds and the driver's torque demands.
+Its model of the car (``vehicle``) is a VehicleParams record: by default the plant's own values, a
 perfectly calibrated ECU.
 
 Upper controller: the desired yaw rate and sideslip of paper eqs 9-10 (Rajamani),

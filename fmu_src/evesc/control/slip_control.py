@@ -53,7 +53,8 @@ def control(motors: list[float], brakes: list[float], reliefs: tuple[float, floa
             slips: tuple[float, float, float, float], brake_model: tuple[float, float, float, float],
             fz: tuple[float, float, float, float], omegas: Sequence[float], vx_est: float, mu: float, moment: float,
             drive_share: float, dt: float,
-            vehicle: VehicleParams, esc: EscParams) -> tuple[list[float], list[float], tuple[float, float, float, float]]:
+            vehicle: VehicleParams,
+            esc: EscParams) -> tuple[list[float], list[float], tuple[float, float, float, float]]:
     """The commands with the slip layer applied, and the new reliefs (N m, one per wheel: positive where ABS
     holds the wheel's braking back, negative where traction control holds its drive back, 0 where neither).
 

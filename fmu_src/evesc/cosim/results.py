@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..support.csv_rows import format_rows
-from ..support.outputs import OutputError, check_target, replacing
+from ..support.outputs import replacing
 
 
 @dataclass

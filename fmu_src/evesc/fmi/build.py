@@ -248,7 +248,7 @@ def compile_shared_library(source: Path | Sequence[Path], target: Path, flags: t
         return None
     lines = proc.stderr.strip().splitlines() or ["no output"]
     names = ", ".join(Path(s).name for s in sources)
-    return f"{compiler[0]} failed on {names}: {next((l for l in lines if 'error' in l), lines[-1])}"
+    return f"{compiler[0]} failed on {names}: {next((line for line in lines if 'error' in line), lines[-1])}"
 
 
 def compile_loader(target: Path, libpython: str | None = None, minor: int | None = None) -> Path | None:

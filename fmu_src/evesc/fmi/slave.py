@@ -38,19 +38,19 @@ from typing import Any
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
+# Every physics module a slave uses (the control and physics modules here, their step hooks in model_steps),
+# imported with the first FMU a host loads: later FMUs share this `evesc` from sys.modules, and its folder (the
+# first FMU's unzipped resources) may be gone by then. Hence the imports of names this module does not use.
 from .. import __version__
-from . import fmu_state, provenance, pythonfmu_compat
+from ..control import driver, esc, schedule  # noqa: F401
+from ..physics import integrator, vehicle  # noqa: F401
+from ..physics.parameters import ParameterError
+from . import fmu_state, model_steps, provenance, pythonfmu_compat  # noqa: F401
+from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port,
+                                complete_xml, scalar_variable)
 # The compiled part of a step (stepping.py); SlaveError, first_non_finite and MAX_STEP_SIZE live there, for the
 # slave scripts and the compiled step hooks alike.
 from .stepping import MAX_STEP_SIZE, SlaveError, Stepping, first_non_finite  # noqa: F401
-# Every physics module a slave uses (and their step hooks), imported with the first FMU a host loads: later
-# FMUs share this `evesc` from sys.modules, and its folder (the first FMU's unzipped resources) may be gone by then.
-from . import model_steps  # noqa: F401
-from ..control import driver, esc, schedule
-from ..physics import integrator, vehicle
-from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port,
-                                complete_xml, scalar_variable)
-from ..physics.parameters import ParameterError
 
 
 class Mode(Enum):
