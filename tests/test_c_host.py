@@ -284,8 +284,9 @@ def _runtimes() -> list[Path]:
 
 @pytest.mark.parametrize("runtime", _runtimes(), ids=str)
 def test_the_closed_loop_is_the_same_on_every_python_runtime_here(host, unzipped, runtime):
-    """The table of Python versions in docs/fmus_in_other_tools.md: each runtime of 3.10 or newer on the machine runs the closed
-    loop with the same output to the last digit; only the build's minor version runs the compiled physics."""
+    """The table of Python versions in docs/fmus_in_other_tools.md: each runtime of 3.10 or newer on the
+    machine runs the closed loop with the same output to the last digit; only the build's minor version runs
+    the compiled physics."""
     loop = ["--stop", "0.5", "--maps", "--step-order", "Driver,EscController,EvVehicle",
             *(str(unzipped[m]) for m in ("EvVehicle", "Driver", "EscController"))]
     reference = run_host(host, loop)

@@ -47,7 +47,8 @@ def working_tree_copy(target: Path) -> Path:
 
 def run(command: list[str], cwd: Path, env: dict) -> subprocess.CompletedProcess:
     proc = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"{' '.join(map(str, command))} in {cwd}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
+    assert proc.returncode == 0, \
+        f"{' '.join(map(str, command))} in {cwd}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
     return proc
 
 

@@ -34,7 +34,8 @@ def test_a_file_of_that_name_in_the_working_directory_comes_first(monkeypatch, t
     assert load("sine_with_dwell").name == "mine"
 
 
-@pytest.mark.parametrize("name", ["sine_with_dwel", "nowhere/sine_with_dwell", "scenarios/none.toml", "sine_with_dwell.tom"])
+@pytest.mark.parametrize("name", ["sine_with_dwel", "nowhere/sine_with_dwell", "scenarios/none.toml",
+                                  "sine_with_dwell.tom"])
 def test_neither_a_file_nor_a_library_name_exits_2_listing_the_library(capsys, monkeypatch, tmp_path, name):
     monkeypatch.chdir(tmp_path)
     assert cli.main(["run", name, "--mode", "mono", "--no-plots", "--out", str(tmp_path / "o")]) == 2
