@@ -16,11 +16,12 @@ import ctypes
 import sys
 import timeit
 
+from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
 from evesc.cosim.component import Component
 from evesc.cosim.system import FMUS
 from evesc.fmi.build import ensure_fmus, fmu_paths
 from evesc.fmi.slave import EvescSlave
-from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
 STEP = 0.001
 

@@ -139,7 +139,10 @@ def sweep(workers: int, points: int, duration: float, on: str = "dask") -> dict:
 
 
 def _warm_up():
-    import evesc.api, evesc.cosim.master, evesc.cosim.monolithic, evesc.procedures.sweep  # noqa: F401
+    import evesc.api
+    import evesc.cosim.master
+    import evesc.cosim.monolithic
+    import evesc.procedures.sweep  # noqa: F401
 
 
 def procedure(name: str, workers: int, repeat: int = 1) -> dict:
@@ -147,6 +150,7 @@ def procedure(name: str, workers: int, repeat: int = 1) -> dict:
     extraction, the runs and the files included: `sweep` over 16 points of the 6 s sine with dwell, or the
     whole FMVSS 126 procedure (co-simulation)."""
     import subprocess
+
     import evesc.physics  # noqa: F401  (chooses the physics code the command's runs use, for physics_code)
     command = {"sweep": ["sweep", SCENARIO, "--grid", "road.mu=0.5,0.7,0.9,1.0",
                          "--grid", "driver.amplitude=2,2.5,3,3.5"],
@@ -206,6 +210,7 @@ def first_step(step: float = 0.001) -> dict:
     extracted yet (an empty cache of extracted FMUs, as on a new machine or after a build); warm: the next run
     in the same process."""
     import os
+
     from evesc import api
     from evesc.support import extracted_fmus
     scn = scenario(step, step)
@@ -226,6 +231,7 @@ def command_line(repeat: int = 3) -> dict:
     run, the files). FMUs built beforehand; one untimed run first warms the file cache. Every wall time kept."""
     import os
     import subprocess
+
     from evesc.fmi.build import build_fmus
     evesc = str(Path(sys.executable).with_name("evesc"))
     with tempfile.TemporaryDirectory() as tmp:

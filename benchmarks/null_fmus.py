@@ -25,7 +25,8 @@ def build_null_fmus(dest: str | Path) -> dict[str, Path]:
     """Build the twins into `dest` as EvVehicle.fmu, EscController.fmu, Driver.fmu; returns name -> path."""
     from pythonfmu import FmuBuilder
 
-    from evesc.fmi import build as fmu_build, provenance
+    from evesc.fmi import build as fmu_build
+    from evesc.fmi import provenance
 
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)

@@ -11,8 +11,8 @@ import dataclasses
 
 from evesc.control import esc
 from evesc.fmi import model_steps
-from evesc.fmi.slave import EvescSlave
 from evesc.fmi.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
+from evesc.fmi.slave import EvescSlave
 from evesc.physics.parameters import EscParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())

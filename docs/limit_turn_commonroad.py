@@ -12,12 +12,15 @@ damping ratio), the slip angles, and the eigenvalues of the closed loop linearis
 
 docs/limit_turn_oscillation.md has the results.
 """
-import sys, math, json
+import json
+import math
+import sys
+
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.signal import find_peaks
-from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
 from vehiclemodels.init_std import init_std
+from vehiclemodels.parameters_vehicle2 import parameters_vehicle2
 from vehiclemodels.vehicle_dynamics_std import vehicle_dynamics_std
 
 VREF = 22.2
@@ -145,6 +148,7 @@ def use_evesc_car(p):
     by its larger static load)."""
     global vehicle_dynamics_std
     import types
+
     import vehiclemodels.utils.tire_model as tm
     import vehiclemodels.vehicle_dynamics_std as vds
     p.m, p.I_z, p.a, p.b, p.h_s = 1480.0, 1808.0, 1.22, 1.44, 0.49

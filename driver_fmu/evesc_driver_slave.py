@@ -11,8 +11,8 @@ import dataclasses
 
 from evesc.control import driver
 from evesc.fmi import model_steps
-from evesc.fmi.slave import EvescSlave, SlaveError
 from evesc.fmi.model_description import INPUT, OUTPUT, parameter_ports, signal_ports
+from evesc.fmi.slave import EvescSlave, SlaveError
 from evesc.physics.parameters import DriverParams
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
-from evesc.fmi.build import ensure_fmus
 from evesc.analysis.report import fmt
+from evesc.fmi.build import ensure_fmus
 
 HERE = Path(__file__).resolve().parent
 

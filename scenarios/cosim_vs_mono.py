@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from evesc import api
-from evesc.procedures.compare import errors
 from evesc.fmi.build import ensure_fmus
+from evesc.procedures.compare import errors
 
 HERE = Path(__file__).resolve().parent
 

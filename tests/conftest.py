@@ -12,6 +12,7 @@ def extracted_fmus_in_a_temporary_folder(tmp_path_factory):
     """The suite builds the FMUs some hundred times, each build another FMU: their extracted copies go to a
     folder of this test session (its subprocesses too), not into the user's cache."""
     import os
+
     from evesc.support import extracted_fmus
     folder = tmp_path_factory.mktemp("extracted-fmus")
     before = os.environ.get(extracted_fmus.EXTRACTED_VARIABLE)

@@ -115,8 +115,8 @@ def test_full_lock_at_speed():
 def test_a_diverging_run_stops_naming_the_time_and_the_signal(monkeypatch):
     from evesc import api
     from evesc.cosim import monolithic
-    from evesc.physics import vehicle
     from evesc.cosim.scenario import Scenario
+    from evesc.physics import vehicle
     real = vehicle.derivatives
 
     def blows_up(state, inputs_, p, road):

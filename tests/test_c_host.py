@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from evesc import api
-from evesc.fmi.build import LOADER_DIR, WRAPPER_SUFFIX, build_fmus, build_libpython, c_compiler
 from evesc.cosim.system import parameter_values
+from evesc.fmi.build import LOADER_DIR, WRAPPER_SUFFIX, build_fmus, build_libpython, c_compiler
 
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmi2_host.c"
 SCENARIO = Path(__file__).parents[1] / "scenarios" / "sine_with_dwell.toml"
@@ -252,8 +252,13 @@ def test_a_second_fmu_of_another_evesc_build_refuses_to_share_the_process(host, 
 def test_an_fmu_of_another_build_refuses_a_python_host_running_its_own_evesc(unzipped, tmp_path):
     from fmpy import read_model_description
     from fmpy.fmi1 import calloc, free
-    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.fmi2 import (
+        FMU2Slave,
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
 
     from evesc.fmi.provenance import physics_hash
     other = _other_build(unzipped, "Driver", tmp_path)

@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 
 from evesc import api
-from evesc.procedures.compare import NOISE_FLOOR, NOISE_FLOORS, compare, observed_order
 from evesc.fmi.build import build_fmus
+from evesc.procedures.compare import NOISE_FLOOR, NOISE_FLOORS, compare, observed_order
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 

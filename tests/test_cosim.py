@@ -1,7 +1,7 @@
 """The co-simulation master against the monolithic reference: coupling semantics that must hold."""
 
-import json
 import dataclasses
+import json
 import shutil
 import zipfile
 from pathlib import Path
@@ -11,9 +11,9 @@ import pytest
 
 from evesc import api
 from evesc.cosim import c_executor, master, system
+from evesc.cosim.scenario import Scenario
 from evesc.fmi import provenance
 from evesc.fmi.build import build_fmus
-from evesc.cosim.scenario import Scenario
 
 pytestmark = pytest.mark.pure_python
 
@@ -299,6 +299,7 @@ def test_an_fmu_is_extracted_once_for_every_later_command(fmu_dir, tmp_path, mon
 def test_old_extracted_fmus_are_removed_but_not_recent_ones(fmu_dir, tmp_path, monkeypatch):
     import os
     import time
+
     from evesc.support import extracted_fmus
     root = tmp_path / "fmus"
     monkeypatch.setenv(extracted_fmus.EXTRACTED_VARIABLE, str(root))
@@ -332,6 +333,7 @@ def test_a_damaged_extracted_fmu_is_extracted_anew_and_the_run_goes_on(fmu_dir, 
     import os
     import subprocess
     import sys
+
     from evesc.support import extracted_fmus
     env = {**os.environ, extracted_fmus.EXTRACTED_VARIABLE: str(tmp_path / "fmus")}
     command = [sys.executable, "-m", "evesc.cli", "run", str(ROOT / "scenarios" / "sine_with_dwell.toml"),
@@ -369,6 +371,7 @@ def test_an_extracted_fmu_in_use_by_a_running_command_is_never_pruned(fmu_dir, t
     import subprocess
     import sys
     import time
+
     from evesc.support import extracted_fmus
     root = tmp_path / "fmus"
     holder = subprocess.Popen(

@@ -15,7 +15,6 @@ import pytest
 from evesc.control import driver, esc
 from evesc.physics import vehicle
 from evesc.physics.parameters import BodyParams, BrakeParams, EscParams, MotorParams, TyreParams, VehicleParams
-
 from plant import SIGNAL_INDEX, simulate_plant
 
 pytestmark = pytest.mark.pure_python

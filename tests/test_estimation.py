@@ -13,13 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import scenario_scripts
 from evesc import api
 from evesc.control import esc, estimation
 from evesc.physics.body import axle_loads
 from evesc.physics.parameters import EscParams, ParameterError
 from evesc.physics.tyre import dugoff_forces
-
-import scenario_scripts
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.8

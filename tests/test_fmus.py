@@ -11,17 +11,22 @@ import numpy as np
 import pytest
 from fmpy import calloc, extract, free, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
 from fmpy.validation import validate_fmu
 
 from evesc import native
 from evesc.control import driver, esc
-from evesc.physics import vehicle
 from evesc.fmi.build import MODELS, build_fmus
-from evesc.physics.parameters import DriverParams, EscParams
 from evesc.fmi.provenance import StaleFmuError, check_fmu_hash, physics_hash
 from evesc.fmi.signals import SIGNALS
+from evesc.physics import vehicle
+from evesc.physics.parameters import DriverParams, EscParams
 
 pytestmark = pytest.mark.pure_python
 
@@ -659,6 +664,7 @@ def test_the_step_status_after_a_refused_step_is_pythonfmus(fmus, unzipped):
     slave asks to terminate (FMI 2.0: fmi2Terminated after fmi2Discard). The loader answers both status
     queries itself and must agree with pythonfmu's own (its wrapper library, asked directly)."""
     import ctypes
+
     from fmpy.fmi2 import fmi2Boolean, fmi2LastSuccessfulTime, fmi2Real, fmi2Terminated
     wrapper = ctypes.CDLL(str(Path(unzipped["EvVehicle"]) / "binaries" / "linux64" / "EvVehicle_pythonfmu.so"))
 
@@ -732,6 +738,7 @@ def test_a_slave_without_its_loader_refuses_a_non_finite_experiment_and_a_negati
 
 def test_an_fmu_state_with_an_integer_beyond_double_range_is_refused(fmus, unzipped):
     import json
+
     from evesc.fmi import fmu_state
     kinds = [(float, 2), (bool, 1), (str, 1)]
     good = {"mode": "stepping", "start_time": 0, "time": 0.5, "dirty": False,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from evesc import cli
-from evesc.procedures import fmvss126
 from evesc.execution.run_pool import MAX_BATCH, RunPool, batch_sizes
+from evesc.procedures import fmvss126
 
 
 def without_timings(value):

@@ -8,11 +8,11 @@ import sys
 import pytest
 
 from evesc.cosim.component import Component
-from evesc.cosim.remote_ecu import MAGIC, NO_TOKEN, OP_INIT, _N_IN, _REPLY, _REQUEST, EcuServer
+from evesc.cosim.remote_ecu import _N_IN, _REPLY, _REQUEST, MAGIC, NO_TOKEN, OP_INIT, EcuServer
 from evesc.cosim.scenario import Scenario
 from evesc.cosim.system import BY_NAME, parameter_values
-from evesc.fmi.build import build_fmus
 from evesc.fmi import pythonfmu_compat
+from evesc.fmi.build import build_fmus
 from evesc.fmi.model_description import Port
 from evesc.fmi.slave import EvescSlave
 

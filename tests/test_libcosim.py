@@ -17,10 +17,10 @@ import pytest
 from fmpy.ssp.ssd import read_ssd
 
 from evesc import api
-from evesc.fmi.build import build_fmus
-from evesc.cosim.system import FMU_NAMES, parameter_values
-from evesc.fmi.provenance import StaleFmuError
 from evesc.cosim.ssp import export_ssp, read_experiment, read_parameter_bindings, run_with_libcosim
+from evesc.cosim.system import FMU_NAMES, parameter_values
+from evesc.fmi.build import build_fmus
+from evesc.fmi.provenance import StaleFmuError
 
 SCENARIO = "scenarios/sine_with_dwell.toml"
 SETTINGS = ["cosim.coupling=jacobi"]   # the whole manoeuvre (6 s): ESC intervenes from t = 1.01 s

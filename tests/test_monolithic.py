@@ -86,6 +86,7 @@ def test_sample_schedule():
 def test_a_failed_solver_step_is_reported_with_scipy_s_reason(monkeypatch):
     """The divergence report read `solver.message`, which scipy's RK45 does not have (AttributeError)."""
     from scipy.integrate import RK45
+
     from evesc.cosim import monolithic
     from evesc.cosim.scenario import Scenario
 

@@ -13,8 +13,8 @@ import textwrap
 import pytest
 
 from evesc import cli
-from evesc.support import outputs
 from evesc.fmi.build import build_fmus
+from evesc.support import outputs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENARIO = os.path.join(ROOT, "scenarios", "sine_with_dwell.toml")
@@ -184,6 +184,7 @@ def test_a_killed_csv_helper_keeps_the_summary_and_names_the_missing_file(fmu_di
     """The CSV writer process killed (SIGKILL) as the run starts: the run's result does not depend on it."""
     import json
     import signal
+
     from evesc.cosim import observers
     init = observers.CsvStream.__init__
 
@@ -208,6 +209,7 @@ def test_a_killed_plot_helper_keeps_the_summary_and_leaves_no_part_plot(fmu_dir,
     import json
     import signal
     import time
+
     from evesc.analysis import plotter
     wait = plotter.PlotProcess.wait
     out = tmp_path / "run"

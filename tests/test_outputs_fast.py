@@ -133,9 +133,10 @@ def test_a_csv_helper_that_dies_leaves_nothing_and_says_why(tmp_path, monkeypatc
     """The run must neither wait for a writer that has stopped (the helper gone, its pipe broken) nor keep a
     half-written file; `failure` says what happened. With room for one block the run is waiting for room
     when the writer stops (a stop it once missed, and waited for ever)."""
+    import ctypes
     import signal
     import struct
-    import ctypes
+
     from evesc.cosim.observers import CsvStream, Recorder
     monkeypatch.setattr(CsvStream, "QUEUED", 1)
 
@@ -168,6 +169,7 @@ def test_stopping_a_plot_helper_that_missed_its_sigterm_does_not_wait_for_ever(t
     stops; here a stand-in that ignores SIGTERM and waits for its input as the helper does."""
     import signal
     import time
+
     from evesc.analysis.plotter import PlotProcess
     helper = PlotProcess(tmp_path / "out")
     helper.proc.kill()
@@ -197,6 +199,7 @@ def test_stopping_a_stopped_plot_helper_ends_it_by_its_sigterm_not_by_a_kill(tmp
     removes what it was writing, instead of being killed ABORT_WAIT_S later."""
     import os
     import signal
+
     from evesc.analysis.plotter import PlotProcess
     helper = PlotProcess(tmp_path / "out")
     os.kill(helper.proc.pid, signal.SIGSTOP)

@@ -7,9 +7,22 @@ import math
 
 import pytest
 
-from evesc.physics.parameters import (MANEUVERS, SURFACES, BodyParams, BrakeParams, CosimParams, DriverParams,
-                                      EscParams, MotorParams, ParameterError, RoadParams, SolverParams, TyreParams,
-                                      VehicleParams, WheelParams)
+from evesc.physics.parameters import (
+    MANEUVERS,
+    SURFACES,
+    BodyParams,
+    BrakeParams,
+    CosimParams,
+    DriverParams,
+    EscParams,
+    MotorParams,
+    ParameterError,
+    RoadParams,
+    SolverParams,
+    TyreParams,
+    VehicleParams,
+    WheelParams,
+)
 
 pytestmark = pytest.mark.pure_python
 

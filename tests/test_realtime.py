@@ -5,8 +5,8 @@ import time
 import pytest
 
 from evesc import api
-from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario
+from evesc.fmi.build import build_fmus
 
 
 @pytest.mark.parametrize("factor", [1.0, 2.0])

@@ -8,11 +8,23 @@ import numpy as np
 import pytest
 
 from evesc import api
-from evesc.fmi.build import build_fmus
-from evesc.cosim.system import parameter_values
-from evesc.cosim.remote_ecu import (MAGIC, NO_TOKEN, OP_FREE, OP_INIT, OP_STEP, _INPUTS, _N_IN as N_IN, _REPLY,
-                                    _REQUEST, EcuServer, RemoteController, RemoteEcuError)
+from evesc.cosim.remote_ecu import (
+    _INPUTS,
+    _REPLY,
+    _REQUEST,
+    MAGIC,
+    NO_TOKEN,
+    OP_FREE,
+    OP_INIT,
+    OP_STEP,
+    EcuServer,
+    RemoteController,
+    RemoteEcuError,
+)
+from evesc.cosim.remote_ecu import _N_IN as N_IN
 from evesc.cosim.scenario import Scenario
+from evesc.cosim.system import parameter_values
+from evesc.fmi.build import build_fmus
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ import pytest
 
 from evesc import api
 from evesc.analysis import plots
-from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario
+from evesc.fmi.build import build_fmus
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from evesc import cli
 from evesc.cosim import scenario_library
 from evesc.cosim.scenario import ScenarioError, load
-
-import pytest
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 LIBRARY = sorted(path.stem for path in (REPOSITORY / "scenarios").glob("*.toml"))

@@ -1,9 +1,10 @@
 """Property tests of the scenario loader: any document gives a valid scenario or one clear ScenarioError."""
 
-from hypothesis import HealthCheck, example, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 
-from evesc.physics.parameters import DriverParams
 from evesc.cosim.scenario import SECTIONS, Scenario, ScenarioError, from_document, load, section_fields
+from evesc.physics.parameters import DriverParams
 
 DRIVER_DEFAULTS = DriverParams().as_dict()
 KEYS = {section: sorted(section_fields(section)) for section in SECTIONS}

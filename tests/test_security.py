@@ -7,8 +7,8 @@ from pathlib import Path
 
 from evesc import api
 from evesc.cosim import component
-from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import load
+from evesc.fmi.build import build_fmus
 
 # Audit hooks cannot be removed: one hook for the whole session, recording only while a test sets "active".
 _AUDIT = {"installed": False, "active": False, "opened": []}

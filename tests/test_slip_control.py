@@ -13,13 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import scenario_scripts
 from evesc import api
 from evesc.analysis import criteria
 from evesc.control import slip_control
 from evesc.cosim.scenario import ScenarioError
 from evesc.physics.parameters import SURFACES, EscParams, ParameterError
-
-import scenario_scripts
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"

@@ -10,12 +10,12 @@ import pytest
 from evesc import api, cli
 from evesc.analysis import criteria
 from evesc.control import driver
-from evesc.procedures import fmvss126
 from evesc.control.esc import steady_yaw_rate
-from evesc.fmi.build import build_fmus
-from evesc.physics.parameters import DriverParams
 from evesc.cosim.results import Result
 from evesc.cosim.scenario import Scenario
+from evesc.fmi.build import build_fmus
+from evesc.physics.parameters import DriverParams
+from evesc.procedures import fmvss126
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from evesc.cosim import coupling, c_executor, master
+from evesc.cosim import c_executor, coupling, master
 from evesc.cosim.observers import Recorder
 from evesc.cosim.system import Fmu, connect
 
@@ -121,6 +121,7 @@ def yaw_peak_fmu(tmp_path_factory):
     """tests/fmus/yaw_peak_slave.py built into an FMU as evesc builds its own (build_fmus: the bundled
     package, the build record, the loader)."""
     from pathlib import Path
+
     from evesc.fmi.build import build_fmus
     script = Path(__file__).with_name("fmus") / "yaw_peak_slave.py"
     return build_fmus(tmp_path_factory.mktemp("yaw_peak"), native=False, slaves={"YawPeak": script})["YawPeak"]
@@ -130,8 +131,9 @@ def test_the_fourth_fmu_is_built_as_evescs_own(built_fmus, yaw_peak_fmu):
     """The same FMU layout as evesc's own: the build record, the bundled package and, where evesc's FMUs
     have it, the loader in front of pythonfmu's wrapper."""
     import zipfile
-    from evesc.fmi import build, provenance
     from pathlib import Path
+
+    from evesc.fmi import build, provenance
 
     def members(path, model):
         names = set(zipfile.ZipFile(path).namelist())
@@ -144,6 +146,7 @@ def test_the_fourth_fmu_is_built_as_evescs_own(built_fmus, yaw_peak_fmu):
 
 def test_build_fmus_with_other_slaves_needs_a_destination():
     from pathlib import Path
+
     from evesc.fmi.build import BuildError, build_fmus
     with pytest.raises(BuildError, match=r"needs dest"):
         build_fmus(slaves={"YawPeak": Path(__file__).with_name("fmus") / "yaw_peak_slave.py"})
@@ -154,6 +157,7 @@ def test_a_fourth_fmu_in_the_system_table_cosimulates_with_the_three(built_fmus,
     """The master takes a system of four: the three FMUs' results stay as they were to the bit, and the
     fourth block's column is what it computes from the plant's yaw rate, in C and in Python alike."""
     import numpy as np
+
     from evesc.cosim.scenario import Scenario
     from evesc.cosim.system import CONNECTIONS, FMUS, System
     fmus = (*FMUS, Fmu("YawPeak", ("yaw_rate",), ("peak_yaw_rate",), "driver"))

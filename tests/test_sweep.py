@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from evesc import api
-from evesc.fmi.build import build_fmus
 from evesc.cosim.scenario import Scenario, ScenarioError
+from evesc.fmi.build import build_fmus
 from evesc.procedures.sweep import parse_grid, robustness_map, sweep
 
 
@@ -95,6 +95,7 @@ def test_robustness_map_over_two_axes(tmp_path):
 def kill_worker_once(marker, scn, point, mode, fmu_dir):
     """The first call anywhere kills its worker process outright; later calls run normally."""
     import os
+
     from evesc.procedures.sweep import run_point
     try:
         fd = os.open(marker, os.O_CREAT | os.O_EXCL)
@@ -125,6 +126,7 @@ def test_a_killed_worker_loses_no_row(fmus, tmp_path, where, request):
 def run_then_die_once(marker, scn, point, mode, fmu_dir):
     """run_point; the first worker to get here then dies without cleaning up (its FMU folder stays)."""
     import os
+
     from evesc.procedures.sweep import run_point
     row = run_point(scn, point, mode, fmu_dir)
     try:

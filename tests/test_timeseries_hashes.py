@@ -117,8 +117,9 @@ def test_every_pinned_case_still_runs(pinned):
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
-    from evesc.fmi.build import build_fmus
     import tempfile
+
+    from evesc.fmi.build import build_fmus
     with tempfile.TemporaryDirectory() as tmp:
         build_fmus(tmp)
         hashes = {case: run_digest(path, overrides, mode, tmp) for case, path, overrides, mode in cases()}

@@ -12,11 +12,22 @@ import dataclasses
 import math
 
 import pytest
-from hypothesis import example, given, settings, strategies as st
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from evesc.physics.parameters import SURFACES, ParameterError, TyreParams, VehicleParams
-from evesc.physics.tyre import (cornering_stiffness, dugoff_forces, friction, friction_load_factor, slip_angle,
-                                slip_angle_tan, slip_ratio, slip_stiffness, transient_tyre_forces, tyre_forces)
+from evesc.physics.tyre import (
+    cornering_stiffness,
+    dugoff_forces,
+    friction,
+    friction_load_factor,
+    slip_angle,
+    slip_angle_tan,
+    slip_ratio,
+    slip_stiffness,
+    transient_tyre_forces,
+    tyre_forces,
+)
 
 pytestmark = pytest.mark.pure_python
 

@@ -10,7 +10,6 @@ from evesc.control import driver
 from evesc.physics import vehicle
 from evesc.physics.body import axle_loads, wheel_loads
 from evesc.physics.parameters import RoadParams, VehicleParams
-
 from plant import SIGNAL_INDEX, STATE_INDEX, inputs, simulate_plant
 
 pytestmark = pytest.mark.pure_python

@@ -9,10 +9,10 @@ doStep.
 
 import dataclasses
 
-from evesc.physics import integrator, vehicle
 from evesc.fmi import model_steps
-from evesc.fmi.slave import EvescSlave, SlaveError
 from evesc.fmi.model_description import INPUT, OUTPUT, PARAMETER, Port, parameter_ports, signal_ports
+from evesc.fmi.slave import EvescSlave, SlaveError
+from evesc.physics import integrator, vehicle
 from evesc.physics.parameters import RoadParams, SolverParams, VehicleParams
 
 VEHICLE_FIELDS = tuple(VehicleParams.flat_fields())

@@ -203,7 +203,7 @@ def write_run(result: Result, scn: Scenario, out_dir: str | Path, make_plots: bo
     if not csv_written:
         write_csv(result, out / "timeseries.csv", every)
     if make_plots and plotter is None:
-        from .analysis import plots   # matplotlib: only where plots are drawn
+        from .analysis import plots  # matplotlib: only where plots are drawn
         plots.run_plots({_label(result, scn): result}, out, title=scn.name)
     elif not make_plots:
         for name, _ in report.RUN_PLOTS:

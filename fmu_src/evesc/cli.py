@@ -19,8 +19,8 @@ def _imports() -> None:
     import json
     from pathlib import Path
 
-    from .support.outputs import OutputError
     from .cosim.scenario import Scenario, ScenarioError, load
+    from .support.outputs import OutputError
 
 
 class UsageError(Exception):

@@ -24,15 +24,15 @@ import math
 
 import numpy as np
 
-from . import filters
 from ..control.driver import completion_of_steer, lane_change_gates
-from ..physics.body import axle_loads, wheel_loads
 from ..control.esc import sideslip_bound, steady_yaw_rate, understeer_gradient
-from ..physics.tyre import cornering_stiffness
 from ..cosim.results import Result
-from ..physics.road import aero_drag, rolling_resistance
 from ..cosim.scenario import Scenario
+from ..physics.body import axle_loads, wheel_loads
+from ..physics.road import aero_drag, rolling_resistance
+from ..physics.tyre import cornering_stiffness
 from ..physics.vehicle import ROLLING_FADE_SPEED
+from . import filters
 
 YAW_RATIO_1S_LIMIT = 0.35        # yaw rate at COS + 1.00 s over its peak
 YAW_RATIO_1_75S_LIMIT = 0.20     # yaw rate at COS + 1.75 s over its peak

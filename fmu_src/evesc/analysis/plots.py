@@ -5,11 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 # Figures without pyplot: drawing PNGs must not switch the backend of a user's session.
 from matplotlib.figure import Figure
 
-from ..support.outputs import save_png
 from ..cosim.results import Result
+from ..support.outputs import save_png
 
 # Radii beyond this are shown as straight running.
 RADIUS_PLOT_LIMIT = 500.0  # m

@@ -21,7 +21,6 @@ import tempfile
 import traceback
 from pathlib import Path
 
-
 ABORT_WAIT_S = 10   # how long abort() waits for a stopped helper before it kills it
 
 
@@ -166,7 +165,7 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, _stop)
     out_dir = Path(argv[0])
     from ..cosim.results import Result
-    from . import plots   # matplotlib, imported while the run goes on
+    from . import plots  # matplotlib, imported while the run goes on
     handed_over = os.fsdecode(sys.stdin.buffer.readline().rstrip(b"\n"))
     with open(handed_over, "rb") as handle:
         title, payload = pickle.load(handle)

@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable
 
-from ..support.outputs import REPORT_MARKER
 from ..cosim.results import atomic_write
 from ..cosim.scenario import Scenario
+from ..support.outputs import REPORT_MARKER
 
 # Plot files a run writes (plots.run_plots), with their captions.
 RUN_PLOTS = (("path.png", "Path on the road plane"),

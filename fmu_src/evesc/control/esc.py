@@ -29,10 +29,10 @@ from collections.abc import Sequence
 from typing import Any, Final, NamedTuple
 
 from ..physics import motor
-from . import estimation, slip_control
 from ..physics.body import WHEEL_SIDE, axle_loads, wheel_loads
 from ..physics.parameters import EscParams, VehicleParams
 from ..physics.tyre import cornering_stiffness
+from . import estimation, slip_control
 
 INPUT_NAMES = (
     "delta", "yaw_rate", "ay", "ax",

@@ -17,10 +17,10 @@ step they are held over (extrapolation.py); order 0 copies the latest samples st
 
 from __future__ import annotations
 
+from ..control.schedule import next_sample_time
 from .component import Component, CosimError
 from .extrapolation import Extrapolator
 from .plan import EXTRAPOLATE, GET, RECORD, ROUTE, SAMPLE, SET, STEP, Op, Plan, PythonExecutor
-from ..control.schedule import next_sample_time
 from .system import CONNECTIONS, FMUS, Connection, Fmu
 
 

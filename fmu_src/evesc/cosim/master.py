@@ -13,11 +13,11 @@ from __future__ import annotations
 import time as wallclock
 from pathlib import Path
 
+from ..fmi.on_demand import fmus
 from ..support import interrupts
 from . import c_executor
 from .component import Component, CosimError
 from .coupling import AdaptiveStep, GaussSeidel, Jacobi
-from ..fmi.on_demand import fmus
 from .observers import CsvStream, RealtimePacer, Recorder
 from .plan import PythonExecutor
 from .results import Result

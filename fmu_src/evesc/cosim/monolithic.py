@@ -25,11 +25,11 @@ from scipy.integrate import RK45
 
 from ..control import driver as driver_model
 from ..control import esc as esc_model
+from ..control.schedule import sample_due
+from ..fmi.signals import COLUMNS
 from ..physics import integrator, vehicle
 from .results import Result
 from .scenario import Scenario
-from ..control.schedule import sample_due
-from ..fmi.signals import COLUMNS
 from .system import feeding
 
 _N_PLANT = len(vehicle.STATE_NAMES)

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .results import Result
 from ..fmi.signals import COLUMNS
+from .results import Result
 
 _TIME = struct.Struct("d")
 _SPIN_WINDOW = 0.0003  # s: the real-time pacer busy-waits the last part of each step
@@ -136,6 +136,7 @@ class CsvStream:
         import subprocess
         import sys
         import tempfile
+
         from ..support.outputs import OutputError, check_target, file_mode
         self.path, self.recorder, self.every = Path(path), recorder, every
         self.pending = pending
@@ -233,8 +234,9 @@ class CsvStream:
         """The rest of the rows, then the file in place; {}. If the helper failed, no file: {its name: what
         happened} (also in `failure`), and the run's other results are still written."""
         from array import array
-        from ..support.csv_rows import format_rows
         from subprocess import TimeoutExpired
+
+        from ..support.csv_rows import format_rows
         from ..support.outputs import check_target
         try:
             self._send()

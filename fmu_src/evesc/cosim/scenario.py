@@ -9,8 +9,8 @@ line. Keys may carry a unit suffix where the record's unit is rad or m/s:
 from __future__ import annotations
 
 import contextvars
-import csv
 import copy
+import csv
 import dataclasses
 import difflib
 import math
@@ -24,8 +24,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..physics.parameters import (SURFACES, CosimParams, DriverParams, EscParams, ParameterError, RoadParams,
-                                  SolverParams, VehicleParams, short_repr)
+from ..physics.parameters import (
+    SURFACES,
+    CosimParams,
+    DriverParams,
+    EscParams,
+    ParameterError,
+    RoadParams,
+    SolverParams,
+    VehicleParams,
+    short_repr,
+)
 from . import scenario_library
 
 TOP_LEVEL_KEYS = ("name", "description", "duration")

@@ -18,9 +18,9 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from ..fmi.on_demand import fmus
-from .system import CONNECTIONS, FMUS, parameter_values
 from ..support.outputs import check_target, replacing
 from .scenario import Scenario
+from .system import CONNECTIONS, FMUS, parameter_values
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -205,11 +205,11 @@ def run_with_libcosim(ssp_path, duration: float | None = None, variables=None, s
 
     import numpy as np
     try:
+        from libcosimpy._internal import get_last_error_message, libcosimc
         from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
         from libcosimpy.CosimExecution import CosimExecution
         from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
         from libcosimpy.CosimObserver import CosimObserver
-        from libcosimpy._internal import get_last_error_message, libcosimc
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("run_with_libcosim needs libcosimpy (pip install libcosimpy)") from exc
 

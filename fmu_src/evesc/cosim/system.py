@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from ..control import driver, esc
-from ..physics import vehicle
 from ..control.schedule import GRID_TOLERANCE
+from ..physics import vehicle
 
 
 @dataclass(frozen=True)

@@ -52,8 +52,8 @@ def warm_imports(mode: str) -> None:
 def extract_fmus(fmu_dir: str | None) -> None:
     """Each FMU unzipped once in this process (support.extracted_fmus.unzipped keeps it); missing ones are left to the
     run, which says what is missing."""
-    from ..support.extracted_fmus import unzipped
     from ..fmi.on_demand import fmus
+    from ..support.extracted_fmus import unzipped
     for path in fmus(fmu_dir).values():
         if path.exists():
             unzipped(path)

@@ -20,8 +20,8 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Variability, Real, String
 from pythonfmu.variables import ScalarVariable
 
-from . import provenance
 from ..physics.parameters import describe_range
+from . import provenance
 from .signals import SIGNALS
 
 PARAMETER, INPUT, OUTPUT, LOCAL = "parameter", "input", "output", "local"

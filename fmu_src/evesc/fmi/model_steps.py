@@ -17,7 +17,6 @@ from ..physics import integrator, vehicle
 from ..physics.parameters import DriverParams, EscParams, RoadParams, SolverParams, VehicleParams
 from .stepping import SlaveError, first_non_finite
 
-
 # --------------------------------------------------------------------------- the plant
 
 class VehicleConfig:

@@ -46,8 +46,20 @@ from ..control import driver, esc, schedule  # noqa: F401
 from ..physics import integrator, vehicle  # noqa: F401
 from ..physics.parameters import ParameterError
 from . import fmu_state, model_steps, provenance, pythonfmu_compat  # noqa: F401
-from .model_description import (CAUSALITIES, HASH_PORT, INPUT, LOCAL, OUTPUT, PARAMETER, TYPE_NAME, TYPES, Port,
-                                complete_xml, scalar_variable)
+from .model_description import (
+    CAUSALITIES,
+    HASH_PORT,
+    INPUT,
+    LOCAL,
+    OUTPUT,
+    PARAMETER,
+    TYPE_NAME,
+    TYPES,
+    Port,
+    complete_xml,
+    scalar_variable,
+)
+
 # The compiled part of a step (stepping.py); SlaveError, first_non_finite and MAX_STEP_SIZE live there, for the
 # slave scripts and the compiled step hooks alike.
 from .stepping import MAX_STEP_SIZE, SlaveError, Stepping, first_non_finite  # noqa: F401

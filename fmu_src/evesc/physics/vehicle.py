@@ -14,7 +14,8 @@ from typing import Final
 
 from . import brake
 from .body import axle_loads, body_accelerations, wheel_loads, wheel_positions
-from .motor import delivered_torque, electrical_power, torque_rate as motor_torque_rate
+from .motor import delivered_torque, electrical_power
+from .motor import torque_rate as motor_torque_rate
 from .parameters import RoadParams, VehicleParams
 from .road import aero_drag, friction_at, rolling_resistance
 from .tyre import slip_angle, slip_ratio, transient_tyre_forces

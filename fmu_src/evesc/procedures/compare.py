@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import api
-from ..support.outputs import save_png
 from ..analysis.report import write_report
 from ..cosim.results import Result, write_json
 from ..cosim.scenario import Scenario
+from ..support.outputs import save_png
 
 DEFAULT_STEPS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02)
 COUPLINGS = ("gauss-seidel", "jacobi")

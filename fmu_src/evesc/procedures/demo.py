@@ -7,12 +7,16 @@ from pathlib import Path
 
 from .. import api, native
 from ..analysis import plots
-from .compare import errors
-from ..analysis.criteria import (LATERAL_DISPLACEMENT_LIMIT, LATERAL_DISPLACEMENT_TIME, YAW_RATIO_1_75S_LIMIT,
-                                 YAW_RATIO_1S_LIMIT)
+from ..analysis.criteria import (
+    LATERAL_DISPLACEMENT_LIMIT,
+    LATERAL_DISPLACEMENT_TIME,
+    YAW_RATIO_1_75S_LIMIT,
+    YAW_RATIO_1S_LIMIT,
+)
 from ..analysis.report import RUN_PLOTS, plots_section, write_report
 from ..cosim.results import Result, write_json
 from ..cosim.scenario import Scenario
+from .compare import errors
 
 
 def main_job(out: Path, fmu_dir: str | Path | None = None, scenario: Scenario | None = None) -> dict:

@@ -24,10 +24,10 @@ import time as wallclock
 from pathlib import Path
 from typing import Any
 
-from ..support.outputs import check_target, replacing, save_png
 from ..cosim.scenario import Scenario, ScenarioError, parse_value
 from ..execution.local_workers import ItemTimeout
 from ..execution.run_pool import ProgressBar, RunPool, WorkerLost
+from ..support.outputs import check_target, replacing, save_png
 
 STATUS_COLUMNS = ("passed", "error", "wall_time_s")
 MAP_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg")   # robustness_map's
@@ -333,8 +333,8 @@ def robustness_map(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out: 
     axes = [k for k in grid if k != "esc.enabled"]
     if len(axes) < 2:
         return None
-    from matplotlib.figure import Figure  # no pyplot: the user's backend stays as it is
     import numpy as np
+    from matplotlib.figure import Figure  # no pyplot: the user's backend stays as it is
 
     x_key, y_key = axes[:2]
     states = [_cell(v) for v in grid.get("esc.enabled", [None])]
