@@ -142,6 +142,9 @@ def build_fmus(dest: str | Path | None = None, native: bool | None = None,
     dest/<model>.fmu: another FMU (a test's, a user's block) made as evesc makes its own, with the bundled
     package, the build record, the documentation and the loader.
     """
+    why = _pythonfmu_cannot_build()
+    if why:
+        raise BuildError(f"{why}: build the FMUs in a process that hosts none (`evesc build`), or before it does")
     from pythonfmu import FmuBuilder
 
     if slaves is None:
@@ -182,6 +185,20 @@ def build_fmus(dest: str | Path | None = None, native: bool | None = None,
     finally:
         sys.path[:] = saved_path   # pythonfmu leaves the script folders on sys.path
     return built
+
+
+def _pythonfmu_cannot_build() -> str | None:
+    """Why the pythonfmu this process imports cannot build FMUs, or None. An FMU hosted in this process
+    (evesc's master, fmpy) brings its own copy of pythonfmu's Python side, which the first import of the
+    interpreter keeps; that copy has no wrapper binaries, and pythonfmu's builder would make FMUs without them."""
+    module = sys.modules.get("pythonfmu")
+    if module is None or module.__file__ is None:
+        return None
+    folder = Path(module.__file__).parent
+    if (folder / "resources" / "binaries").is_dir():
+        return None
+    return (f"this process imported pythonfmu from {folder}, the copy inside an FMU it hosts, which carries no "
+            f"wrapper binaries to build with")
 
 
 def _package_copy(target: Path, native: bool | None) -> Path:
