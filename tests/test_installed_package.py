@@ -100,7 +100,8 @@ def test_the_wheel_carries_what_the_commands_need(installed):
     wanted = {"evesc/_repository/vehicle_fmu/evesc_vehicle_slave.py",
               "evesc/_repository/controller_fmu/evesc_controller_slave.py",
               "evesc/_repository/driver_fmu/evesc_driver_slave.py",
-              "evesc/cosim/c_executor.c", "evesc/physics/vehicle.py", "evesc/control/esc.py",
+              "evesc/cosim/c_executor.c", "evesc/cosim/dbc/evesc_ecu.dbc",
+              "evesc/physics/vehicle.py", "evesc/control/esc.py",
               *(f"evesc/fmi/loader/{p.name}" for p in (REPOSITORY / "fmu_src/evesc/fmi/loader").iterdir()
                 if p.suffix in (".c", ".h")),
               *(f"evesc/_repository/scenarios/{p.name}" for p in (REPOSITORY / "scenarios").glob("*.toml"))}
