@@ -1,5 +1,5 @@
 """An FMU instance, once freed, leaves nothing behind in the host: not a sys.path entry, not its ports, not
-its slave object or class; nor does a remote ECU's INIT that fails. Counts of objects, no timings."""
+its slave object or class; nor does an INIT of the bench ECU that fails. Counts of objects, no timings."""
 
 import gc
 import json
@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
+from evesc.cosim.can_ecu import PAYLOAD_BYTES, STATE_REFUSED, CanEcu
 from evesc.cosim.component import Component
-from evesc.cosim.remote_ecu import _N_IN, _REPLY, _REQUEST, MAGIC, NO_TOKEN, OP_INIT, EcuServer
 from evesc.cosim.scenario import Scenario
 from evesc.cosim.system import BY_NAME, parameter_values
 from evesc.fmi import pythonfmu_compat
@@ -122,36 +122,49 @@ def test_an_instance_whose_initialisation_failed_keeps_only_a_shell(fmus):
     assert all(set(vars(shell)) <= pythonfmu_compat.KEPT_WHEN_FAILED for shell in shells)
 
 
-def bad_init(seq, parameters=None, inputs=None, raw=None):
-    payload = raw if raw is not None else json.dumps(
-        {"parameters": parameters, "inputs": inputs if inputs is not None else [0.0] * _N_IN,
-         "start_time": 0.0}).encode()
-    return _REQUEST.pack(MAGIC, OP_INIT, seq, NO_TOKEN, 0.0, 0.0) + payload
+class Frames:
+    """A bus that keeps what the ECU sends."""
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, frame):
+        self.sent.append(frame)
+
+    def recv(self, timeout=0.0):
+        return None
 
 
-def test_failing_inits_of_the_ecu_server_retain_nothing(fmus):
-    """Any local process can send an INIT; one that fails (a bad value, an unknown parameter, a wrong input
-    count, broken JSON) leaves the server as it was: no instance, no session, no growth."""
-    server = EcuServer(fmu_dir=fmus["EscController"].parent)
+def bad_init(ecu, counter, parameters=None, raw=None):
+    """The calibration of one INIT, then its EcuSync, straight into the ECU; the ECU's state answer."""
+    blob = raw if raw is not None else json.dumps(parameters).encode()
+    segments = -(-len(blob) // PAYLOAD_BYTES)
+    blob = blob.ljust(segments * PAYLOAD_BYTES, b"\0")
+    ecu.segments = {i: int.from_bytes(blob[i * PAYLOAD_BYTES:(i + 1) * PAYLOAD_BYTES], "little")
+                    for i in range(segments)}
+    ecu.bus.sent.clear()
+    ecu._init({"Session": ecu.session, "Counter": counter, "Command": 1, "StepUs": 1, "Segments": segments}, {})
+    return ecu.dbc.state.decode(ecu.bus.sent[-1].data)
+
+
+def test_failing_inits_of_the_bench_ecu_retain_nothing(fmus):
+    """Anything on the bus can send an INIT; one that fails (a bad value, an unknown parameter, broken JSON)
+    leaves the ECU as it was: no instance, no growth."""
+    ecu = CanEcu(Frames(), fmu_dir=fmus["EscController"].parent, log=lambda text: None)
     good = parameter_values(Scenario())["EscController"]
-    kinds = [bad_init(0, {**good, "mass": -1.0}),             # the FMU would refuse it at initialisation
-             bad_init(0, {**good, "mass": float("nan")}),
-             bad_init(0, {**good, "no_such_parameter": 1.0}),
-             bad_init(0, good, inputs=[0.0]),
-             bad_init(0, raw=b"{not json")]
-    try:
-        def send_all(rounds):
-            for i in range(rounds):
-                for request in kinds:
-                    reply = server.handle(request[:5] + (i + 1).to_bytes(4, "little") + request[9:],
-                                          ("127.0.0.1", 40000 + i % 7))
-                    assert _REPLY.unpack_from(reply)[3] == 1
-        send_all(3)
-        before = counts()
-        objects_before = len(gc.get_objects())
-        send_all(40)   # 200 bad INITs
-        assert counts() == before
-        assert len(gc.get_objects()) - objects_before < 40   # not one object per failed INIT
-        assert server.component is None and server.token is None
-    finally:
-        server.close()
+    kinds = [dict(parameters={**good, "mass": -1.0}),             # the FMU would refuse it at initialisation
+             dict(parameters={**good, "mass": float("nan")}),
+             dict(parameters={**good, "no_such_parameter": 1.0}),
+             dict(raw=b"{not json")]
+
+    def send_all(rounds):
+        for i in range(rounds):
+            for kind in kinds:
+                assert bad_init(ecu, i % 256, **kind)["State"] == STATE_REFUSED
+    send_all(3)
+    before = counts()
+    objects_before = len(gc.get_objects())
+    send_all(50)   # 200 bad INITs
+    assert counts() == before
+    assert len(gc.get_objects()) - objects_before < 40   # not one object per failed INIT
+    assert ecu.component is None

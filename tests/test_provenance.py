@@ -40,7 +40,7 @@ def test_a_host_module_edit_keeps_the_hash_a_physics_edit_changes_it(tmp_path):
     shutil.copytree(provenance.PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
     before = provenance.physics_hash(copy)
     assert before == provenance.physics_hash()
-    for host_module in ("cosim/master.py", "procedures/sweep.py", "cosim/remote_ecu.py", "cli.py"):
+    for host_module in ("cosim/master.py", "procedures/sweep.py", "cosim/can_ecu.py", "cli.py"):
         with open(copy / host_module, "a", encoding="utf-8") as handle:
             handle.write("\n# edited\n")
     assert provenance.physics_hash(copy) == before

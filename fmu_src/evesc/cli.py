@@ -96,12 +96,16 @@ def _run(args, plotter) -> int:
     if args.ecu:
         if args.mode == "mono":
             raise UsageError("--ecu runs the controller in another process; it does not apply to --mode mono")
-        from .cosim.remote_ecu import parse_address
+        from .cosim.can_ecu import parse_can
+        if not args.ecu.startswith("can:"):
+            raise UsageError(f"--ecu {args.ecu!r}: expected can:INTERFACE:CHANNEL (e.g. can:virtual:bench, "
+                             f"can:udp_multicast:239.74.163.2)")
         try:
-            parse_address(args.ecu)
+            parse_can(args.ecu)
         except ValueError as exc:
             raise UsageError(f"--ecu {exc}") from None
         options["ecu"] = args.ecu
+        options["ecu_log"] = out / "bus.asc"   # beside the run's other outputs
     if args.compare_esc:
         if args.esc:
             raise UsageError("--compare-esc runs the ESC on and off; leave out --esc")
@@ -332,14 +336,24 @@ def _add_pool_options(p) -> None:
 
 
 def cmd_ecu_serve(args) -> int:
-    from .cosim.remote_ecu import EcuServer
-    server = EcuServer(args.host, args.port, fmu_dir=args.fmu_dir)
-    host, port = server.address
-    print(f"evesc ecu-serve: EscController on udp://{host}:{port}", flush=True)
+    from .cosim.can_ecu import CanEcu, Dbc, DbcError, open_bus, parse_can
     try:
-        server.serve_forever(stop_after_free=args.once)
+        interface, channel = parse_can(args.can)
+        dbc = Dbc(args.dbc) if args.dbc else Dbc()
+    except DbcError as exc:
+        raise UsageError(str(exc)) from None
+    except ValueError as exc:
+        raise UsageError(f"--can {exc}") from None
+    bus = open_bus(interface, channel)
+    try:
+        ecu = CanEcu(bus, fmu_dir=args.fmu_dir, dbc=dbc)
+        ecu.announce()
+        print(f"evesc ecu-serve: EscController on can:{interface}:{channel} (ECU id {ecu.ecu_id}, {dbc.path})",
+              flush=True)
+        ecu.serve_forever(stop_after_session=args.once)
+        ecu.close()
     finally:
-        server.close()
+        bus.shutdown()
     return 0
 
 
@@ -384,7 +398,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="pace the co-simulation to the wall clock")
     p.add_argument("--compare-esc", action="store_true",
                    help="run with the ESC on and off: both runs, one set of plots and a comparison report")
-    p.add_argument("--ecu", metavar="udp://HOST:PORT", help="use the controller of an `evesc ecu-serve` process")
+    p.add_argument("--ecu", metavar="can:INTERFACE:CHANNEL",
+                   help="use the ECU (`evesc ecu-serve --can`) on this CAN bus; the bus log goes to OUT/bus.asc")
     p.add_argument("--realtime-factor", type=float, metavar="F",
                    help="with --realtime: run F times faster than real time (implies --realtime)")
     p.add_argument("--no-plots", action="store_true", help="write no plots (the fastest run: no matplotlib)")
@@ -447,11 +462,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/fmvss126", help="output directory")
     p.set_defaults(func=cmd_fmvss126)
 
-    p = sub.add_parser("ecu-serve", help="run the controller FMU behind a UDP port, as a bench ECU")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
-    p.add_argument("--port", type=int, default=0, help="UDP port (default: any free one, printed)")
+    p = sub.add_parser("ecu-serve", help="run the controller FMU as a bench ECU on a CAN bus")
+    p.add_argument("--can", required=True, metavar="INTERFACE:CHANNEL",
+                   help="the python-can bus, e.g. udp_multicast:239.74.163.2 or socketcan:vcan0")
+    p.add_argument("--dbc", help="the bus's DBC file (default: the one evesc ships)")
     p.add_argument("--fmu-dir", help="directory holding EscController.fmu")
-    p.add_argument("--once", action="store_true", help="stop after the first run ends")
+    p.add_argument("--once", action="store_true", help="stop after the first session ends")
     p.set_defaults(func=cmd_ecu_serve)
 
     p = sub.add_parser("ssp", help="export the closed loop as an SSP 1.0 archive")

@@ -29,10 +29,12 @@ EXECUTORS = ("auto", "python")   # simulate(executor=...)
 
 def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = False, realtime: bool = False,
              realtime_factor: float = 1.0, check_hash: bool = True, ecu: str | None = None,
-             csv: tuple[Path, int] | None = None, executor: str = "auto", system: System | None = None) -> Result:
+             ecu_log: str | Path | None = None, csv: tuple[Path, int] | None = None, executor: str = "auto",
+             system: System | None = None) -> Result:
     """Co-simulate the scenario; rows at every communication point, as the monolithic run.
 
-    ecu: `udp://HOST:PORT` of an `evesc ecu-serve` process that runs the controller instead of this one.
+    ecu: `can:INTERFACE:CHANNEL`, the CAN bus of the ECU that runs the controller instead of this one
+    (can_ecu.py; on `virtual`, that ECU runs in this process); ecu_log: where the bus log goes (.asc, .blf, ...).
     csv: (path, every): timeseries.csv written during the run, every n-th row (CsvStream; the adaptive step
     hands its rows over at the end).
     executor: which executor runs the fixed-step plan: "auto", the C one where it can (c_executor.py: a plan
@@ -51,7 +53,7 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
         comps: dict[str, Component] = {}
         stream = None
         try:
-            add_components(comps, system, paths, ecu)
+            add_components(comps, system, paths, ecu, ecu_log)
             instantiate(comps, parameter_values(scn))
             if debug:
                 print("\n".join(f"  {c.source}.{c.name} -> {c.target}.{c.name}" for c in system.connections))
@@ -84,12 +86,13 @@ def simulate(scn: Scenario, fmu_dir: str | Path | None = None, debug: bool = Fal
                 comp.free()
 
 
-def add_components(comps: dict[str, Component], system: System, paths: dict[str, Path], ecu: str | None) -> None:
+def add_components(comps: dict[str, Component], system: System, paths: dict[str, Path], ecu: str | None,
+                   ecu_log: str | Path | None = None) -> None:
     """Every FMU instance of the system into `comps`, in the table's order (the caller frees them)."""
     for fmu in system.fmus:
         if fmu.name not in paths:
             raise CosimError(f"{fmu.name}: no FMU file for it (System.paths names none)")
-        comps[fmu.name] = component(fmu, paths[fmu.name], ecu)
+        comps[fmu.name] = component(fmu, paths[fmu.name], ecu, ecu_log)
 
 
 def instantiate(comps: dict[str, Component], parameters: dict[str, dict[str, object]]) -> None:
@@ -171,11 +174,11 @@ def checked_steps(scn: Scenario, realtime: bool, ecu: str | None, executor: str 
     return n_steps
 
 
-def component(fmu, path: Path, ecu: str | None):
-    """The FMU instance, or for the controller with `ecu` given, its stand-in on the remote ECU."""
+def component(fmu, path: Path, ecu: str | None, ecu_log: str | Path | None = None):
+    """The FMU instance, or for the controller with `ecu` given, its stand-in on the ECU's CAN bus."""
     if fmu.name == CONTROLLER and ecu:
-        from .remote_ecu import RemoteController
-        return RemoteController(ecu)
+        from .can_ecu import CanController
+        return CanController(ecu, log_path=ecu_log, fmu_path=path)
     return Component(fmu.name, path, fmu.inputs, fmu.outputs)
 
 
