@@ -38,6 +38,8 @@ RULES: list[tuple[str, str, str]] = [
     (r"^for m in \w+ \w+ \w+; do unzip ", "run", ""),
     (r"^cc ", "run", ""),
     (r"^env -i ", "run", ""),
+    # the two processes over udp_multicast in a private network namespace, as that test runs them
+    (r"^unshare -rn sh -c 'ip link set lo up multicast on ", "elsewhere", "tests/test_can_ecu.py"),
 ]
 # Where a repository path may start; a token of the README beginning so must name a file or folder that exists.
 REPOSITORY_FOLDERS = ("fmu_src/", "tests/", "scenarios/", "docs/", "benchmarks/", "vehicle_fmu/", "controller_fmu/",
