@@ -114,3 +114,19 @@ def test_the_command_line_speaks_can(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "evesc.cli", "run", "sine_with_dwell", "--no-plots", "--ecu",
                           "udp://127.0.0.1:9", "--out", str(tmp_path / "bad")], capture_output=True, text=True)
     assert bad.returncode == 2 and "expected can:INTERFACE:CHANNEL" in bad.stderr
+
+
+def test_over_socketcan_where_a_vcan_device_exists(over_virtual, tmp_path):
+    from pathlib import Path
+    if not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("no vcan0 device here (modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0)")
+    ecu = subprocess.Popen([sys.executable, "-m", "evesc.cli", "ecu-serve", "--can", "socketcan:vcan0", "--once"],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        assert "EscController on can:socketcan:vcan0" in ecu.stdout.readline()
+        result = api.run(SCENARIO, mode="cosim", ecu="can:socketcan:vcan0")
+        assert ecu.wait(timeout=30) == 0
+    finally:
+        ecu.kill()
+        ecu.wait(timeout=10)
+    assert np.array_equal(result.data, over_virtual[0].data)
