@@ -178,11 +178,18 @@ def test_two_ecus_answering_one_master_stop_the_run(monkeypatch):
     """Two ECUs that did not hear each other's announce (say, started at once) both answer: the master sees two
     EcuIds for its session and stops, never mixing their commands."""
     original = can_ecu.CanController.__init__
+    seconds = []
 
     def with_a_second(self, *args, **kwargs):
         original(self, *args, **kwargs)
-        self.peers.append(CanEcu(open_bus(self.interface, self.channel), dbc=self.dbc, log=lambda text: None,
-                                 ecu_id=self.own_ecu.ecu_id % 255 + 1))
+        seconds.append(CanEcu(open_bus(self.interface, self.channel), dbc=self.dbc, log=lambda text: None,
+                              ecu_id=self.own_ecu.ecu_id % 255 + 1))
+        self.peers.append(seconds[-1])
     monkeypatch.setattr(can_ecu.CanController, "__init__", with_a_second)
-    with pytest.raises(RemoteEcuError, match="two ECUs answer on can:virtual:faults_race"):
-        api.run(SCENARIO, mode="cosim", ecu="can:virtual:faults_race")
+    try:
+        with pytest.raises(RemoteEcuError, match="two ECUs answer on can:virtual:faults_race"):
+            api.run(SCENARIO, mode="cosim", ecu="can:virtual:faults_race")
+    finally:
+        for ecu in seconds:
+            ecu.close()
+            ecu.bus.shutdown()
