@@ -120,24 +120,24 @@ def test_a_killed_builds_temporary_folder_goes_with_the_next_build(tmp_path, mon
     assert sorted(p.name for p in target.parent.iterdir()) == sorted([target.name, f"{target.name}.lock"])
 
 
-def test_building_after_hosting_an_fmu_in_the_process_is_refused_naming_why(built_fmus, tmp_path):
+def test_building_after_hosting_an_fmu_in_the_process_builds_whole_fmus(built_fmus, tmp_path):
     """An FMU hosted in-process brings its own pythonfmu, without the wrapper binaries; building with it made
-    FMUs without binaries, which the loader's install then failed on with a message naming no cause."""
+    FMUs without binaries, which the loader's install then failed on. The build goes to a fresh process."""
     import subprocess
     import sys
+    import zipfile
     script = ("import sys\n"
               "from evesc.cosim import master\n"
               "from evesc.cosim.scenario import Scenario\n"
-              "from evesc.fmi.build import BuildError, build_fmus\n"
+              "from evesc.fmi.build import _pythonfmu_cannot_build, build_fmus\n"
               "master.simulate(Scenario(name='sine_with_dwell').with_overrides({'duration': 0.01}), "
               "fmu_dir=sys.argv[1])\n"
-              "try:\n"
-              "    build_fmus(sys.argv[2])\n"
-              "except BuildError as exc:\n"
-              "    print(exc)\n")
+              "assert _pythonfmu_cannot_build()\n"
+              "print(sorted(build_fmus(sys.argv[2], native=False)))\n")
     done = subprocess.run([sys.executable, "-c", script, str(built_fmus), str(tmp_path)], capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith("this process imported pythonfmu from "), done.stdout + done.stderr
-    assert "the copy inside an FMU it hosts" in done.stdout
-    assert not list(tmp_path.glob("*.fmu"))
+    assert done.stdout.strip().splitlines()[-1] == "['Driver', 'EscController', 'EvVehicle']"
+    for model in ("EvVehicle", "EscController", "Driver"):
+        names = zipfile.ZipFile(tmp_path / f"{model}.fmu").namelist()
+        assert f"binaries/linux64/{model}.so" in names, names

@@ -142,9 +142,8 @@ def build_fmus(dest: str | Path | None = None, native: bool | None = None,
     dest/<model>.fmu: another FMU (a test's, a user's block) made as evesc makes its own, with the bundled
     package, the build record, the documentation and the loader.
     """
-    why = _pythonfmu_cannot_build()
-    if why:
-        raise BuildError(f"{why}: build the FMUs in a process that hosts none (`evesc build`), or before it does")
+    if _pythonfmu_cannot_build():
+        return _built_in_a_fresh_process(dest, native, slaves)
     from pythonfmu import FmuBuilder
 
     if slaves is None:
@@ -187,10 +186,29 @@ def build_fmus(dest: str | Path | None = None, native: bool | None = None,
     return built
 
 
+def _built_in_a_fresh_process(dest, native: bool | None, slaves: dict[str, Path] | None) -> dict[str, Path]:
+    """build_fmus in a new interpreter, which imports the installed pythonfmu: this one hosts an FMU whose copy
+    of pythonfmu it keeps (_pythonfmu_cannot_build). Its notes go to stderr as they come."""
+    import json
+    request = json.dumps({"dest": None if dest is None else str(dest), "native": native,
+                          "slaves": None if slaves is None else {m: str(p) for m, p in slaves.items()}})
+    script = ("import json, sys\n"
+              "from evesc.fmi.build import build_fmus\n"
+              "r = json.loads(sys.argv[1])\n"
+              "built = build_fmus(r['dest'], r['native'], r['slaves'])\n"
+              "print(json.dumps({m: str(p) for m, p in built.items()}))\n")
+    done = subprocess.run([sys.executable, "-c", script, request], stdout=subprocess.PIPE, text=True)
+    if done.returncode != 0:
+        raise BuildError(f"building the FMUs in a fresh process (this one hosts an FMU) failed with exit status "
+                         f"{done.returncode}; its error is above")
+    return {model: Path(path) for model, path in json.loads(done.stdout.strip().splitlines()[-1]).items()}
+
+
 def _pythonfmu_cannot_build() -> str | None:
     """Why the pythonfmu this process imports cannot build FMUs, or None. An FMU hosted in this process
     (evesc's master, fmpy) brings its own copy of pythonfmu's Python side, which the first import of the
-    interpreter keeps; that copy has no wrapper binaries, and pythonfmu's builder would make FMUs without them."""
+    interpreter keeps; that copy has no wrapper binaries, and pythonfmu's builder would make FMUs without them
+    (build_fmus then builds in a fresh process)."""
     module = sys.modules.get("pythonfmu")
     if module is None or module.__file__ is None:
         return None
