@@ -16,6 +16,14 @@ SCENARIO = Scenario(name="sine_with_dwell").with_overrides({"duration": 3.0})
 CYCLE = SCENARIO.esc.sample_time
 
 
+@pytest.fixture(scope="module", autouse=True)
+def checkout_fmus():
+    """These runs take the checkout's FMU folders, as a user's `evesc run --ecu can:...` does, and so does the
+    ECU server they start: built there first where a clean clone has none."""
+    from evesc.fmi.build import ensure_fmus
+    return ensure_fmus()
+
+
 @pytest.fixture(scope="module")
 def clean():
     return api.run(SCENARIO, mode="cosim", ecu="can:virtual:faults_clean")
