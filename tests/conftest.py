@@ -65,6 +65,14 @@ def built_fmus(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def checkout_fmus():
+    """The checkout's own FMU folders (vehicle_fmu/, ...), built there where a clean clone has none, for the
+    tests whose runs take the default folders as a user's command does (and the processes they start)."""
+    from evesc.fmi.build import ensure_fmus
+    return ensure_fmus()
+
+
+@pytest.fixture(scope="session")
 def params() -> VehicleParams:
     """The paper's car (Tables 2 and 3 plus the documented gap fillers)."""
     return VehicleParams()

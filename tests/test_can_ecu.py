@@ -17,17 +17,10 @@ from evesc.analysis.criteria import fmvss126
 from evesc.cosim.can_ecu import Dbc
 from evesc.cosim.scenario import Scenario
 
+pytestmark = pytest.mark.usefixtures("checkout_fmus")
 SCENARIO = Scenario(name="sine_with_dwell").with_overrides({"duration": 4.8})   # past COS + 1.75 s
 NAMESPACE = ("ip link set lo up multicast on && ip route add 224.0.0.0/4 dev lo && ")
 GROUP = "239.74.163.2"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def checkout_fmus():
-    """These runs take the checkout's FMU folders, as a user's `evesc run --ecu can:...` does, and so does the
-    ECU server they start: built there first where a clean clone has none."""
-    from evesc.fmi.build import ensure_fmus
-    return ensure_fmus()
 
 
 @pytest.fixture(scope="module")

@@ -12,16 +12,9 @@ from evesc.cosim import can_ecu
 from evesc.cosim.can_ecu import INPUT_TIMEOUT_S, CanEcu, RemoteEcuError, SecondEcuError, open_bus
 from evesc.cosim.scenario import Scenario
 
+pytestmark = pytest.mark.usefixtures("checkout_fmus")
 SCENARIO = Scenario(name="sine_with_dwell").with_overrides({"duration": 3.0})
 CYCLE = SCENARIO.esc.sample_time
-
-
-@pytest.fixture(scope="module", autouse=True)
-def checkout_fmus():
-    """These runs take the checkout's FMU folders, as a user's `evesc run --ecu can:...` does, and so does the
-    ECU server they start: built there first where a clean clone has none."""
-    from evesc.fmi.build import ensure_fmus
-    return ensure_fmus()
 
 
 @pytest.fixture(scope="module")
